@@ -1,0 +1,1 @@
+//! EcoFusion client API (see the crate docs once written).

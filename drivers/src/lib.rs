@@ -1,0 +1,1 @@
+//! EcoFusion drivers: simulator, RADIATE reader, replay drivers.

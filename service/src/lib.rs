@@ -1,0 +1,8 @@
+//! The EcoFusion perception service.
+//!
+//! Data flows one way through the modules, each with one job:
+//! `ingest` (frames from shared memory, validated, borrowed) → `pipeline`
+//! (stems → gate → optimize → branches → fuse) → `publish` (detections) and
+//! `advisory` (clock gating).
+
+pub mod pipeline;
