@@ -32,8 +32,8 @@ pub use names::ServiceNames;
 pub use scene::SceneKind;
 pub use sensor::{Encoding, Sensor, SensorGeometry, SensorSet};
 pub use wire::{
-    ClockGatingAdvisory, Detection, DetectionFrame, DrivingContext, FrameHeader, LidarPoint,
-    MAX_DETECTIONS, SensorStatus,
+    ClockGatingAdvisory, Detection, DetectionFrame, DrivingContext, FrameHeader, LidarPoint, MAX_DETECTIONS,
+    SensorStatus,
 };
 
 /// A numeric code on the wire that names no known value.

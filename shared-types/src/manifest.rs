@@ -335,10 +335,7 @@ pub enum ManifestError {
 impl Manifest {
     /// Φ as branch sets, in manifest order.
     pub fn configuration_sets(&self) -> Vec<BranchSet> {
-        self.configurations
-            .iter()
-            .map(|c| c.iter().filter_map(|&i| Branch::ALL.get(i).copied()).collect())
-            .collect()
+        self.configurations.iter().map(|c| c.iter().filter_map(|&i| Branch::ALL.get(i).copied()).collect()).collect()
     }
 
     /// The stem of `kind`, if present.

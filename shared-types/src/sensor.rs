@@ -91,9 +91,7 @@ impl SensorGeometry {
             SensorGeometry::Image { encoding, width, height } => {
                 width as usize * height as usize * encoding.bytes_per_element()
             }
-            SensorGeometry::Points { max_points } => {
-                max_points as usize * Encoding::PointsXyzir.bytes_per_element()
-            }
+            SensorGeometry::Points { max_points } => max_points as usize * Encoding::PointsXyzir.bytes_per_element(),
         }
     }
 

@@ -105,9 +105,7 @@ impl FrameHeader {
     pub fn expected_payload_len(&self) -> Option<usize> {
         match self.encoding().ok()? {
             Encoding::Rgb8 | Encoding::Gray8 => (self.stride as usize).checked_mul(self.height as usize),
-            Encoding::PointsXyzir => {
-                (self.point_count as usize).checked_mul(Encoding::PointsXyzir.bytes_per_element())
-            }
+            Encoding::PointsXyzir => (self.point_count as usize).checked_mul(Encoding::PointsXyzir.bytes_per_element()),
         }
     }
 }
