@@ -6,6 +6,8 @@
 //! * [`sensor`], [`scene`], [`class`], [`branch`]: the closed vocabularies of
 //!   the rig and the model pack, with their fixed numeric codes.
 //! * [`names`]: the service names under a namespace.
+//! * [`calib`]: RADIATE's default calibration (radar pixels, sensor-to-camera
+//!   transforms, distorted pinhole projection, BEV box to camera box).
 //! * [`manifest`]: the model-pack contract between training (Python) and
 //!   serving (Rust).
 //!
@@ -19,6 +21,7 @@
 //! ```
 
 pub mod branch;
+pub mod calib;
 pub mod class;
 pub mod manifest;
 pub mod names;
