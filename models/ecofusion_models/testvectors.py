@@ -1,0 +1,417 @@
+"""Shared test vectors: ``python -m ecofusion_models.testvectors [OUT_DIR]``.
+
+Writes ``wbf.json``, ``fusion_loss.json``, ``lidar_raster.json`` and
+``projection.json`` (default folder ``models/testvectors``) from the Python
+reference implementations. The Rust service tests its own WBF, fusion loss,
+lidar rasteriser and BEV -> camera projection against these files;
+``tests/test_testvectors.py`` checks that the committed files equal a fresh
+regeneration. Every case is deterministic (fixed seeds, exact inputs), and
+JSON floats are written with Python's shortest round-trip repr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import fusion
+
+log = logging.getLogger(__name__)
+
+#: Where the committed vectors live.
+DEFAULT_DIR = Path(__file__).resolve().parent.parent / "testvectors"
+
+
+class VectorError(RuntimeError):
+    """A generated case breaks one of the generator's own preconditions (e.g. a score tie)."""
+
+
+# ---------------------------------------------------------------------------
+# Weighted boxes fusion
+# ---------------------------------------------------------------------------
+
+
+def _det(boxes, scores, labels) -> fusion.Detections:
+    return fusion.Detections(np.array(boxes, dtype=np.float64).reshape(-1, 4), scores, np.array(labels, dtype=np.int64))
+
+
+def _random_branches(rng: np.random.Generator, n_branches: int, n_objects: int) -> list[fusion.Detections]:
+    """Realistic-looking branch outputs: noisy copies of a few objects plus clutter."""
+    w, h = fusion.CAMERA_SIZE
+    objs = []
+    for _ in range(n_objects):
+        bw = rng.uniform(20, 160)
+        bh = rng.uniform(15, 110)
+        x1 = rng.uniform(-20, w - bw + 20)
+        y1 = rng.uniform(120, h - bh + 10)
+        objs.append((x1, y1, x1 + bw, y1 + bh, int(rng.integers(1, 9))))
+    out = []
+    for _ in range(n_branches):
+        boxes, scores, labels = [], [], []
+        for x1, y1, x2, y2, lab in objs:
+            if rng.random() < 0.2:
+                continue  # this branch misses the object
+            jit = rng.normal(0, 0.08 * (x2 - x1), size=4)
+            b = [x1 + jit[0], y1 + jit[1], x2 + jit[2], y2 + jit[3]]
+            b = [min(b[0], b[2] - 1), min(b[1], b[3] - 1), max(b[2], b[0] + 1), max(b[3], b[1] + 1)]
+            boxes.append([round(v, 2) for v in b])
+            scores.append(round(float(rng.uniform(0.05, 0.99)), 4))
+            labels.append(lab if rng.random() > 0.1 else int(rng.integers(1, 9)))
+        for _ in range(int(rng.integers(0, 3))):  # clutter
+            x1, y1 = rng.uniform(0, w - 30), rng.uniform(0, h - 30)
+            boxes.append([round(x1, 2), round(y1, 2), round(x1 + rng.uniform(5, 30), 2), round(y1 + rng.uniform(5, 30), 2)])
+            scores.append(round(float(rng.uniform(0.0, 0.3)), 4))
+            labels.append(int(rng.integers(1, 9)))
+        out.append(_det(boxes, scores, labels))
+    return out
+
+
+def _check_no_ties(branches: list[fusion.Detections], weights, result: fusion.Detections, name: str) -> None:
+    """ensemble_boxes sorts with numpy's unstable argsort; ties would make the order ill-defined."""
+    ws = [1.0] * len(branches) if weights is None else list(weights)
+    by_label: dict[int, list[float]] = {}
+    for d, wt in zip(branches, ws):
+        for s, lab in zip(d.scores, d.labels):
+            if s >= fusion.SKIP_BOX_THR:
+                by_label.setdefault(int(lab), []).append(float(s) * wt)
+    for lab, ss in by_label.items():
+        if len(set(ss)) != len(ss):
+            raise VectorError(f"wbf case {name}: tied weighted scores in label {lab}")
+    if len(set(result.scores.tolist())) != len(result):
+        raise VectorError(f"wbf case {name}: tied output scores")
+
+
+def wbf_vectors() -> dict:
+    """The WBF cases and ``ensemble_boxes`` 1.0.9's answers."""
+    w, h = fusion.CAMERA_SIZE
+    cases: list[tuple[str, str, list[fusion.Detections], list[float] | None]] = [
+        ("no_branches", "no branch ran", [], None),
+        ("all_branches_empty", "three branches, no boxes", [fusion.Detections.empty()] * 3, None),
+        ("single_box", "one branch, one box", [_det([[100, 120, 180, 200]], [0.9], [1])], None),
+        (
+            "single_box_two_branches",
+            "one branch has a box, the other none: avg score is halved (min(T, n) / sum(w) = 1/2)",
+            [_det([[100, 120, 180, 200]], [0.9], [1]), fusion.Detections.empty()],
+            None,
+        ),
+        (
+            "two_branches_fuse",
+            "same object, same label, IoU well above 0.4",
+            [_det([[100, 120, 180, 200]], [0.9], [1]), _det([[110, 125, 190, 210]], [0.7], [1])],
+            None,
+        ),
+        (
+            "different_labels_stay_apart",
+            "same place, different labels: WBF clusters per label",
+            [_det([[100, 120, 180, 200]], [0.9], [1]), _det([[100, 120, 180, 200]], [0.7], [2])],
+            None,
+        ),
+        (
+            "iou_exactly_at_thr",
+            "normalised boxes [0,0,.25,.5] and [0,0,.625,.5]: IoU is exactly 0.4, not strictly above: no fusion",
+            [_det([[0, 0, 168, 188]], [0.9], [3]), _det([[0, 0, 420, 188]], [0.8], [3])],
+            None,
+        ),
+        (
+            "iou_just_above_thr",
+            "as iou_exactly_at_thr with the second box one pixel narrower: IoU just above 0.4: fused",
+            [_det([[0, 0, 168, 188]], [0.9], [3]), _det([[0, 0, 419, 188]], [0.8], [3])],
+            None,
+        ),
+        (
+            "weighted_three_branches",
+            "weights 2, 1, 1; scores are multiplied by the weight, avg rescaled by min(T, n) / sum(w)",
+            [
+                _det([[200, 150, 300, 250], [400, 160, 460, 220]], [0.6, 0.5], [1, 7]),
+                _det([[205, 148, 306, 255], [402, 158, 458, 224]], [0.8, 0.45], [1, 7]),
+                _det([[195, 152, 298, 247]], [0.7], [1]),
+            ],
+            [2.0, 1.0, 1.0],
+        ),
+        (
+            "skip_box_thr",
+            "scores 0.0099 (dropped), 0.01 (kept: the test is score < thr) and 0.5",
+            [_det([[10, 10, 40, 40], [100, 100, 140, 140], [300, 200, 380, 260]], [0.0099, 0.01, 0.5], [1, 1, 1])],
+            None,
+        ),
+        (
+            "clipped_and_zero_area",
+            "a box over the image edge is clipped to [0, 1]; a zero-area box and one wholly outside are dropped",
+            [_det([[600, 300, 700, 400], [100, 100, 100, 150], [700, 0, 800, 50], [-20, -10, 30, 40]], [0.9, 0.8, 0.7, 0.6], [1, 1, 1, 2])],
+            None,
+        ),
+        (
+            "more_boxes_than_branches",
+            "one branch, three overlapping boxes of one label: one cluster of n=3 > T=1, score = avg * min(T, n) / sum(w)",
+            [_det([[100, 100, 200, 200], [105, 102, 203, 198], [98, 104, 196, 206]], [0.9, 0.6, 0.3], [4, 4, 4])],
+            None,
+        ),
+        (
+            "cluster_drifts",
+            "the first two fuse (IoU 0.43); the third overlaps their fused box with IoU 0.42 > 0.4, the first box only 0.25",
+            [
+                _det([[0, 100, 100, 200]], [0.9], [1]),
+                _det([[40, 100, 140, 200]], [0.85], [1]),
+                _det([[60, 100, 160, 200]], [0.8], [1]),
+            ],
+            None,
+        ),
+    ]
+    rng = np.random.default_rng(20221)
+    for k, (nb, no) in enumerate([(4, 5), (7, 8), (2, 3)]):
+        cases.append((f"random_{k}", f"seeded random scene: {nb} branches, {no} objects, clutter", _random_branches(rng, nb, no), None))
+    cases.append(("random_weighted", "seeded random scene with unequal weights", _random_branches(rng, 3, 4), [1.5, 1.0, 0.5]))
+
+    out_cases = []
+    for name, what, branches, weights in cases:
+        res = fusion.weighted_boxes_fusion(branches, weights=weights)
+        _check_no_ties(branches, weights, res, name)
+        scale = np.array([w, h, w, h], dtype=np.float64)
+        out_cases.append(
+            {
+                "name": name,
+                "description": what,
+                "weights": weights,
+                "branches": [d.to_json() for d in branches],
+                "expected": {
+                    "boxes": res.boxes.tolist(),
+                    "boxes_normalised": (res.boxes / scale).tolist(),
+                    "scores": res.scores.tolist(),
+                    "labels": res.labels.tolist(),
+                },
+            }
+        )
+    return {
+        "description": (
+            "Weighted boxes fusion reference: ensemble_boxes 1.0.9 weighted_boxes_fusion. Input boxes are "
+            "right-camera pixels (x1, y1, x2, y2); divide x by width and y by height (float64), fuse, multiply back. "
+            "weights null means 1 per branch. Semantics to reproduce: boxes with score < skip_box_thr are dropped "
+            "(before weighting), then clipped to [0, 1] (after swapping reversed corners), zero-area boxes dropped; "
+            "per label (in order of first appearance) boxes are visited by descending weighted score and join the "
+            "cluster whose current fused box has the highest IoU with them if that IoU is strictly above iou_thr, "
+            "else start a cluster; a cluster's fused box is the score-weighted mean of its members (computed in "
+            "float32 by ensemble_boxes for clusters of two or more), its score the mean weighted score times "
+            "min(number of branches, cluster size) / sum(weights). Output sorted by descending score. The cases "
+            "contain no score ties (ensemble_boxes' order for ties is undefined)."
+        ),
+        "parameters": {
+            "iou_thr": fusion.IOU_THR,
+            "skip_box_thr": fusion.SKIP_BOX_THR,
+            "conf_type": fusion.CONF_TYPE,
+            "image_size": list(fusion.CAMERA_SIZE),
+        },
+        "tolerance": {"boxes_normalised": 1e-6, "boxes_px": 1e-3, "scores": 1e-6},
+        "cases": out_cases,
+    }
+
+
+# ---------------------------------------------------------------------------
+# Fusion loss
+# ---------------------------------------------------------------------------
+
+
+def fusion_loss_vectors() -> dict:
+    """Fusion-loss cases and the Python reference's answers."""
+    cases: list[tuple[str, str, fusion.Detections, list, list, list | None]] = [
+        ("no_gt_no_detections", "nothing to find, nothing found: 0", fusion.Detections.empty(), [], [], None),
+        (
+            "no_gt_with_detections",
+            "every detection is a false positive: sum of -ln(1 - s), divided by max(1, 0) = 1",
+            _det([[10, 10, 60, 60], [200, 100, 260, 180]], [0.7, 0.2], [1, 3]),
+            [],
+            [],
+            None,
+        ),
+        (
+            "no_detections",
+            "three ground-truth boxes missed: 3 * -ln(0.05) / 3",
+            fusion.Detections.empty(),
+            [[10, 10, 60, 60], [200, 100, 260, 180], [400, 150, 500, 250]],
+            [1, 2, 7],
+            None,
+        ),
+        (
+            "perfect_match",
+            "exact box, right class: -ln(s) only",
+            _det([[100, 150, 220, 240]], [0.93], [1]),
+            [[100, 150, 220, 240]],
+            [1],
+            None,
+        ),
+        (
+            "wrong_class",
+            "exact box, wrong class: -ln(0.05) for the ground truth, no false-positive term, regression 0",
+            _det([[100, 150, 220, 240]], [0.93], [2]),
+            [[100, 150, 220, 240]],
+            [1],
+            None,
+        ),
+        (
+            "offset_match_both_smooth_l1_regimes",
+            "IoU >= 0.5 with offsets both below and above beta = 1/9 after normalisation",
+            _det([[100, 150, 220, 240]], [0.8], [1]),
+            [[103, 150, 300, 245]],
+            [1],
+            None,
+        ),
+        (
+            "iou_exactly_half",
+            "IoU exactly 0.5 matches (>=)",
+            _det([[0, 0, 100, 100]], [0.6], [5]),
+            [[0, 0, 100, 50]],
+            [5],
+            None,
+        ),
+        (
+            "iou_below_half",
+            "IoU 0.4975 < 0.5: one false positive and one miss",
+            _det([[0, 0, 100, 100]], [0.6], [5]),
+            [[0, 0, 100, 49.75]],
+            [5],
+            None,
+        ),
+        (
+            "greedy_higher_score_first",
+            "two detections on one ground truth: the higher score (listed second) matches; the other is a false positive",
+            _det([[100, 100, 200, 200], [102, 101, 201, 199]], [0.5, 0.9], [1, 1]),
+            [[101, 100, 200, 200]],
+            [1],
+            None,
+        ),
+        (
+            "greedy_takes_best_unmatched",
+            "the second detection's best ground truth is taken, so it matches the next best (IoU >= 0.5)",
+            _det([[100, 100, 200, 200], [130, 100, 230, 200]], [0.9, 0.8], [1, 1]),
+            [[110, 100, 210, 200], [150, 100, 250, 200]],
+            [1, 1],
+            None,
+        ),
+        (
+            "score_clamp",
+            "an unmatched detection of score 1.0 costs -ln(1e-6); a matched one of score 0.0 costs -ln(1e-6)",
+            _det([[300, 100, 360, 160], [10, 10, 60, 60]], [1.0, 0.0], [1, 1]),
+            [[10, 10, 60, 60]],
+            [1],
+            None,
+        ),
+        (
+            "difficult_ground_truth",
+            "a difficult box matched by a detection and another left unmatched: neither counts, nor does the detection",
+            _det([[100, 150, 220, 240], [400, 100, 440, 140]], [0.9, 0.4], [1, 7]),
+            [[100, 150, 220, 240], [401, 101, 441, 141], [600, 300, 640, 340]],
+            [1, 7, 6],
+            [False, True, True],
+        ),
+        (
+            "only_difficult",
+            "all ground truth difficult: divisor max(1, 0) = 1, only false positives count",
+            _det([[100, 150, 220, 240], [10, 10, 30, 30]], [0.9, 0.3], [1, 2]),
+            [[100, 150, 220, 240]],
+            [1],
+            [True],
+        ),
+    ]
+    rng = np.random.default_rng(5)
+    for k in range(3):
+        branches = _random_branches(rng, 3, 6)
+        fused = fusion.weighted_boxes_fusion(branches)
+        gt = _random_branches(rng, 1, 6)[0]
+        # ground truth near the fused boxes so that some match
+        gt_boxes = np.concatenate([fused.boxes[: 4] + rng.normal(0, 4, size=(min(4, len(fused)), 4)), gt.boxes[:2]])
+        gt_boxes = np.round(np.sort(gt_boxes.reshape(-1, 2, 2), axis=1).reshape(-1, 4), 2)
+        gt_labels = np.concatenate([fused.labels[:4], gt.labels[:2]])
+        diff = (rng.random(len(gt_boxes)) < 0.2).tolist()
+        cases.append((f"random_{k}", "seeded: WBF of three random branches against jittered ground truth", fused, gt_boxes.tolist(), gt_labels.tolist(), diff))
+
+    out_cases = []
+    for name, what, det, gt_boxes, gt_labels, diff in cases:
+        r = fusion.fusion_loss(det, np.array(gt_boxes, dtype=np.float64).reshape(-1, 4), np.array(gt_labels, dtype=np.int64), gt_difficult=diff)
+        out_cases.append(
+            {
+                "name": name,
+                "description": what,
+                "detections": det.to_json(),
+                "ground_truth": {
+                    "boxes": np.array(gt_boxes, dtype=np.float64).reshape(-1, 4).tolist(),
+                    "labels": [int(v) for v in gt_labels],
+                    "difficult": diff,
+                },
+                "expected": {
+                    "total": r.total,
+                    "classification": r.classification,
+                    "regression": r.regression,
+                    "n_gt": r.n_gt,
+                    "matches": [[i, j] for i, j, _ in r.matches],
+                    "match_ious": [iou for _, _, iou in r.matches],
+                },
+            }
+        )
+    return {
+        "description": (
+            "Fusion loss reference (DESIGN.md section 5; exact rules in models/ecofusion_models/fusion.py). Boxes in "
+            "pixels of an image of image_size. Detections visited by descending score (ties: lower index first), each "
+            "matched class-agnostically to the unmatched ground truth of highest IoU (ties: lower index) if IoU >= "
+            "match_iou. Classification: -ln(s) per matched pair of the right class; -ln(miss_score) per ground truth "
+            "unmatched or matched with the wrong class; -ln(1 - s) per unmatched detection; s clamped to "
+            "[score_eps, 1 - score_eps]. Regression: smooth-L1 (beta) summed over the 4 coordinates divided by "
+            "(w, h, w, h), per matched pair. Difficult ground truth (difficult null = none) takes part in matching "
+            "but contributes no term, neither does its matched detection, and it is not counted in n_gt. "
+            "total = (classification + regression) / max(1, n_gt). matches: [detection index, ground-truth index] "
+            "in matching order."
+        ),
+        "parameters": {
+            "image_size": list(fusion.CAMERA_SIZE),
+            "match_iou": fusion.MATCH_IOU,
+            "miss_score": fusion.MISS_SCORE,
+            "smooth_l1_beta": fusion.SMOOTH_L1_BETA,
+            "score_eps": fusion.SCORE_EPS,
+        },
+        "tolerance": {"loss": 1e-6},
+        "cases": out_cases,
+    }
+
+
+#: Each vector file and the function that builds it.
+BUILDERS: dict[str, Callable[[], dict]] = {
+    "wbf.json": wbf_vectors,
+    "fusion_loss.json": fusion_loss_vectors,
+}
+
+
+def render(doc: dict) -> str:
+    """The exact text written for a vector document (stable across runs)."""
+    return json.dumps(doc, indent=1, sort_keys=False) + "\n"
+
+
+def generate(out_dir: Path = DEFAULT_DIR) -> list[Path]:
+    """Writes every vector file into ``out_dir``; returns their paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for fname, build in BUILDERS.items():
+        p = out_dir / fname
+        text = render(build())
+        p.write_text(text)
+        log.info("wrote %s (%d bytes)", p, len(text))
+        paths.append(p)
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry point."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out_dir", nargs="?", type=Path, default=DEFAULT_DIR)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    for p in generate(args.out_dir):
+        print(f"{p}: {p.stat().st_size} bytes")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
