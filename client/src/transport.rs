@@ -32,6 +32,7 @@ pub const NAMESPACE_ENV: &str = "ECOFUSION_NAMESPACE";
 ///
 /// ```
 /// use ecofusion_client::Transport;
+/// use iceoryx2::prelude::SemanticString;
 /// let t = Transport::new("demo").with_prefix("efdoc_").with_root("/tmp/efdoc-root");
 /// assert_eq!(t.names().detections(), "demo/detections");
 /// let cfg = t.iceoryx_config().unwrap();
