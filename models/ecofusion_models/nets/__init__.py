@@ -1,0 +1,188 @@
+"""The EcoFusion networks: stems, the seven branches, the gates, and how they connect.
+
+Feature keys name a stem applied to a sensor (``camera_left`` = camera stem on the left
+camera, ``lidar_bev`` = lidar BEV stem on the lidar, ...). Branch and gate inputs are lists
+of those keys, in graph-input order, matching ``shared-types/src/manifest.rs``.
+
+>>> cfg = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(96, 96))
+>>> net = EcoFusionNet(cfg)
+>>> [b for b in BRANCHES]
+['radar', 'camera_left', 'camera_right', 'lidar', 'camera_both', 'camera_lidar', 'radar_lidar']
+>>> BRANCH_INPUTS["radar_lidar"]
+('radar', 'lidar_bev')
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+from torch import nn
+
+from .branches import NUM_CLASSES, BoxHead, BranchGeometry, DetBranch, ExportBranch
+from .gates import AttentionGate, DeepGate, ExportGate, resample
+from .stems import NativeStem, Stem, StemGeometry, resize_normalise
+
+#: The seven branches in manifest index order (``ecofusion_types::Branch``).
+BRANCHES: tuple[str, ...] = (
+    "radar",
+    "camera_left",
+    "camera_right",
+    "lidar",
+    "camera_both",
+    "camera_lidar",
+    "radar_lidar",
+)
+
+#: Stem kinds (``ecofusion_types::manifest::StemKind``).
+STEMS: tuple[str, ...] = ("camera", "radar", "lidar_bev", "lidar_forward")
+
+#: Feature key -> (stem kind, sensor). Gate inputs are all five, in this order.
+FEATURES: dict[str, tuple[str, str]] = {
+    "camera_left": ("camera", "camera_left"),
+    "camera_right": ("camera", "camera_right"),
+    "radar": ("radar", "radar"),
+    "lidar_bev": ("lidar_bev", "lidar"),
+    "lidar_forward": ("lidar_forward", "lidar"),
+}
+
+#: Branch -> the feature keys it consumes, in graph-input order.
+BRANCH_INPUTS: dict[str, tuple[str, ...]] = {
+    "radar": ("radar",),
+    "camera_left": ("camera_left",),
+    "camera_right": ("camera_right",),
+    "lidar": ("lidar_bev",),
+    "camera_both": ("camera_left", "camera_right"),
+    "camera_lidar": ("camera_right", "lidar_forward"),
+    "radar_lidar": ("radar", "lidar_bev"),
+}
+
+#: Branch -> its frame (``ecofusion_types::BranchFrame``).
+BRANCH_FRAME: dict[str, str] = {b: ("bev" if b in ("radar", "lidar", "radar_lidar") else "camera_right") for b in BRANCHES}
+
+#: Branch -> the sensors it needs (``ecofusion_types::Branch::sensors``).
+BRANCH_SENSORS: dict[str, tuple[str, ...]] = {
+    b: tuple(dict.fromkeys(FEATURES[k][1] for k in BRANCH_INPUTS[b])) for b in BRANCHES
+}
+
+CAMERA_NATIVE_HW = (376, 672)
+BEV_NATIVE_HW = (1152, 1152)
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Widths and resolutions of the whole model (see ``models/README.md`` for why)."""
+
+    width: int = 12
+    camera_hw: tuple[int, int] = (188, 336)
+    bev_hw: tuple[int, int] = (288, 288)
+    camera_anchors: tuple[int, ...] = (8, 16, 32, 64, 128)
+    bev_anchors: tuple[int, ...] = (4, 8, 16, 32)
+    head_channels: int = 16
+    representation: int = 128
+    gate_grid: int = 24
+    gate_hidden: int = 64
+    camera_mean: tuple[float, ...] = (88.127, 90.561, 90.510)
+    camera_std: tuple[float, ...] = (66.745, 74.389, 75.687)
+    radar_mean: tuple[float, ...] = (15.5574,)
+    radar_std: tuple[float, ...] = (18.4687,)
+    lidar_bev_mean: tuple[float, ...] = (2.17140,)
+    lidar_bev_std: tuple[float, ...] = (20.9803,)
+    lidar_forward_mean: tuple[float, ...] = (2.0,)
+    lidar_forward_std: tuple[float, ...] = (20.0,)
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """JSON-friendly form (stored in checkpoints)."""
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "NetConfig":
+        """Inverse of :meth:`to_dict`."""
+        return NetConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+    def stem_geometry(self, kind: str) -> StemGeometry:
+        """The geometry of stem ``kind``."""
+        if kind == "camera":
+            return StemGeometry(kind, 3, CAMERA_NATIVE_HW, self.camera_hw, self.camera_mean, self.camera_std)
+        if kind == "radar":
+            return StemGeometry(kind, 1, BEV_NATIVE_HW, self.bev_hw, self.radar_mean, self.radar_std)
+        if kind == "lidar_bev":
+            return StemGeometry(kind, 1, BEV_NATIVE_HW, self.bev_hw, self.lidar_bev_mean, self.lidar_bev_std)
+        if kind == "lidar_forward":
+            return StemGeometry(
+                kind, 1, CAMERA_NATIVE_HW, self.camera_hw, self.lidar_forward_mean, self.lidar_forward_std
+            )
+        raise KeyError(f"unknown stem kind {kind!r}, expected one of {STEMS}")
+
+    def branch_geometry(self, name: str) -> BranchGeometry:
+        """The geometry of branch ``name``."""
+        n = len(BRANCH_INPUTS[name])
+        if BRANCH_FRAME[name] == "bev":
+            return BranchGeometry(name, n, self.bev_hw, BEV_NATIVE_HW, self.bev_anchors)
+        return BranchGeometry(name, n, self.camera_hw, CAMERA_NATIVE_HW, self.camera_anchors)
+
+    def feature_shape(self, key: str) -> tuple[int, int, int, int]:
+        """``[1, C, H, W]`` of feature ``key``."""
+        h, w = self.stem_geometry(FEATURES[key][0]).feature_hw()
+        return (1, self.width, h, w)
+
+
+class EcoFusionNet(nn.Module):
+    """All stems, all seven branches and both gates."""
+
+    def __init__(self, cfg: NetConfig, n_configs: int = 127) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.stems = nn.ModuleDict({k: Stem(cfg.stem_geometry(k), cfg.width) for k in STEMS})
+        self.branches = nn.ModuleDict(
+            {
+                b: DetBranch(
+                    cfg.branch_geometry(b),
+                    cfg.width,
+                    head_channels=cfg.head_channels,
+                    representation=cfg.representation,
+                )
+                for b in BRANCHES
+            }
+        )
+        n_in = len(FEATURES)
+        self.gates = nn.ModuleDict(
+            {
+                "deep": DeepGate(n_in, cfg.width, n_configs, cfg.gate_grid, cfg.gate_hidden),
+                "attention": AttentionGate(n_in, cfg.width, n_configs, cfg.gate_grid, cfg.gate_hidden),
+            }
+        )
+
+    def features(self, inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Model-resolution normalised inputs by feature key -> stem features by feature key."""
+        return {k: self.stems[FEATURES[k][0]](x) for k, x in inputs.items()}
+
+    def branch_feats(self, name: str, feats: dict[str, torch.Tensor]) -> list[torch.Tensor]:
+        """The features branch ``name`` takes, in order."""
+        return [feats[k] for k in BRANCH_INPUTS[name]]
+
+
+__all__ = [
+    "BRANCHES",
+    "BRANCH_FRAME",
+    "BRANCH_INPUTS",
+    "BRANCH_SENSORS",
+    "FEATURES",
+    "NUM_CLASSES",
+    "STEMS",
+    "AttentionGate",
+    "BoxHead",
+    "BranchGeometry",
+    "DeepGate",
+    "DetBranch",
+    "EcoFusionNet",
+    "ExportBranch",
+    "ExportGate",
+    "NativeStem",
+    "NetConfig",
+    "Stem",
+    "StemGeometry",
+    "resample",
+    "resize_normalise",
+]

@@ -1,0 +1,107 @@
+"""Shapes and training behaviour of the stems, branches and gates."""
+
+from __future__ import annotations
+
+import torch
+
+from ecofusion_models.nets import (
+    BRANCH_FRAME,
+    BRANCH_INPUTS,
+    BRANCH_SENSORS,
+    BRANCHES,
+    FEATURES,
+    EcoFusionNet,
+    NetConfig,
+    NativeStem,
+    resize_normalise,
+)
+
+CFG = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(96, 96), head_channels=8, representation=32)
+
+
+def test_topology_tables_match_shared_types():
+    assert BRANCHES == ("radar", "camera_left", "camera_right", "lidar", "camera_both", "camera_lidar", "radar_lidar")
+    assert BRANCH_SENSORS["camera_lidar"] == ("camera_right", "lidar")
+    assert BRANCH_SENSORS["radar_lidar"] == ("radar", "lidar")
+    assert [b for b in BRANCHES if BRANCH_FRAME[b] == "bev"] == ["radar", "lidar", "radar_lidar"]
+    assert list(FEATURES) == ["camera_left", "camera_right", "radar", "lidar_bev", "lidar_forward"]
+
+
+def test_stem_feature_shapes():
+    net = EcoFusionNet(CFG, n_configs=127).eval()
+    for key, (kind, _) in FEATURES.items():
+        geo = CFG.stem_geometry(kind)
+        x = torch.randint(0, 255, (1, *geo.native_hw, geo.channels), dtype=torch.uint8)
+        with torch.no_grad():
+            y = NativeStem(net.stems[kind])(x)
+        assert tuple(y.shape) == CFG.feature_shape(key), key
+
+
+def test_resize_normalise_is_identity_shape_at_native():
+    geo = CFG.stem_geometry("radar")
+    x = torch.full((1, 1152, 1152, 1), 255, dtype=torch.uint8)
+    y = resize_normalise(x, geo)
+    assert tuple(y.shape) == (1, 1, 96, 96)
+    assert torch.allclose(y, torch.full_like(y, (255 - geo.mean[0]) / geo.std[0]))
+
+
+def test_every_branch_trains_and_detects_in_native_pixels():
+    torch.manual_seed(0)
+    net = EcoFusionNet(CFG, n_configs=127)
+    feats = {k: torch.randn(2, *CFG.feature_shape(k)[1:]) for k in FEATURES}
+    for name in BRANCHES:
+        br = net.branches[name].train()
+        native = br.geometry.native_hw
+        targets = [
+            {"boxes": torch.tensor([[0.2 * native[1], 0.3 * native[0], 0.4 * native[1], 0.5 * native[0]]]), "labels": torch.tensor([1])},
+            {"boxes": torch.zeros(0, 4), "labels": torch.zeros(0, dtype=torch.int64)},
+        ]
+        losses = br.losses(net.branch_feats(name, feats), targets)
+        assert set(losses) == {"loss_objectness", "loss_rpn_box_reg", "loss_classifier", "loss_box_reg"}
+        total = sum(losses.values())
+        assert torch.isfinite(total)
+        total.backward()
+        assert br.layer2[0].conv1.weight.grad is not None
+        br.eval()
+        with torch.no_grad():
+            boxes, scores, labels = br(net.branch_feats(name, {k: v[:1] for k, v in feats.items()}))
+        assert boxes.shape[1] == 4 and len(scores) == len(labels) == len(boxes)
+        if len(boxes):
+            assert float(boxes[:, 2].max()) <= native[1] + 1e-3 and float(boxes[:, 3].max()) <= native[0] + 1e-3
+            assert int(labels.min()) >= 1 and int(labels.max()) <= 8
+        assert len(BRANCH_INPUTS[name]) == br.geometry.n_inputs
+
+
+def test_a_branch_learns_a_fixed_box():
+    """A few SGD steps on one sample must lower the detection loss (the heads are wired right)."""
+    torch.manual_seed(1)
+    net = EcoFusionNet(CFG, n_configs=3)
+    br = net.branches["camera_right"].train()
+    feat = [torch.randn(1, *CFG.feature_shape("camera_right")[1:])]
+    target = [{"boxes": torch.tensor([[200.0, 100.0, 320.0, 200.0]]), "labels": torch.tensor([3])}]
+    opt = torch.optim.SGD(br.parameters(), lr=0.02, momentum=0.9)
+    first = None
+    for _ in range(25):
+        loss = sum(br.losses(feat, target).values())
+        first = float(loss.detach()) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss.detach()) < 0.6 * first
+
+
+def test_gates_output_one_loss_per_configuration():
+    net = EcoFusionNet(CFG, n_configs=127).eval()
+    feats = [torch.randn(*CFG.feature_shape(k)) for k in FEATURES]
+    for kind in ("deep", "attention"):
+        assert tuple(net.gates[kind](feats).shape) == (1, 127)
+    # attention differs from deep only by the attention layer
+    deep = {k for k, _ in net.gates["deep"].named_parameters()}
+    att = {k for k, _ in net.gates["attention"].named_parameters()}
+    assert deep < att and all(k.startswith("attention.") for k in att - deep)
+
+
+def test_default_config_fits_the_pack_budget():
+    net = EcoFusionNet(NetConfig(), n_configs=127)
+    params = sum(p.numel() for p in net.parameters())
+    assert params * 4 < 22 * 2**20, f"{params} parameters do not fit a 24 MiB pack"
