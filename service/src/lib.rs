@@ -6,3 +6,10 @@
 //! `advisory` (clock gating).
 
 pub mod pipeline;
+
+// EcoFusion pipeline stages (issue 5).
+pub mod energy;
+pub mod fuse;
+pub mod optimize;
+pub mod pack;
+pub mod runtime;
