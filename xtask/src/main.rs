@@ -1,1 +1,100 @@
-fn main() {}
+//! `cargo xtask <command>`: thin over the `xtask` library.
+
+use clap::{Parser, Subcommand};
+use ecofusion_types::SceneKind;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use xtask::Workspace;
+use xtask::demo::DemoArgs;
+use xtask::suite::TestArgs;
+use xtask::train::{Profile, TrainArgs};
+
+#[derive(Parser)]
+#[command(name = "cargo xtask", about = "EcoFusion developer commands")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Fetch the ONNX Runtime library into target/onnxruntime/ (and, with
+    /// --python, create models/.venv).
+    Setup {
+        /// Also create or update the Python environment models/.venv.
+        #[arg(long)]
+        python: bool,
+    },
+    /// Every Rust test, every Python test and the training smoke run.
+    Test {
+        /// Skip the training smoke run.
+        #[arg(long)]
+        no_train: bool,
+    },
+    /// Train a model pack with the Python CLI.
+    Train {
+        /// Smoke profile (default): minutes, proves the pipeline.
+        #[arg(long, conflicts_with = "full")]
+        smoke: bool,
+        /// Full profile: the reference pack (default out models/pack).
+        #[arg(long)]
+        full: bool,
+        /// Data folder (default target/data/<profile>).
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Output pack folder (default target/pack-smoke or models/pack).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// A simulated drive through every scene kind, served live.
+    Demo {
+        /// Model pack to serve (default models/pack).
+        #[arg(long)]
+        pack: Option<PathBuf>,
+        /// Scene kinds in drive order, comma separated (default all eight).
+        #[arg(long, value_delimiter = ',')]
+        scenes: Vec<SceneKind>,
+        /// Seconds of drive per scene.
+        #[arg(long, default_value_t = 4.0)]
+        seconds: f64,
+        /// Replay speed factor.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Simulator seed of the first scene.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let ws = Workspace::locate();
+    xtask::install_interrupt_handler();
+    let result = match cli.command {
+        Cmd::Setup { python } => xtask::setup::onnxruntime(&ws)
+            .and_then(|_| if python { xtask::setup::python_env(&ws).map(|_| ()) } else { Ok(()) }),
+        Cmd::Test { no_train } => xtask::suite::test(&ws, &TestArgs { no_train }),
+        Cmd::Train { smoke: _, full, data, out } => {
+            let profile = if full { Profile::Full } else { Profile::Smoke };
+            xtask::train::train(&ws, &TrainArgs { profile, data, out }).map(|_| ())
+        }
+        Cmd::Demo { pack, scenes, seconds, speed, seed } => {
+            let mut args = DemoArgs { pack, seconds, speed, seed, ..DemoArgs::default() };
+            if !scenes.is_empty() {
+                args.scenes = scenes;
+            }
+            xtask::demo::demo(&ws, &args)
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(xtask::Error::Interrupted) => {
+            eprintln!("xtask: interrupted");
+            ExitCode::from(130)
+        }
+        Err(e) => {
+            eprintln!("xtask: error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,394 @@
+//! `cargo xtask demo`: a simulated drive through every scene kind with the
+//! service and one replay driver per sensor (plus the context driver) as
+//! separate processes in a namespace and shared-memory prefix of their own.
+//!
+//! It degrades honestly: without a model pack, without a binary, or when the
+//! service publishes nothing, it stops with an error that says what is
+//! missing and how to make it. It never shows invented output.
+
+pub mod drive;
+pub mod stats;
+pub mod supervisor;
+
+use crate::cmd::{self, say};
+use crate::{Error, Result, Workspace, io_err, setup};
+use drive::Leg;
+use ecofusion_client::{NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV};
+use ecofusion_types::manifest::{Manifest, StemKind};
+use ecofusion_types::{Branch, SceneKind, Sensor};
+use stats::{Cycle, SecondLine, Window};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+use supervisor::{ChildId, Stopped, Supervisor};
+
+/// Options of `cargo xtask demo`.
+#[derive(Debug, Clone)]
+pub struct DemoArgs {
+    /// The model pack to serve (default `models/pack`).
+    pub pack: Option<PathBuf>,
+    /// Scene kinds in drive order (default all eight).
+    pub scenes: Vec<SceneKind>,
+    /// Seconds of simulated drive per scene.
+    pub seconds: f64,
+    /// Replay speed factor for the drivers.
+    pub speed: f64,
+    /// Simulator seed of the first leg.
+    pub seed: u64,
+}
+
+impl Default for DemoArgs {
+    fn default() -> Self {
+        Self { pack: None, scenes: SceneKind::ALL.to_vec(), seconds: 4.0, speed: 1.0, seed: 1 }
+    }
+}
+
+/// The three binaries the demo runs.
+#[derive(Debug, Clone)]
+pub struct Binaries {
+    /// `ecofusion` (serve, echo).
+    pub ecofusion: PathBuf,
+    /// `ecofusion-driver`.
+    pub driver: PathBuf,
+    /// `ecofusion-sim`.
+    pub sim: PathBuf,
+}
+
+/// Reads and checks the pack's manifest; a missing pack says how to make one.
+pub fn load_pack(ws: &Workspace, pack: &Path) -> Result<Manifest> {
+    let path = pack.join("manifest.json");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(Error::Missing {
+                what: "the model pack".into(),
+                path,
+                hint: format!(
+                    "the demo serves a trained pack. Make one with `cargo xtask train --full` (writes {}), \
+                     or pass another with `cargo xtask demo --pack DIR` (e.g. target/pack-smoke from \
+                     `cargo xtask train --smoke`, which detects little)",
+                    ws.rel(&ws.pack())
+                ),
+            });
+        }
+        Err(e) => return Err(Error::Io { path, source: e }),
+    };
+    let m: Manifest =
+        serde_json::from_str(&text).map_err(|e| Error::Manifest { path: path.clone(), why: e.to_string() })?;
+    m.validate().map_err(|e| Error::Manifest { path: path.clone(), why: e.to_string() })?;
+    for file in m.stems.iter().map(|s| &s.file).chain(m.branches.iter().map(|b| &b.file)) {
+        if !pack.join(file).is_file() {
+            return Err(Error::Manifest {
+                path: path.clone(),
+                why: format!("it names `{file}`, which is not in the pack"),
+            });
+        }
+    }
+    Ok(m)
+}
+
+/// Late fusion's energy per cycle in `profile`: the four single-sensor
+/// branches (radar, camera_left, camera_right, lidar) and the stems they run
+/// (the camera stem once per camera). `None` if the profile lacks a cost.
+pub fn late_fusion_energy_j(m: &Manifest, profile: &str) -> Option<f64> {
+    let p = m.energy.get(profile)?;
+    let stems = 2.0 * p.stems.get(&StemKind::Camera)?.energy_j
+        + p.stems.get(&StemKind::Radar)?.energy_j
+        + p.stems.get(&StemKind::LidarBev)?.energy_j;
+    let branches = [Branch::Radar, Branch::CameraLeft, Branch::CameraRight, Branch::Lidar]
+        .iter()
+        .map(|b| p.branches.get(b).map(|c| c.energy_j))
+        .sum::<Option<f64>>()?;
+    Some(stems + branches)
+}
+
+/// Builds the release binaries and checks each exists.
+pub fn build(ws: &Workspace) -> Result<Binaries> {
+    cmd::run(
+        "demo build",
+        cmd::cargo().current_dir(ws.root()).args([
+            "build",
+            "--release",
+            "-p",
+            "ecofusion-service",
+            "-p",
+            "ecofusion-drivers",
+            "--bins",
+        ]),
+    )?;
+    let dir = ws.target().join("release");
+    let find = |name: &str, pkg: &str| {
+        let p = dir.join(name);
+        if p.is_file() {
+            Ok(p)
+        } else {
+            Err(Error::Missing {
+                what: format!("the `{name}` binary"),
+                path: p,
+                hint: format!("package {pkg} built but has no `{name}` binary yet"),
+            })
+        }
+    };
+    Ok(Binaries {
+        ecofusion: find("ecofusion", "ecofusion-service")?,
+        driver: find("ecofusion-driver", "ecofusion-drivers")?,
+        sim: find("ecofusion-sim", "ecofusion-drivers")?,
+    })
+}
+
+/// Where the demo's processes meet: a namespace, an iceoryx2 shared-memory
+/// prefix and root folder of their own, so nothing else on the machine is
+/// touched and leftovers are easy to find.
+#[derive(Debug, Clone)]
+pub struct Isolation {
+    /// Service-name namespace.
+    pub namespace: String,
+    /// iceoryx2 `global.prefix`.
+    pub prefix: String,
+    /// iceoryx2 `global.root-path`.
+    pub root: PathBuf,
+}
+
+impl Isolation {
+    /// A fresh one for this process.
+    pub fn for_this_process() -> Self {
+        let pid = std::process::id();
+        Self {
+            namespace: format!("demo{pid}"),
+            prefix: format!("efdemo{pid}_"),
+            root: std::env::temp_dir().join(format!("ecofusion-demo-{pid}")),
+        }
+    }
+
+    /// Sets the environment every demo process reads.
+    pub fn apply(&self, c: &mut Command) {
+        c.env(NAMESPACE_ENV, &self.namespace).env(PREFIX_ENV, &self.prefix).env(ROOT_ENV, &self.root);
+    }
+
+    /// Shared-memory files under this prefix still in `/dev/shm`.
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir("/dev/shm")
+            .map(|rd| {
+                rd.filter_map(|e| e.ok())
+                    .filter(|e| e.file_name().to_string_lossy().starts_with(&self.prefix))
+                    .map(|e| e.path())
+                    .collect()
+            })
+            .unwrap_or_default();
+        v.sort();
+        v
+    }
+}
+
+/// Runs the demo end to end.
+pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
+    let pack = args.pack.clone().unwrap_or_else(|| ws.pack());
+    let manifest = load_pack(ws, &pack)?;
+    say("demo", format_args!("pack {} ({})", ws.rel(&pack), manifest.name));
+    let ort = setup::onnxruntime(ws)?;
+    let bins = build(ws)?;
+    let legs = drive::ensure(ws, &bins.sim, &args.scenes, args.seconds, args.seed)?;
+    let late_j = late_fusion_energy_j(&manifest, "px2");
+    let iso = Isolation::for_this_process();
+    let logs = ws.target().join("demo").join("logs");
+    if logs.exists() {
+        std::fs::remove_dir_all(&logs).map_err(io_err(&logs))?;
+    }
+    std::fs::create_dir_all(&logs).map_err(io_err(&logs))?;
+    let run = Run { bins: &bins, iso: &iso, ort: &ort, pack: &pack, logs: &logs, speed: args.speed };
+    let outcome = run.drive(&legs, late_j);
+    let _ = std::fs::remove_dir_all(&iso.root);
+    let left = iso.leftovers();
+    match (&outcome, left.is_empty()) {
+        (_, true) => say("demo", format_args!("nothing left in /dev/shm under prefix {}", iso.prefix)),
+        (_, false) => {
+            let names: Vec<String> = left.iter().map(|p| p.display().to_string()).collect();
+            say("demo", format_args!("LEFT IN /dev/shm: {}", names.join(", ")));
+        }
+    }
+    let total = outcome?;
+    summary(&total, late_j);
+    say("demo", format_args!("logs in {}", ws.rel(&logs)));
+    if !left.is_empty() {
+        return Err(Error::Demo(format!("{} shared-memory files left behind (see above)", left.len())));
+    }
+    if crate::interrupted() {
+        return Err(Error::Interrupted);
+    }
+    Ok(())
+}
+
+struct Run<'a> {
+    bins: &'a Binaries,
+    iso: &'a Isolation,
+    ort: &'a Path,
+    pack: &'a Path,
+    logs: &'a Path,
+    speed: f64,
+}
+
+const GRACE: Duration = Duration::from_secs(3);
+
+impl Run<'_> {
+    fn command(&self, program: &Path) -> Command {
+        let mut c = Command::new(program);
+        self.iso.apply(&mut c);
+        c.env("ORT_DYLIB_PATH", self.ort);
+        c
+    }
+
+    fn log(&self, name: &str) -> PathBuf {
+        self.logs.join(format!("{name}.log"))
+    }
+
+    /// Fails if `id` has exited, with the tail of its log.
+    fn check_alive(&self, sup: &mut Supervisor, id: ChildId) -> Result<()> {
+        match sup.exited(id) {
+            None => Ok(()),
+            Some(status) => {
+                let log = sup.log(id).map(|l| supervisor::tail(l, 15)).unwrap_or_default();
+                Err(Error::Demo(format!("{} exited early ({status}); its last output:\n{log}", sup.name(id))))
+            }
+        }
+    }
+
+    fn drive(&self, legs: &[Leg], late_j: Option<f64>) -> Result<Window> {
+        let mut sup = Supervisor::new();
+        let mut serve = self.command(&self.bins.ecofusion);
+        serve.arg("serve").arg("--pack").arg(self.pack).args(["--namespace", &self.iso.namespace]);
+        let service = sup.spawn_logged("service", serve, &self.log("service"))?;
+        // The service loads and checks every model before it serves.
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(2) && !crate::interrupted() {
+            self.check_alive(&mut sup, service)?;
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let mut echo = self.command(&self.bins.ecofusion);
+        echo.args(["echo", "detections", "--namespace", &self.iso.namespace]);
+        let (echo_id, lines) = sup.spawn_piped("echo", echo, &self.log("echo"))?;
+        let started = Instant::now();
+        let mut total = Window::default();
+        let mut second = Window::default();
+        let mut next_tick = started + Duration::from_secs(1);
+        let mut result = Ok(());
+        'legs: for leg in legs {
+            say("demo", format_args!("scene {} ({})", leg.scene, leg.dir.display()));
+            let mut ctx = self.command(&self.bins.driver);
+            ctx.args(["--context", "--sequence"]).arg(&leg.dir).args(["--namespace", &self.iso.namespace]);
+            let mut drivers = vec![sup.spawn_logged("context", ctx, &self.log(&format!("{}-context", leg.scene)))?];
+            for s in Sensor::ALL {
+                let mut d = self.command(&self.bins.driver);
+                d.args(["--sensor", s.name(), "--sequence"]).arg(&leg.dir).args([
+                    "--speed",
+                    &self.speed.to_string(),
+                    "--namespace",
+                    &self.iso.namespace,
+                ]);
+                drivers.push(sup.spawn_logged(s.name(), d, &self.log(&format!("{}-{}", leg.scene, s.name())))?);
+            }
+            let leg_end = Instant::now() + Duration::from_secs_f64(leg.seconds / self.speed) + Duration::from_secs(5);
+            loop {
+                if crate::interrupted() {
+                    say("demo", "Ctrl-C: stopping");
+                    break 'legs;
+                }
+                if let Err(e) = self.check_alive(&mut sup, service) {
+                    result = Err(e);
+                    break 'legs;
+                }
+                drain(&lines, &mut [&mut total, &mut second]);
+                if Instant::now() >= next_tick {
+                    println!("{}", SecondLine { t_s: started.elapsed().as_secs_f64(), window: &second, late_j });
+                    if total.is_empty() && started.elapsed() > Duration::from_secs(10) {
+                        let log = supervisor::tail(&self.log("service"), 15);
+                        result = Err(Error::Demo(format!(
+                            "the service published no detections in 10 s; its last output:\n{log}"
+                        )));
+                        break 'legs;
+                    }
+                    second = Window::default();
+                    next_tick += Duration::from_secs(1);
+                }
+                let sensors_done = drivers[1..].iter().all(|&d| sup.exited(d).is_some());
+                if sensors_done || Instant::now() >= leg_end {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            for &d in drivers.iter().rev() {
+                if let Stopped::Killed = sup.stop(d, GRACE) {
+                    say("demo", format_args!("{} ignored SIGINT and was killed", sup.name(d)));
+                }
+            }
+            for &d in &drivers[1..] {
+                if let Some(s) = sup.exited(d).filter(|s| !s.success() && s.code().is_some()) {
+                    let log = sup.log(d).map(|l| supervisor::tail(l, 10)).unwrap_or_default();
+                    result = Err(Error::Demo(format!("driver {} failed ({s}):\n{log}", sup.name(d))));
+                    break 'legs;
+                }
+            }
+        }
+        let how = sup.stop(service, GRACE);
+        std::thread::sleep(Duration::from_millis(200));
+        drain(&lines, &mut [&mut total]);
+        sup.stop(echo_id, GRACE);
+        if let Stopped::Killed = how {
+            say("demo", "the service ignored SIGINT and was killed");
+        }
+        for (name, how) in sup.stop_all(GRACE) {
+            say("demo", format_args!("stopped {name}: {how:?}"));
+        }
+        result?;
+        if total.is_empty() && !crate::interrupted() {
+            let log = supervisor::tail(&self.log("service"), 15);
+            return Err(Error::Demo(format!("the service published no detections; its last output:\n{log}")));
+        }
+        Ok(total)
+    }
+}
+
+fn drain(lines: &mpsc::Receiver<String>, into: &mut [&mut Window]) {
+    while let Ok(line) = lines.try_recv() {
+        if let Some(c) = Cycle::parse(&line) {
+            for w in into.iter_mut() {
+                w.push(c.clone());
+            }
+        }
+    }
+}
+
+fn summary(total: &Window, late_j: Option<f64>) {
+    println!("\nsummary: {} cycles, {} deadline misses", total.len(), total.misses());
+    println!(
+        "  {:<9} {:>6} {:<28} {:>10} {:>10} {:>9} {:>9}",
+        "scene", "cycles", "usual branches", "J/cycle", "late J", "p50 ms", "p99 ms"
+    );
+    let row = |name: &str, w: &Window| {
+        let n = w.len().max(1) as f64;
+        let fmt = |x: Option<f64>| x.map_or("-".to_owned(), |v| format!("{v:.1}"));
+        println!(
+            "  {:<9} {:>6} {:<28} {:>10.3} {:>10} {:>9} {:>9}",
+            name,
+            w.len(),
+            stats::branch_names(w.usual_branches()),
+            w.energy_j() / n,
+            late_j.map_or("-".to_owned(), |l| format!("{l:.3}")),
+            fmt(w.latency_ms(0.5)),
+            fmt(w.latency_ms(0.99)),
+        );
+    };
+    for (scene, w) in total.per_scene() {
+        row(scene.name(), &w);
+    }
+    row("all", total);
+    if let Some(l) = late_j.filter(|_| !total.is_empty()) {
+        let late = l * total.len() as f64;
+        let saved = late - total.energy_j();
+        println!(
+            "  compute energy {:.1} J against late fusion's {late:.1} J: {:.1}% saved (px2 profile)",
+            total.energy_j(),
+            100.0 * saved / late
+        );
+    }
+}

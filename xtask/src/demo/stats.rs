@@ -1,0 +1,277 @@
+//! Summaries of what the service publishes, from `ecofusion echo detections`
+//! JSON lines: one line per second while the drive runs, totals at the end.
+
+use ecofusion_types::{Branch, BranchSet, SceneKind, Sensor, SensorSet};
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::fmt;
+
+/// The fields of one published `DetectionFrame` the demo shows.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Cycle {
+    /// Service cycle number.
+    pub cycle: u64,
+    /// The driving context, if known.
+    pub scene: Option<SceneKind>,
+    /// The branches run.
+    pub branches: BranchSet,
+    /// Sensors gated during the cycle.
+    pub gated: SensorSet,
+    /// Predicted fusion loss of the chosen configuration.
+    pub predicted_loss: Option<f64>,
+    /// Energy of the chosen configuration, joules.
+    pub energy_j: Option<f64>,
+    /// Cycle start to publish, milliseconds.
+    pub latency_ms: Option<f64>,
+    /// Whether the deadline was met.
+    pub deadline_met: bool,
+    /// Number of fused boxes.
+    pub detections: usize,
+}
+
+fn field<'a>(v: &'a Value, names: &[&str]) -> Option<&'a Value> {
+    names.iter().find_map(|n| v.get(*n)).filter(|v| !v.is_null())
+}
+
+fn num(v: &Value, names: &[&str]) -> Option<f64> {
+    field(v, names).and_then(Value::as_f64).filter(|x| x.is_finite())
+}
+
+/// A set given as a list of names or a bit mask.
+fn set_of<T>(v: Option<&Value>, from_bits: impl Fn(u32) -> T, from_names: impl Fn(&[&str]) -> T) -> Option<T> {
+    match v? {
+        Value::Number(n) => Some(from_bits(n.as_u64()? as u32)),
+        Value::Array(a) => {
+            let names: Vec<&str> = a.iter().filter_map(Value::as_str).collect();
+            Some(from_names(&names))
+        }
+        _ => None,
+    }
+}
+
+impl Cycle {
+    /// Reads one echo line. Accepts names or wire codes for scene, branches
+    /// and sensors. `None` for lines that are not a detection frame object.
+    ///
+    /// ```
+    /// use xtask::demo::stats::Cycle;
+    /// use ecofusion_types::{Branch, SceneKind, Sensor};
+    /// let c = Cycle::parse(r#"{"cycle":3,"scene":"fog","branches":["radar","lidar"],"sensors_gated":["radar"],
+    ///   "energy_j":1.5,"latency_ms":40.0,"deadline_met":true,"detections":[{},{}]}"#).unwrap();
+    /// assert_eq!(c.scene, Some(SceneKind::Fog));
+    /// assert!(c.branches.contains(Branch::Lidar));
+    /// assert!(c.gated.contains(Sensor::Radar));
+    /// assert_eq!(c.detections, 2);
+    /// assert!(Cycle::parse("not json").is_none());
+    /// ```
+    pub fn parse(line: &str) -> Option<Cycle> {
+        let v: Value = serde_json::from_str(line).ok()?;
+        let obj = v.as_object()?;
+        let cycle = obj.get("cycle")?.as_u64()?;
+        let scene = match field(&v, &["scene"]) {
+            Some(Value::String(s)) => s.parse().ok(),
+            Some(Value::Number(n)) => n.as_u64().and_then(|c| SceneKind::try_from(c as u32).ok()),
+            _ => None,
+        };
+        let branches = set_of(field(&v, &["branches", "branch_mask"]), BranchSet::from_bits, |names| {
+            names.iter().filter_map(|n| n.parse::<Branch>().ok()).collect()
+        })
+        .unwrap_or_default();
+        let gated = set_of(field(&v, &["sensors_gated", "gated"]), SensorSet::from_bits, |names| {
+            names.iter().filter_map(|n| n.parse::<Sensor>().ok()).collect()
+        })
+        .unwrap_or_default();
+        let deadline_met = match field(&v, &["deadline_met"]) {
+            Some(Value::Bool(b)) => *b,
+            Some(Value::Number(n)) => n.as_u64() == Some(1),
+            _ => false,
+        };
+        let detections = match field(&v, &["detections"]) {
+            Some(Value::Array(a)) => a.len(),
+            _ => num(&v, &["num_detections"]).map_or(0, |n| n as usize),
+        };
+        Some(Cycle {
+            cycle,
+            scene,
+            branches,
+            gated,
+            predicted_loss: num(&v, &["predicted_loss"]),
+            energy_j: num(&v, &["energy_j"]),
+            latency_ms: num(&v, &["latency_ms"]),
+            deadline_met,
+            detections,
+        })
+    }
+}
+
+/// Names of a branch set, `+`-joined, or `none`.
+pub fn branch_names(b: BranchSet) -> String {
+    let v: Vec<&str> = Branch::ALL.into_iter().filter(|x| b.contains(*x)).map(Branch::name).collect();
+    if v.is_empty() { "none".into() } else { v.join("+") }
+}
+
+/// Names of a sensor set, `+`-joined, or `none`.
+pub fn sensor_names(s: SensorSet) -> String {
+    let v: Vec<&str> = s.iter().map(Sensor::name).collect();
+    if v.is_empty() { "none".into() } else { v.join("+") }
+}
+
+/// The `q` quantile (0..=1) of `xs` by nearest rank; `None` when empty.
+///
+/// ```
+/// assert_eq!(xtask::demo::stats::quantile(&[3.0, 1.0, 2.0], 0.5), Some(2.0));
+/// assert_eq!(xtask::demo::stats::quantile(&[], 0.5), None);
+/// ```
+pub fn quantile(xs: &[f64], q: f64) -> Option<f64> {
+    if xs.is_empty() {
+        return None;
+    }
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    Some(v[rank - 1])
+}
+
+/// Cycles seen over some span (a second, or the whole drive).
+#[derive(Debug, Clone, Default)]
+pub struct Window {
+    cycles: Vec<Cycle>,
+}
+
+impl Window {
+    /// Adds a cycle.
+    pub fn push(&mut self, c: Cycle) {
+        self.cycles.push(c);
+    }
+    /// Number of cycles.
+    pub fn len(&self) -> usize {
+        self.cycles.len()
+    }
+    /// Whether no cycle was seen.
+    pub fn is_empty(&self) -> bool {
+        self.cycles.is_empty()
+    }
+    /// Cycles that missed the deadline.
+    pub fn misses(&self) -> usize {
+        self.cycles.iter().filter(|c| !c.deadline_met).count()
+    }
+    /// Sum of the chosen configurations' energy, joules.
+    pub fn energy_j(&self) -> f64 {
+        self.cycles.iter().filter_map(|c| c.energy_j).sum()
+    }
+    /// Latency quantile, ms.
+    pub fn latency_ms(&self, q: f64) -> Option<f64> {
+        quantile(&self.cycles.iter().filter_map(|c| c.latency_ms).collect::<Vec<_>>(), q)
+    }
+    /// The branch set run most often.
+    pub fn usual_branches(&self) -> BranchSet {
+        let mut n: BTreeMap<u32, usize> = BTreeMap::new();
+        for c in &self.cycles {
+            *n.entry(c.branches.bits()).or_default() += 1;
+        }
+        n.into_iter().max_by_key(|&(_, k)| k).map(|(b, _)| BranchSet::from_bits(b)).unwrap_or_default()
+    }
+    /// Cycles per scene kind.
+    pub fn per_scene(&self) -> BTreeMap<SceneKind, Window> {
+        let mut m: BTreeMap<SceneKind, Window> = BTreeMap::new();
+        for c in &self.cycles {
+            if let Some(s) = c.scene {
+                m.entry(s).or_default().push(c.clone());
+            }
+        }
+        m
+    }
+    /// The newest cycle.
+    pub fn last(&self) -> Option<&Cycle> {
+        self.cycles.last()
+    }
+}
+
+/// One line of the live view: a second's cycles, with late fusion's energy
+/// per cycle (from the pack's profile) for comparison.
+pub struct SecondLine<'a> {
+    /// Seconds since the drive began.
+    pub t_s: f64,
+    /// That second's cycles.
+    pub window: &'a Window,
+    /// Late fusion's energy per cycle, if known.
+    pub late_j: Option<f64>,
+}
+
+impl fmt::Display for SecondLine<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let w = self.window;
+        write!(f, "[{:>5.1}s] ", self.t_s)?;
+        let Some(last) = w.last() else {
+            return write!(f, "no detections published");
+        };
+        let scene = last.scene.map_or("unknown", SceneKind::name);
+        write!(
+            f,
+            "{scene:<8} {:>2} cycles  branches {:<24} gated {:<12}",
+            w.len(),
+            branch_names(w.usual_branches()),
+            sensor_names(last.gated)
+        )?;
+        let n = w.len() as f64;
+        write!(f, " E {:.3} J/cycle", w.energy_j() / n)?;
+        if let Some(l) = self.late_j {
+            write!(f, " (late {l:.3})")?;
+        }
+        if let (Some(p50), Some(p99)) = (w.latency_ms(0.5), w.latency_ms(0.99)) {
+            write!(f, "  latency p50 {p50:.1} p99 {p99:.1} ms")?;
+        }
+        write!(f, "  misses {}  boxes {}", w.misses(), last.detections)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn c(cycle: u64, scene: &str, branches: u32, e: f64, lat: f64, met: bool) -> Cycle {
+        Cycle {
+            cycle,
+            scene: scene.parse().ok(),
+            branches: BranchSet::from_bits(branches),
+            energy_j: Some(e),
+            latency_ms: Some(lat),
+            deadline_met: met,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn parses_codes_and_masks() {
+        let line = r#"{"cycle":9,"scene":1,"branch_mask":9,"sensors_gated":8,"predicted_loss":0.25,
+            "energy_j":1.1,"latency_ms":12.5,"deadline_met":0,"num_detections":4}"#;
+        let x = Cycle::parse(line).unwrap();
+        assert_eq!(x.scene, Some(SceneKind::Fog));
+        assert_eq!(branch_names(x.branches), "radar+lidar");
+        assert_eq!(sensor_names(x.gated), "radar");
+        assert!(!x.deadline_met);
+        assert_eq!(x.detections, 4);
+        assert_eq!(x.predicted_loss, Some(0.25));
+        assert!(Cycle::parse(r#"{"scene":"fog"}"#).is_none(), "no cycle number");
+        assert!(Cycle::parse("[1,2]").is_none());
+    }
+
+    #[test]
+    fn window_figures() {
+        let mut w = Window::default();
+        w.push(c(1, "fog", 1, 1.0, 10.0, true));
+        w.push(c(2, "fog", 1, 2.0, 30.0, false));
+        w.push(c(3, "city", 4, 3.0, 20.0, true));
+        assert_eq!(w.misses(), 1);
+        assert!((w.energy_j() - 6.0).abs() < 1e-12);
+        assert_eq!(w.latency_ms(0.5), Some(20.0));
+        assert_eq!(w.latency_ms(0.99), Some(30.0));
+        assert_eq!(w.usual_branches(), BranchSet::from_bits(1));
+        let per = w.per_scene();
+        assert_eq!(per[&SceneKind::Fog].len(), 2);
+        let line = SecondLine { t_s: 2.0, window: &w, late_j: Some(3.8) }.to_string();
+        assert!(line.contains("city") && line.contains("late 3.800") && line.contains("misses 1"), "{line}");
+        let empty = Window::default();
+        assert!(SecondLine { t_s: 0.0, window: &empty, late_j: None }.to_string().contains("no detections"));
+    }
+}

@@ -1,0 +1,207 @@
+//! `cargo xtask test`: setup, every Rust test, every Python test and the
+//! training smoke run, as named steps. Stops at the first failing step and
+//! always ends with a `N passed, N failed` line counting the steps.
+
+use crate::cmd::{self, say};
+use crate::train::{self, Profile, TrainArgs};
+use crate::{Error, Result, Workspace, setup};
+use std::time::{Duration, Instant};
+
+/// How one step ended.
+#[derive(Debug)]
+pub enum Outcome {
+    /// It ran and succeeded.
+    Passed,
+    /// It ran and failed.
+    Failed(Error),
+    /// It did not apply (e.g. no Python tests exist yet); says why.
+    Skipped(String),
+}
+
+/// One step's name, outcome and duration.
+#[derive(Debug)]
+pub struct StepReport {
+    /// The step's name.
+    pub name: &'static str,
+    /// How it ended.
+    pub outcome: Outcome,
+    /// Wall time.
+    pub elapsed: Duration,
+}
+
+/// The reports of the steps that ran.
+#[derive(Debug, Default)]
+pub struct Summary {
+    /// In order.
+    pub steps: Vec<StepReport>,
+}
+
+impl Summary {
+    /// Steps that passed.
+    pub fn passed(&self) -> usize {
+        self.steps.iter().filter(|s| matches!(s.outcome, Outcome::Passed)).count()
+    }
+    /// Steps that failed.
+    pub fn failed(&self) -> usize {
+        self.steps.iter().filter(|s| matches!(s.outcome, Outcome::Failed(_))).count()
+    }
+    /// The final line: `N passed, N failed`, plus skipped steps when any.
+    ///
+    /// ```
+    /// use xtask::suite::{Outcome, StepReport, Summary};
+    /// let mut s = Summary::default();
+    /// s.steps.push(StepReport { name: "a", outcome: Outcome::Passed, elapsed: Default::default() });
+    /// s.steps.push(StepReport { name: "b", outcome: Outcome::Skipped("n/a".into()), elapsed: Default::default() });
+    /// assert_eq!(s.line(), "1 passed, 0 failed (1 skipped: b)");
+    /// ```
+    pub fn line(&self) -> String {
+        let skipped: Vec<&str> =
+            self.steps.iter().filter(|s| matches!(s.outcome, Outcome::Skipped(_))).map(|s| s.name).collect();
+        let mut line = format!("{} passed, {} failed", self.passed(), self.failed());
+        if !skipped.is_empty() {
+            line.push_str(&format!(" ({} skipped: {})", skipped.len(), skipped.join(", ")));
+        }
+        line
+    }
+    /// A table of every step with its outcome and time, for the end of the run.
+    pub fn table(&self) -> String {
+        let mut out = String::new();
+        for s in &self.steps {
+            let what = match &s.outcome {
+                Outcome::Passed => "passed".to_owned(),
+                Outcome::Failed(e) => format!("FAILED: {e}"),
+                Outcome::Skipped(why) => format!("skipped: {why}"),
+            };
+            out.push_str(&format!("  {:<20} {:>7.1}s  {what}\n", s.name, s.elapsed.as_secs_f64()));
+        }
+        out
+    }
+}
+
+/// A step: its name and what it does (`Ok(None)` passed, `Ok(Some(why))`
+/// skipped).
+type StepFn<'a> = Box<dyn FnOnce() -> Result<Option<String>> + 'a>;
+
+/// Runs `steps` in order until one fails; returns every report so far.
+pub fn run_steps(steps: Vec<(&'static str, StepFn<'_>)>) -> Summary {
+    let mut summary = Summary::default();
+    for (name, f) in steps {
+        let t = Instant::now();
+        say("test", format_args!("=== {name}"));
+        let outcome = match f() {
+            Ok(None) => Outcome::Passed,
+            Ok(Some(why)) => Outcome::Skipped(why),
+            Err(e) => Outcome::Failed(e),
+        };
+        let stop = matches!(outcome, Outcome::Failed(_));
+        summary.steps.push(StepReport { name, outcome, elapsed: t.elapsed() });
+        if stop {
+            break;
+        }
+    }
+    summary
+}
+
+/// Options of `cargo xtask test`.
+#[derive(Debug, Clone, Default)]
+pub struct TestArgs {
+    /// Skip the training smoke run.
+    pub no_train: bool,
+}
+
+/// Runs the whole suite and prints the summary; `Err` if any step failed
+/// (the first failure, already printed).
+pub fn test(ws: &Workspace, args: &TestArgs) -> Result<()> {
+    let started = Instant::now();
+    let steps: Vec<(&'static str, StepFn<'_>)> = vec![
+        ("setup onnxruntime", Box::new(|| setup::onnxruntime(ws).map(|_| None))),
+        ("setup python", Box::new(|| setup::python_env(ws).map(|_| None))),
+        ("rust tests", Box::new(|| rust_tests(ws))),
+        ("python tests", Box::new(|| python_tests(ws))),
+        ("training smoke", Box::new(move || training_smoke(ws, args))),
+    ];
+    let summary = run_steps(steps);
+    eprintln!("\nxtask test, {:.0}s in all:\n{}", started.elapsed().as_secs_f64(), summary.table());
+    println!("{}", summary.line());
+    match summary.steps.into_iter().find_map(|s| match s.outcome {
+        Outcome::Failed(e) => Some(e),
+        _ => None,
+    }) {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
+/// `cargo test --workspace` with `ORT_DYLIB_PATH` set to the cached library.
+fn rust_tests(ws: &Workspace) -> Result<Option<String>> {
+    cmd::run(
+        "rust tests",
+        cmd::cargo().current_dir(ws.root()).env("ORT_DYLIB_PATH", ws.ort_lib()).args(["test", "--workspace"]),
+    )?;
+    Ok(None)
+}
+
+/// `pytest models/tests` in the venv, when there are Python tests.
+fn python_tests(ws: &Workspace) -> Result<Option<String>> {
+    let dir = ws.root().join("models").join("tests");
+    let has_tests = std::fs::read_dir(&dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok()).any(|e| {
+                let n = e.file_name();
+                let n = n.to_string_lossy();
+                n.starts_with("test_") && n.ends_with(".py")
+            })
+        })
+        .unwrap_or(false);
+    if !has_tests {
+        return Ok(Some(format!("no test_*.py in {}", ws.rel(&dir))));
+    }
+    cmd::run(
+        "python tests",
+        std::process::Command::new(ws.venv_python())
+            .current_dir(ws.root())
+            .env("ORT_DYLIB_PATH", ws.ort_lib())
+            .args(["-m", "pytest", "-q"])
+            .arg(&dir),
+    )?;
+    Ok(None)
+}
+
+/// `cargo xtask train --smoke --out target/pack-smoke`, once the CLI exists.
+fn training_smoke(ws: &Workspace, args: &TestArgs) -> Result<Option<String>> {
+    if args.no_train {
+        return Ok(Some("--no-train".into()));
+    }
+    if !train::cli_available(ws) {
+        return Ok(Some(format!("{} is not importable yet", train::CLI_MODULE)));
+    }
+    train::train(ws, &TrainArgs { profile: Profile::Smoke, data: None, out: None })?;
+    Ok(None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stops_at_first_failure_and_counts() {
+        let ran_after = std::cell::Cell::new(false);
+        let steps: Vec<(&'static str, StepFn<'_>)> = vec![
+            ("one", Box::new(|| Ok(None))),
+            ("two", Box::new(|| Ok(Some("nothing to do".into())))),
+            ("three", Box::new(|| Err(Error::Demo("boom".into())))),
+            (
+                "four",
+                Box::new(|| {
+                    ran_after.set(true);
+                    Ok(None)
+                }),
+            ),
+        ];
+        let s = run_steps(steps);
+        assert!(!ran_after.get(), "a step after a failure ran");
+        assert_eq!((s.passed(), s.failed(), s.steps.len()), (1, 1, 3));
+        assert_eq!(s.line(), "1 passed, 1 failed (1 skipped: two)");
+        assert!(s.table().contains("FAILED: demo: boom"));
+    }
+}
