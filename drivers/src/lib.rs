@@ -1,1 +1,9 @@
 //! EcoFusion drivers: simulator, RADIATE reader, replay drivers.
+//!
+//! * [`radiate`]: reads a sequence in the RADIATE layout (real RADIATE or the
+//!   simulator's output): time-ordered frames per sensor, annotations, the
+//!   SDK's synchronisation, decoding straight into a caller's buffer.
+//! * [`sim`]: the synthetic multimodal driving world that writes such
+//!   sequences (`ecofusion-sim`).
+
+pub mod radiate;
