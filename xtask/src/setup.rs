@@ -82,11 +82,10 @@ pub fn extract_member(step: &str, zip: &Path, member: &str, out: &Path) -> Resul
     if let Some(parent) = out.parent() {
         fs::create_dir_all(parent).map_err(io_err(parent))?;
     }
-    let tmp = out.with_extension("partial");
-    let script = "import sys, zipfile\n\
-                  z = zipfile.ZipFile(sys.argv[1])\n\
-                  data = z.read(sys.argv[2])\n\
-                  open(sys.argv[3], 'wb').write(data)\n";
+    let mut tmp = out.as_os_str().to_owned();
+    tmp.push(".partial");
+    let tmp = PathBuf::from(tmp);
+    let script = "import sys, zipfile; open(sys.argv[3], 'wb').write(zipfile.ZipFile(sys.argv[1]).read(sys.argv[2]))";
     cmd::run(step, Command::new(cmd::system_python()).arg("-c").arg(script).arg(zip).arg(member).arg(&tmp))?;
     fs::rename(&tmp, out).map_err(io_err(out))
 }
@@ -177,7 +176,7 @@ mod tests {
         let out = d.join("lib").join(ORT_LIB_NAME);
         extract_member("unit", &zip, ORT_WHEEL_MEMBER, &out).unwrap();
         assert!(is_elf(&out));
-        assert!(!out.with_extension("partial").exists());
+        assert!(!d.join("lib").join(format!("{ORT_LIB_NAME}.partial")).exists());
         let e = extract_member("unit", &zip, "no/such/member", &d.join("x")).unwrap_err();
         assert!(matches!(e, Error::Failed { .. }), "{e}");
         fs::remove_dir_all(&d).unwrap();
