@@ -8,8 +8,12 @@
 pub mod pipeline;
 
 // EcoFusion pipeline stages (issue 5).
+pub mod advisory;
+pub mod echo;
 pub mod energy;
 pub mod fuse;
+pub mod ingest;
 pub mod optimize;
 pub mod pack;
 pub mod runtime;
+pub mod serve;

@@ -1,1 +1,156 @@
-fn main() {}
+//! `ecofusion`: the EcoFusion perception service (`serve`) and a topic
+//! monitor (`echo`). Thin: parses arguments and calls the library.
+
+use clap::{Args, Parser, Subcommand};
+use ecofusion_client::Transport;
+use ecofusion_service::advisory::AdvisoryConfig;
+use ecofusion_service::echo::{EchoLimits, EchoTopic, echo};
+use ecofusion_service::serve::ServeConfig;
+use ecofusion_types::{Sensor, SensorSet};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+#[derive(Parser, Debug)]
+#[command(name = "ecofusion", version, about = "EcoFusion: energy-aware sensor fusion service")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run the perception service: frames in, detections and advisory out.
+    Serve(ServeArgs),
+    /// Print each message of a topic as one JSON line.
+    Echo(EchoArgs),
+}
+
+#[derive(Args, Debug)]
+struct ServeArgs {
+    /// Model pack directory (holds manifest.json and the ONNX files).
+    #[arg(long, default_value = "models/pack")]
+    pack: PathBuf,
+    /// Namespace of the services (default: $ECOFUSION_NAMESPACE or `ecofusion`).
+    #[arg(long)]
+    namespace: Option<String>,
+    /// Cycle period in milliseconds.
+    #[arg(long, default_value_t = 100)]
+    cycle_ms: u64,
+    /// Deadline from cycle start to publish, milliseconds.
+    #[arg(long, default_value_t = 100)]
+    deadline_ms: u64,
+    /// Gate a sensor after it was not wanted for this long (ms).
+    #[arg(long, default_value_t = 1000)]
+    hold_ms: u64,
+    /// Probe period (ms); 0 disables probes.
+    #[arg(long, default_value_t = 2000)]
+    probe_ms: u64,
+    /// Probe duration (ms).
+    #[arg(long, default_value_t = 300)]
+    probe_duration_ms: u64,
+    /// Advisory lease (ms).
+    #[arg(long, default_value_t = 1000)]
+    lease_ms: u64,
+    /// Never gate sensors.
+    #[arg(long)]
+    no_gating: bool,
+}
+
+#[derive(Args, Debug)]
+struct EchoArgs {
+    /// detections, advisory, context, status or frames.
+    topic: EchoTopic,
+    /// Namespace of the services (default: $ECOFUSION_NAMESPACE or `ecofusion`).
+    #[arg(long)]
+    namespace: Option<String>,
+    /// For status and frames: only this sensor (default: all).
+    #[arg(long)]
+    sensor: Option<Sensor>,
+    /// Stop after this many messages.
+    #[arg(long)]
+    count: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    duration_s: Option<f64>,
+}
+
+fn stop_flag() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    if let Err(e) = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed)) {
+        tracing::warn!("cannot install the Ctrl-C handler: {e}");
+    }
+    stop
+}
+
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+}
+
+fn serve_config(a: &ServeArgs) -> ServeConfig {
+    let mut cfg = ServeConfig::new(Transport::from_env(a.namespace.as_deref()));
+    cfg.cycle = Duration::from_millis(a.cycle_ms.max(1));
+    cfg.deadline = Duration::from_millis(a.deadline_ms);
+    cfg.advisory = AdvisoryConfig {
+        hold: Duration::from_millis(a.hold_ms),
+        probe_period: Duration::from_millis(a.probe_ms),
+        probe_duration: Duration::from_millis(a.probe_duration_ms),
+        lease: Duration::from_millis(a.lease_ms),
+        renew_before: Duration::from_millis(a.lease_ms / 2),
+        enabled: !a.no_gating,
+    };
+    cfg
+}
+
+fn run_serve(a: ServeArgs) -> ExitCode {
+    let manifest = a.pack.join("manifest.json");
+    if !manifest.is_file() {
+        eprintln!(
+            "error: no model pack at {}: {} does not exist.\n  Build one with `cargo xtask train`, or pass --pack DIR pointing at a pack.",
+            a.pack.display(),
+            manifest.display()
+        );
+        return ExitCode::from(2);
+    }
+    let _cfg = serve_config(&a);
+    // The EcoFusion pipeline (stems, gates, branches, fusion) plugs in here
+    // through `ecofusion_service::serve::serve`; until it is linked, refuse to
+    // run rather than publish invented detections.
+    eprintln!(
+        "error: found {} but this build has no EcoFusion pipeline linked to run it; nothing is published.",
+        manifest.display()
+    );
+    ExitCode::from(3)
+}
+
+fn run_echo(a: EchoArgs) -> ExitCode {
+    let stop = stop_flag();
+    let transport = Transport::from_env(a.namespace.as_deref());
+    let sensors = a.sensor.map(|s| SensorSet::EMPTY.with(s)).unwrap_or(SensorSet::ALL);
+    let limits = EchoLimits { count: a.count, duration: a.duration_s.map(Duration::from_secs_f64) };
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    match echo(&transport, a.topic, sensors, &mut out, &stop, limits) {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(ecofusion_service::echo::EchoError::Io(e)) if e.kind() == std::io::ErrorKind::BrokenPipe => {
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_tracing();
+    match cli.command {
+        Command::Serve(a) => run_serve(a),
+        Command::Echo(a) => run_echo(a),
+    }
+}

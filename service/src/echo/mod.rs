@@ -1,0 +1,314 @@
+//! `ecofusion echo`: prints each message of a topic as one JSON line, as
+//! `ros2 topic echo` does, for people and scripts watching a running system.
+
+use ecofusion_client::{
+    AdvisorySubscriber, ClientError, ContextSubscriber, DetectionSubscriber, FrameSubscriber, Ipc, StatusSubscriber,
+    Transport,
+};
+use ecofusion_types::{
+    ClockGatingAdvisory, DetectionFrame, DrivingContext, FrameHeader, Sensor, SensorSet, SensorStatus,
+};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
+use serde_json::{Value, json};
+use std::io::Write;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// What to echo.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EchoTopic {
+    /// `{ns}/detections`.
+    Detections,
+    /// `{ns}/advisory`.
+    Advisory,
+    /// `{ns}/context`.
+    Context,
+    /// Every (or the chosen) sensor's status.
+    Status,
+    /// Every (or the chosen) sensor's frame headers.
+    Frames,
+}
+
+impl std::str::FromStr for EchoTopic {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Ok(match s {
+            "detections" => EchoTopic::Detections,
+            "advisory" => EchoTopic::Advisory,
+            "context" => EchoTopic::Context,
+            "status" => EchoTopic::Status,
+            "frames" => EchoTopic::Frames,
+            _ => return Err(format!("unknown topic `{s}` (expected detections, advisory, context, status, frames)")),
+        })
+    }
+}
+
+/// Limits of an echo run.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct EchoLimits {
+    /// Stop after this many messages.
+    pub count: Option<u64>,
+    /// Stop after this long.
+    pub duration: Option<Duration>,
+}
+
+/// Why echo stopped early.
+#[derive(Debug, thiserror::Error)]
+pub enum EchoError {
+    /// Opening or reading a service failed.
+    #[error(transparent)]
+    Client(#[from] ClientError),
+    /// Writing the output failed (e.g. a closed pipe).
+    #[error("writing output: {0}")]
+    Io(#[from] std::io::Error),
+    /// A WaitSet operation failed.
+    #[error("waitset: {0}")]
+    WaitSet(String),
+}
+
+enum Source {
+    Detections(DetectionSubscriber),
+    Advisory(AdvisorySubscriber),
+    Context(ContextSubscriber),
+    Status(StatusSubscriber),
+    Frames(Sensor, FrameSubscriber),
+}
+
+impl Source {
+    fn listener(&self) -> &Listener<Ipc> {
+        match self {
+            Source::Detections(s) => s.listener(),
+            Source::Advisory(s) => s.listener(),
+            Source::Context(s) => s.listener(),
+            Source::Status(s) => s.listener(),
+            Source::Frames(_, s) => s.listener(),
+        }
+    }
+
+    /// Writes every queued message; returns how many.
+    fn drain(&self, out: &mut dyn Write, budget: u64) -> Result<u64, EchoError> {
+        let mut n = 0;
+        macro_rules! each {
+            ($sub:expr, $conv:expr) => {{
+                $sub.drain_events()?;
+                while n < budget {
+                    match $sub.try_receive()? {
+                        Some(m) => {
+                            writeln!(out, "{}", $conv(&m))?;
+                            n += 1;
+                        }
+                        None => break,
+                    }
+                }
+            }};
+        }
+        match self {
+            Source::Detections(s) => each!(s, detection_json),
+            Source::Advisory(s) => each!(s, advisory_json),
+            Source::Context(s) => each!(s, context_json),
+            Source::Status(s) => each!(s, status_json),
+            Source::Frames(sensor, s) => {
+                s.drain_events()?;
+                while n < budget {
+                    match s.receive()? {
+                        Some(sample) => {
+                            writeln!(out, "{}", frame_json(*sensor, sample.user_header(), sample.payload().len()))?;
+                            n += 1;
+                        }
+                        None => break,
+                    }
+                }
+            }
+        }
+        out.flush()?;
+        Ok(n)
+    }
+}
+
+/// Subscribes to `topic` (for status and frames: the sensors in `sensors`)
+/// and writes one JSON line per message to `out` until `stop` is set or a
+/// limit is reached. Returns the number of messages written.
+pub fn echo(
+    transport: &Transport,
+    topic: EchoTopic,
+    sensors: SensorSet,
+    out: &mut dyn Write,
+    stop: &AtomicBool,
+    limits: EchoLimits,
+) -> Result<u64, EchoError> {
+    let node = transport.node("ecofusion-echo")?;
+    let names = transport.names();
+    let mut sources = Vec::new();
+    match topic {
+        EchoTopic::Detections => sources.push(Source::Detections(DetectionSubscriber::new(&node, &names, None)?)),
+        EchoTopic::Advisory => sources.push(Source::Advisory(AdvisorySubscriber::new(&node, &names, None)?)),
+        EchoTopic::Context => sources.push(Source::Context(ContextSubscriber::new(&node, &names, None)?)),
+        EchoTopic::Status => {
+            for s in sensors.iter() {
+                sources.push(Source::Status(StatusSubscriber::new(&node, &names, Some(s))?));
+            }
+        }
+        EchoTopic::Frames => {
+            for s in sensors.iter() {
+                sources.push(Source::Frames(s, FrameSubscriber::new(&node, &names.frames(s), &names.frame_events(s))?));
+            }
+        }
+    }
+    let ws = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(|e| EchoError::WaitSet(format!("{e:?}")))?;
+    let mut guards = Vec::new();
+    for s in &sources {
+        guards.push(ws.attach_notification(s.listener()).map_err(|e| EchoError::WaitSet(format!("{e:?}")))?);
+    }
+    let started = Instant::now();
+    let mut written = 0u64;
+    let budget = |w: u64| limits.count.map(|c| c.saturating_sub(w)).unwrap_or(u64::MAX);
+    loop {
+        for s in &sources {
+            written += s.drain(out, budget(written))?;
+        }
+        if budget(written) == 0 || stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let mut wait = Duration::from_millis(200);
+        if let Some(d) = limits.duration {
+            let left = d.saturating_sub(started.elapsed());
+            if left.is_zero() {
+                break;
+            }
+            wait = wait.min(left);
+        }
+        ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, wait)
+            .map_err(|e| EchoError::WaitSet(format!("{e:?}")))?;
+    }
+    Ok(written)
+}
+
+fn f32_json(x: f32) -> Value {
+    if x.is_finite() { json!(x) } else { Value::Null }
+}
+
+fn opt_u64(x: u64) -> Value {
+    if x == u64::MAX { Value::Null } else { json!(x) }
+}
+
+/// A detection frame as JSON (sensor arrays keyed by sensor name; unknown
+/// codes as null).
+pub fn detection_json(f: &DetectionFrame) -> Value {
+    let per_sensor = |a: &[u64; 4]| {
+        let mut m = serde_json::Map::new();
+        for s in Sensor::ALL {
+            m.insert(s.name().into(), opt_u64(a[s.index()]));
+        }
+        Value::Object(m)
+    };
+    let sensors = |bits: u32| -> Vec<&'static str> { SensorSet::from_bits(bits).iter().map(Sensor::name).collect() };
+    let dets: Vec<Value> = f
+        .detections()
+        .iter()
+        .map(|d| {
+            json!({
+                "box": [f32_json(d.x1), f32_json(d.y1), f32_json(d.x2), f32_json(d.y2)],
+                "score": f32_json(d.score),
+                "class": d.class().map(|c| c.name()).ok(),
+                "label": d.label,
+                "branches": d.branches().to_string(),
+            })
+        })
+        .collect();
+    json!({
+        "cycle": f.cycle,
+        "publish_time_ns": f.publish_time_ns,
+        "capture_time_ns": per_sensor(&f.capture_time_ns),
+        "frame_sequence": per_sensor(&f.frame_sequence),
+        "source_time_ns": per_sensor(&f.source_time_ns),
+        "configuration": if f.configuration == u32::MAX { Value::Null } else { json!(f.configuration) },
+        "branches": f.branches().to_string(),
+        "sensors_used": sensors(f.sensors_used),
+        "sensors_gated": sensors(f.sensors_gated),
+        "scene": f.scene().map(|s| s.name()),
+        "gate": f.gate,
+        "predicted_loss": f32_json(f.predicted_loss),
+        "energy_j": f32_json(f.energy_j),
+        "latency_ms": f32_json(f.latency_ms),
+        "deadline_met": f.deadline_met != 0,
+        "detections": dets,
+    })
+}
+
+/// An advisory as JSON.
+pub fn advisory_json(a: &ClockGatingAdvisory) -> Value {
+    json!({
+        "sequence": a.sequence,
+        "issued_ns": a.issued_ns,
+        "lease_ns": a.lease_ns,
+        "gated": a.gated_set().iter().map(Sensor::name).collect::<Vec<_>>(),
+        "probe": a.probe != 0,
+    })
+}
+
+/// A driving context as JSON.
+pub fn context_json(c: &DrivingContext) -> Value {
+    json!({"sequence": c.sequence, "time_ns": c.time_ns, "scene": c.scene().map(|s| s.name()).ok(), "scene_code": c.scene})
+}
+
+/// A sensor status as JSON.
+pub fn status_json(s: &SensorStatus) -> Value {
+    json!({
+        "sensor": s.sensor().map(|x| x.name()).ok(),
+        "time_ns": s.time_ns,
+        "measuring": s.measuring != 0,
+        "motor_running": s.motor_running != 0,
+        "frames_sent": s.frames_sent,
+        "frames_suppressed": s.frames_suppressed,
+        "last_sequence": s.last_sequence,
+        "measuring_energy_j": s.measuring_energy_j,
+        "motor_energy_j": s.motor_energy_j,
+        "energy_j": s.energy_j(),
+    })
+}
+
+/// A frame header (and payload length) as JSON, with the service's sensor.
+pub fn frame_json(service_sensor: Sensor, h: &FrameHeader, payload_len: usize) -> Value {
+    json!({
+        "service": service_sensor.name(),
+        "sensor": h.sensor().map(|s| s.name()).ok(),
+        "sequence": h.sequence,
+        "capture_time_ns": h.capture_time_ns,
+        "source_time_ns": h.source_time_ns,
+        "source_index": if h.source_index == u32::MAX { Value::Null } else { json!(h.source_index) },
+        "encoding": h.encoding,
+        "width": h.width,
+        "height": h.height,
+        "stride": h.stride,
+        "point_count": h.point_count,
+        "payload_len": payload_len,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ecofusion_types::Detection;
+
+    #[test]
+    fn json_shapes() {
+        let mut f = DetectionFrame { cycle: 3, ..Default::default() };
+        f.push(Detection { x1: 1.0, y1: 2.0, x2: 3.0, y2: 4.0, score: 0.5, label: 1, branch_mask: 1, reserved: 0 })
+            .unwrap();
+        let j = detection_json(&f);
+        assert_eq!(j["cycle"], 3);
+        assert_eq!(j["detections"][0]["class"], "car");
+        assert_eq!(j["detections"][0]["branches"], "radar");
+        assert!(j["predicted_loss"].is_null());
+        assert!(j["capture_time_ns"]["radar"].is_null());
+        let a = ClockGatingAdvisory { gated: SensorSet::EMPTY.with(Sensor::Radar).bits(), ..Default::default() };
+        assert_eq!(advisory_json(&a)["gated"][0], "radar");
+        let h = FrameHeader::points(Sensor::Lidar, 4, 5, 6);
+        assert_eq!(frame_json(Sensor::Lidar, &h, 120)["point_count"], 6);
+        assert!("nope".parse::<EchoTopic>().is_err());
+    }
+}

@@ -1,0 +1,341 @@
+//! The service's cycle loop: wake on frame events and a fixed-rate cycle,
+//! keep the newest valid frame of each sensor in its sample, hand the fresh
+//! ones of measuring sensors to the [`Pipeline`] as borrowed views, publish
+//! the `DetectionFrame`, run the advisory policy, count deadline misses and
+//! clean up dead nodes.
+
+use crate::advisory::{AdvisoryConfig, AdvisoryPolicy};
+use crate::ingest::{FrameCounters, FrameInputs, IngestState};
+use crate::pipeline::{CycleInput, CycleOutput, Pipeline, SensorView};
+use ecofusion_client::{AdvisoryPublisher, ClientError, ContextSubscriber, DetectionPublisher, Ipc, Transport};
+use ecofusion_types::wire::NO_FRAME;
+use ecofusion_types::{DetectionFrame, MAX_DETECTIONS, SceneKind, Sensor, SensorSet, monotonic_ns};
+use iceoryx2::node::{Node, NodeState};
+use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Settings of the cycle loop.
+#[derive(Debug, Clone)]
+pub struct ServeConfig {
+    /// Namespace and iceoryx2 configuration.
+    pub transport: Transport,
+    /// Node name of the service.
+    pub node_name: String,
+    /// Cycle period (default 100 ms, 10 Hz).
+    pub cycle: Duration,
+    /// Time from cycle start to the publish deadline (default 100 ms).
+    pub deadline: Duration,
+    /// A frame is fresh while its age is at most its sensor's period plus
+    /// this slack (default 50 ms).
+    pub freshness_slack: Duration,
+    /// The clock-gating policy.
+    pub advisory: AdvisoryConfig,
+    /// How often to look for dead nodes (default 500 ms).
+    pub cleanup_every: Duration,
+    /// Stop after this many cycles (tests); `None` runs until stopped.
+    pub max_cycles: Option<u64>,
+    /// Log a counter summary this often (default 10 s).
+    pub log_every: Duration,
+}
+
+impl ServeConfig {
+    /// Defaults for `transport`.
+    pub fn new(transport: Transport) -> Self {
+        Self {
+            transport,
+            node_name: "ecofusion-service".into(),
+            cycle: Duration::from_millis(100),
+            deadline: Duration::from_millis(100),
+            freshness_slack: Duration::from_millis(50),
+            advisory: AdvisoryConfig::default(),
+            cleanup_every: Duration::from_millis(500),
+            max_cycles: None,
+            log_every: Duration::from_secs(10),
+        }
+    }
+
+    /// Oldest capture age (ns) at which a frame of `s` is still fresh.
+    pub fn max_age_ns(&self, s: Sensor) -> u64 {
+        s.period_ns() + self.freshness_slack.as_nanos() as u64
+    }
+}
+
+/// What a serve run did.
+#[derive(Debug, Clone, Default)]
+pub struct ServeReport {
+    /// Cycles run.
+    pub cycles: u64,
+    /// Detection frames published.
+    pub published: u64,
+    /// Cycles whose pipeline failed (nothing published for them).
+    pub pipeline_errors: u64,
+    /// Published frames that missed the deadline.
+    pub deadline_misses: u64,
+    /// Cycle ticks that came more than one period late (the loop fell behind).
+    pub late_cycles: u64,
+    /// Advisories published.
+    pub advisories: u64,
+    /// Dead nodes found and cleaned up.
+    pub dead_nodes_cleaned: u64,
+    /// Frame acceptance and drop counters.
+    pub frames: FrameCounters,
+}
+
+impl ServeReport {
+    /// As JSON.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "cycles": self.cycles,
+            "published": self.published,
+            "pipeline_errors": self.pipeline_errors,
+            "deadline_misses": self.deadline_misses,
+            "late_cycles": self.late_cycles,
+            "advisories": self.advisories,
+            "dead_nodes_cleaned": self.dead_nodes_cleaned,
+            "frames": self.frames.to_json(),
+        })
+    }
+}
+
+/// Why the loop could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// Opening or using a service failed.
+    #[error(transparent)]
+    Client(#[from] ClientError),
+    /// A WaitSet operation failed.
+    #[error("waitset: {0}")]
+    WaitSet(String),
+}
+
+fn ws_err<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> ServeError {
+    move |e| ServeError::WaitSet(format!("{what}: {e:?}"))
+}
+
+/// Runs the loop until `stop` is set (or `max_cycles` ran), calling
+/// `pipeline` once per cycle. A failing cycle is logged and counted; it
+/// publishes nothing.
+///
+/// ```no_run
+/// use ecofusion_client::Transport;
+/// use ecofusion_service::pipeline::{CycleInput, CycleOutput, Pipeline};
+/// use ecofusion_service::serve::{serve, ServeConfig};
+/// use std::sync::atomic::AtomicBool;
+/// struct Nothing;
+/// impl Pipeline for Nothing {
+///     type Error = std::convert::Infallible;
+///     fn process(&mut self, i: &CycleInput<'_>) -> Result<CycleOutput, Self::Error> {
+///         Ok(CycleOutput { sensors_wanted: i.available(), ..Default::default() })
+///     }
+/// }
+/// let cfg = ServeConfig { max_cycles: Some(10), ..ServeConfig::new(Transport::from_env(None)) };
+/// let report = serve(&cfg, &mut Nothing, &AtomicBool::new(false))?;
+/// assert_eq!(report.cycles, 10);
+/// # Ok::<(), ecofusion_service::serve::ServeError>(())
+/// ```
+pub fn serve<P: Pipeline>(cfg: &ServeConfig, pipeline: &mut P, stop: &AtomicBool) -> Result<ServeReport, ServeError> {
+    let span = tracing::info_span!("serve", ns = cfg.transport.namespace());
+    let _enter = span.enter();
+    let node = cfg.transport.node(&cfg.node_name)?;
+    let names = cfg.transport.names();
+    let inputs = FrameInputs::new(&node, &names)?;
+    let context = ContextSubscriber::new(&node, &names, None)?;
+    let detections = DetectionPublisher::new(&node, &names, None)?;
+    let advisory = AdvisoryPublisher::new(&node, &names, None)?;
+
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(ws_err("create"))?;
+    let mut guards = Vec::new();
+    for (_, sub) in inputs.subscribers() {
+        guards.push(waitset.attach_notification(sub.listener()).map_err(ws_err("attach frame listener"))?);
+    }
+    guards.push(waitset.attach_notification(context.listener()).map_err(ws_err("attach context listener"))?);
+    let _tick = waitset.attach_interval(cfg.cycle).map_err(ws_err("attach interval"))?;
+
+    let mut state = IngestState::default();
+    let mut policy = AdvisoryPolicy::new(cfg.advisory, monotonic_ns());
+    let mut report = ServeReport::default();
+    let mut scene: Option<SceneKind> = None;
+    let mut next_cycle = Instant::now() + cfg.cycle;
+    let mut last_cleanup = Instant::now();
+    let mut last_log = Instant::now();
+    let max_age: [u64; 4] = Sensor::ALL.map(|s| cfg.max_age_ns(s));
+    tracing::info!(cycle_ms = cfg.cycle.as_millis() as u64, "service loop up");
+
+    while !stop.load(Ordering::Relaxed) {
+        let timeout = next_cycle.saturating_duration_since(Instant::now());
+        // Wake-ups only tell us something is ready; the polls below consume it.
+        waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+            .map_err(ws_err("wait"))?;
+        inputs.poll(&mut state)?;
+        context.drain_events()?;
+        if let Some(c) = context.try_latest()? {
+            match c.scene() {
+                Ok(s) => scene = Some(s),
+                Err(e) => tracing::warn!(code = c.scene, "context dropped: {e}"),
+            }
+        }
+        let now = Instant::now();
+        if now >= next_cycle {
+            if now >= next_cycle + cfg.cycle {
+                report.late_cycles += 1;
+                next_cycle = now + cfg.cycle;
+            } else {
+                next_cycle += cfg.cycle;
+            }
+            report.cycles += 1;
+            run_cycle(cfg, pipeline, &mut state, &mut policy, scene, &detections, &advisory, &mut report)?;
+            state.release_stale(monotonic_ns(), max_age);
+            if cfg.max_cycles.is_some_and(|m| report.cycles >= m) {
+                break;
+            }
+        }
+        if now.duration_since(last_cleanup) >= cfg.cleanup_every {
+            last_cleanup = now;
+            report.dead_nodes_cleaned += cleanup_dead_nodes(&node);
+            advisory.update_connections()?;
+            detections.update_connections()?;
+        }
+        if now.duration_since(last_log) >= cfg.log_every {
+            last_log = now;
+            tracing::info!(
+                cycles = report.cycles,
+                published = report.published,
+                misses = report.deadline_misses,
+                errors = report.pipeline_errors,
+                dropped = state.counters().dropped_all(),
+                "service counters"
+            );
+        }
+    }
+    report.frames = state.counters().clone();
+    tracing::info!(cycles = report.cycles, published = report.published, "service loop stopped");
+    Ok(report)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_cycle<P: Pipeline>(
+    cfg: &ServeConfig,
+    pipeline: &mut P,
+    state: &mut IngestState,
+    policy: &mut AdvisoryPolicy,
+    scene: Option<SceneKind>,
+    detections: &DetectionPublisher,
+    advisory: &AdvisoryPublisher,
+    report: &mut ServeReport,
+) -> Result<(), ServeError> {
+    let started = Instant::now();
+    let now_ns = monotonic_ns();
+    let cycle = report.cycles;
+    let span = tracing::debug_span!("cycle", cycle);
+    let _enter = span.enter();
+    let gated = policy.gated_at(now_ns);
+    let mut frames: [Option<SensorView<'_>>; 4] = [None; 4];
+    for s in Sensor::ALL {
+        if gated.contains(s) {
+            continue;
+        }
+        if let Some(f) = state.fresh(s, now_ns, cfg.max_age_ns(s)) {
+            frames[s.index()] = Some(SensorView { header: f.header(), payload: f.payload() });
+        }
+    }
+    let input = CycleInput { cycle, started, deadline: started + cfg.deadline, frames, gated, scene };
+    let result = pipeline.process(&input);
+    let wanted = match &result {
+        Ok(out) => {
+            let frame = detection_frame(&input, out, scene);
+            let mut frame = frame;
+            frame.publish_time_ns = monotonic_ns();
+            frame.latency_ms = started.elapsed().as_secs_f32() * 1e3;
+            frame.deadline_met = (Instant::now() <= input.deadline && out.overrun_stage.is_none()) as u32;
+            detections.publish(&frame)?;
+            report.published += 1;
+            if frame.deadline_met == 0 {
+                report.deadline_misses += 1;
+                tracing::warn!(latency_ms = frame.latency_ms, stage = out.overrun_stage, "deadline missed");
+            }
+            out.sensors_wanted.union(out.sensors_used)
+        }
+        Err(e) => {
+            report.pipeline_errors += 1;
+            tracing::warn!(error = %e, "pipeline cycle failed; nothing published");
+            // Without a decision, keep every sensor measuring.
+            SensorSet::ALL
+        }
+    };
+    let used = result.as_ref().map(|o| o.sensors_used).unwrap_or(SensorSet::EMPTY);
+    for s in used.iter() {
+        state.mark_used(s);
+    }
+    if let Some(a) = policy.observe(monotonic_ns(), wanted) {
+        advisory.publish(&a)?;
+        report.advisories += 1;
+        tracing::debug!(seq = a.sequence, gated = a.gated, probe = a.probe, "advisory");
+    }
+    Ok(())
+}
+
+/// The `DetectionFrame` for a cycle's output (publish time, latency and
+/// deadline flag are set by the caller).
+pub fn detection_frame(input: &CycleInput<'_>, out: &CycleOutput, scene: Option<SceneKind>) -> DetectionFrame {
+    let mut f = DetectionFrame { cycle: input.cycle, ..Default::default() };
+    let mut used = SensorSet::EMPTY;
+    for s in out.sensors_used.iter() {
+        if let Some(v) = input.frame(s) {
+            f.capture_time_ns[s.index()] = v.header.capture_time_ns;
+            f.frame_sequence[s.index()] = v.header.sequence;
+            f.source_time_ns[s.index()] = v.header.source_time_ns;
+            used = used.with(s);
+        }
+    }
+    for s in Sensor::ALL {
+        if !used.contains(s) {
+            f.source_time_ns[s.index()] = 0;
+            f.capture_time_ns[s.index()] = NO_FRAME;
+            f.frame_sequence[s.index()] = NO_FRAME;
+        }
+    }
+    f.configuration = out.configuration.unwrap_or(u32::MAX);
+    f.branch_mask = out.branches.bits();
+    f.sensors_used = used.bits();
+    f.sensors_gated = input.gated.bits();
+    f.scene = scene.map(|s| s as u32).unwrap_or(u32::MAX);
+    f.gate = out.gate;
+    f.predicted_loss = out.predicted_loss.unwrap_or(f32::NAN);
+    f.energy_j = out.energy_j;
+    if out.detections.len() > MAX_DETECTIONS {
+        tracing::warn!(n = out.detections.len(), "more detections than a frame carries; keeping the first");
+    }
+    for d in out.detections.iter().take(MAX_DETECTIONS) {
+        let _ = f.push(*d);
+    }
+    f
+}
+
+/// Lists the nodes of this system and, when some are dead, removes their
+/// resources. Returns how many were cleaned up.
+pub fn cleanup_dead_nodes(node: &Node<Ipc>) -> u64 {
+    let mut dead = 0u64;
+    let listed = Node::<Ipc>::list(node.config(), |state| {
+        if let NodeState::Dead(_) = state {
+            dead += 1;
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        tracing::warn!("listing nodes failed: {e:?}");
+        return 0;
+    }
+    if dead == 0 {
+        return 0;
+    }
+    let c = node.try_cleanup_dead_nodes();
+    if c.cleanups > 0 || c.failed_cleanups > 0 {
+        tracing::info!(dead, cleaned = c.cleanups, failed = c.failed_cleanups, "cleaned up dead nodes");
+    }
+    c.cleanups
+}
