@@ -37,12 +37,17 @@ fn num(v: &Value, names: &[&str]) -> Option<f64> {
     field(v, names).and_then(Value::as_f64).filter(|x| x.is_finite())
 }
 
-/// A set given as a list of names or a bit mask.
+/// A set given as a bit mask, a list of names, or names joined by `+`
+/// (`none` for the empty set), as `ecofusion echo` writes branch sets.
 fn set_of<T>(v: Option<&Value>, from_bits: impl Fn(u32) -> T, from_names: impl Fn(&[&str]) -> T) -> Option<T> {
     match v? {
         Value::Number(n) => Some(from_bits(n.as_u64()? as u32)),
         Value::Array(a) => {
             let names: Vec<&str> = a.iter().filter_map(Value::as_str).collect();
+            Some(from_names(&names))
+        }
+        Value::String(s) => {
+            let names: Vec<&str> = s.split('+').map(str::trim).filter(|n| !n.is_empty() && *n != "none").collect();
             Some(from_names(&names))
         }
         _ => None,
@@ -56,7 +61,7 @@ impl Cycle {
     /// ```
     /// use xtask::demo::stats::Cycle;
     /// use ecofusion_types::{Branch, SceneKind, Sensor};
-    /// let c = Cycle::parse(r#"{"cycle":3,"scene":"fog","branches":["radar","lidar"],"sensors_gated":["radar"],
+    /// let c = Cycle::parse(r#"{"cycle":3,"scene":"fog","branches":"radar+lidar","sensors_gated":["radar"],
     ///   "energy_j":1.5,"latency_ms":40.0,"deadline_met":true,"detections":[{},{}]}"#).unwrap();
     /// assert_eq!(c.scene, Some(SceneKind::Fog));
     /// assert!(c.branches.contains(Branch::Lidar));
@@ -106,8 +111,7 @@ impl Cycle {
 
 /// Names of a branch set, `+`-joined, or `none`.
 pub fn branch_names(b: BranchSet) -> String {
-    let v: Vec<&str> = Branch::ALL.into_iter().filter(|x| b.contains(*x)).map(Branch::name).collect();
-    if v.is_empty() { "none".into() } else { v.join("+") }
+    b.to_string()
 }
 
 /// Names of a sensor set, `+`-joined, or `none`.
@@ -254,6 +258,9 @@ mod tests {
         assert_eq!(x.predicted_loss, Some(0.25));
         assert!(Cycle::parse(r#"{"scene":"fog"}"#).is_none(), "no cycle number");
         assert!(Cycle::parse("[1,2]").is_none());
+        let named = Cycle::parse(r#"{"cycle":1,"branches":["camera_both","radar"],"sensors_gated":"none"}"#).unwrap();
+        assert_eq!(branch_names(named.branches), "radar+camera_both");
+        assert!(named.gated.is_empty());
     }
 
     #[test]
