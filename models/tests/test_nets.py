@@ -105,3 +105,20 @@ def test_default_config_fits_the_pack_budget():
     net = EcoFusionNet(NetConfig(), n_configs=127)
     params = sum(p.numel() for p in net.parameters())
     assert params * 4 < 22 * 2**20, f"{params} parameters do not fit a 24 MiB pack"
+
+
+def test_in_graph_preprocessing_equals_the_training_cache_function():
+    """The exported stems resize exactly as ``preprocess.stem_input`` (what the cache stores)."""
+    from ecofusion_models import preprocess
+
+    cfg = NetConfig()
+    g = torch.Generator().manual_seed(4)
+    for kind in ("camera", "radar", "lidar_bev", "lidar_forward"):
+        geo = cfg.stem_geometry(kind)
+        x = torch.randint(0, 256, (1, *geo.native_hw, geo.channels), dtype=torch.uint8, generator=g)
+        if kind.startswith("lidar"):
+            x = x * (torch.rand(x.shape, generator=g) < 0.02)  # sparse, as a raster is
+        ours = resize_normalise(x, geo)
+        theirs = preprocess.stem_input(kind, x)
+        assert ours.shape == theirs.shape, kind
+        assert torch.max(torch.abs(ours - theirs)) < 1e-5, kind

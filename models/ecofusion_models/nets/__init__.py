@@ -14,7 +14,7 @@ of those keys, in graph-input order, matching ``shared-types/src/manifest.rs``.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
@@ -22,6 +22,7 @@ from torch import nn
 from .branches import NUM_CLASSES, BoxHead, BranchGeometry, DetBranch, ExportBranch
 from .gates import AttentionGate, DeepGate, ExportGate, resample
 from .stems import NativeStem, Stem, StemGeometry, resize_normalise
+from .. import preprocess as _pp
 
 #: The seven branches in manifest index order (``ecofusion_types::Branch``).
 BRANCHES: tuple[str, ...] = (
@@ -74,23 +75,22 @@ class NetConfig:
     """Widths and resolutions of the whole model (see ``models/README.md`` for why)."""
 
     width: int = 12
-    camera_hw: tuple[int, int] = (188, 336)
-    bev_hw: tuple[int, int] = (288, 288)
+    camera_hw: tuple[int, int] = _pp.STEM_SIZE["camera"]
+    bev_hw: tuple[int, int] = _pp.STEM_SIZE["radar"]
     camera_anchors: tuple[int, ...] = (8, 16, 32, 64, 128)
     bev_anchors: tuple[int, ...] = (4, 8, 16, 32)
     head_channels: int = 16
     representation: int = 128
     gate_grid: int = 24
     gate_hidden: int = 64
-    camera_mean: tuple[float, ...] = (88.127, 90.561, 90.510)
-    camera_std: tuple[float, ...] = (66.745, 74.389, 75.687)
-    radar_mean: tuple[float, ...] = (15.5574,)
-    radar_std: tuple[float, ...] = (18.4687,)
-    lidar_bev_mean: tuple[float, ...] = (2.17140,)
-    lidar_bev_std: tuple[float, ...] = (20.9803,)
-    lidar_forward_mean: tuple[float, ...] = (2.0,)
-    lidar_forward_std: tuple[float, ...] = (20.0,)
-    extra: dict = field(default_factory=dict)
+    camera_mean: tuple[float, ...] = _pp.MEAN["camera"]
+    camera_std: tuple[float, ...] = _pp.STD["camera"]
+    radar_mean: tuple[float, ...] = _pp.MEAN["radar"]
+    radar_std: tuple[float, ...] = _pp.STD["radar"]
+    lidar_bev_mean: tuple[float, ...] = _pp.MEAN["lidar_bev"]
+    lidar_bev_std: tuple[float, ...] = _pp.STD["lidar_bev"]
+    lidar_forward_mean: tuple[float, ...] = _pp.MEAN["lidar_forward"]
+    lidar_forward_std: tuple[float, ...] = _pp.STD["lidar_forward"]
 
     def to_dict(self) -> dict:
         """JSON-friendly form (stored in checkpoints)."""

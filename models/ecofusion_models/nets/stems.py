@@ -48,10 +48,15 @@ class StemGeometry:
 def resize_normalise(x: torch.Tensor, geo: StemGeometry) -> torch.Tensor:
     """``uint8`` NHWC at native resolution -> normalised float NCHW at model resolution.
 
-    Bilinear, ``align_corners=False``, no antialias (what ONNX ``Resize`` does), then
-    ``(x - mean) / std``. This is the reference the preprocessed training cache must equal.
+    The same ops as :func:`ecofusion_models.preprocess.stem_input` (which the training
+    cache uses; ``tests/test_nets.py`` checks they agree at the default sizes), but for
+    any model size: cast, a 3x3 stride-1 max filter for the sparse lidar rasters, bilinear
+    ``align_corners=False`` without antialias (ONNX ``Resize`` linear, half_pixel), then
+    ``(x - mean) / std``.
     """
     x = x.permute(0, 3, 1, 2).to(torch.float32)
+    if geo.kind in ("lidar_bev", "lidar_forward"):
+        x = F.max_pool2d(x, kernel_size=3, stride=1, padding=1)
     if tuple(geo.model_hw) != tuple(geo.native_hw):
         x = F.interpolate(x, size=tuple(geo.model_hw), mode="bilinear", align_corners=False, antialias=False)
     mean = torch.tensor(geo.mean, dtype=torch.float32).view(1, -1, 1, 1)

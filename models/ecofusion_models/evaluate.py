@@ -1,0 +1,113 @@
+"""Detection metrics: PASCAL VOC mean average precision at IoU 0.5.
+
+The implementation is this module's own, the VOC2010+ definition (the one of the
+``devkit``'s ``VOCevalcls``/``voc_eval.py`` with ``use_07_metric=False``): per class,
+detections of all images sorted by descending score, each a true positive if its best
+IoU with a not-yet-matched ground truth of the same class in its image is at least 0.5;
+a detection whose best match is a *difficult* box counts as neither (VOC ignores it);
+AP is the area under the all-point interpolated precision/recall curve; mAP is the mean
+over classes that have at least one non-difficult ground-truth box. IoU is continuous
+(no +1 pixel), as :func:`ecofusion_models.fusion.box_iou`.
+
+>>> import numpy as np
+>>> gt = [(np.array([[0., 0., 10., 10.]]), np.array([1]), np.array([False]))]
+>>> det = [(np.array([[0., 0., 10., 10.], [50., 50., 60., 60.]]), np.array([0.9, 0.8]), np.array([1, 1]))]
+>>> round(voc_map(det, gt)["map"], 3)
+1.0
+>>> det = [(np.array([[50., 50., 60., 60.], [0., 0., 10., 10.]]), np.array([0.9, 0.8]), np.array([1, 1]))]
+>>> round(voc_map(det, gt)["map"], 3)
+0.5
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+#: The name reported in provenance.
+IMPLEMENTATION = "ecofusion_models.evaluate.voc_map (PASCAL VOC2010+ all-point AP, IoU 0.5, difficult ignored)"
+
+Dets = tuple[np.ndarray, np.ndarray, np.ndarray]  # boxes [N,4], scores [N], labels [N]
+Gts = tuple[np.ndarray, np.ndarray, np.ndarray]  # boxes [M,4], labels [M], difficult [M]
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)))
+    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
+    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
+    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
+    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
+
+
+def average_precision(recall: np.ndarray, precision: np.ndarray) -> float:
+    """All-point interpolated AP (VOC2010+)."""
+    mrec = np.concatenate([[0.0], recall, [1.0]])
+    mpre = np.concatenate([[0.0], precision, [0.0]])
+    for i in range(len(mpre) - 2, -1, -1):
+        mpre[i] = max(mpre[i], mpre[i + 1])
+    idx = np.where(mrec[1:] != mrec[:-1])[0]
+    return float(np.sum((mrec[idx + 1] - mrec[idx]) * mpre[idx + 1]))
+
+
+def voc_map(
+    detections: Sequence[Dets], ground_truth: Sequence[Gts], iou_thr: float = 0.5, classes: Sequence[int] = range(1, 9)
+) -> dict:
+    """mAP over images; returns ``{"map", "ap": {label: AP}, "n_gt": {label: count}}``.
+
+    ``detections[i]`` and ``ground_truth[i]`` belong to the same image.
+    """
+    if len(detections) != len(ground_truth):
+        raise ValueError(f"{len(detections)} detection lists for {len(ground_truth)} images")
+    ap: dict[int, float] = {}
+    n_gt_by: dict[int, int] = {}
+    for c in classes:
+        recs = []
+        n_gt = 0
+        for i, (gb, gl, gd) in enumerate(ground_truth):
+            gb = np.asarray(gb, dtype=np.float64).reshape(-1, 4)
+            gl = np.asarray(gl).reshape(-1)
+            gd = np.asarray(gd, dtype=bool).reshape(-1) if gd is not None else np.zeros(len(gl), bool)
+            m = gl == c
+            n_gt += int(np.sum(m & ~gd))
+            db, ds, dl = detections[i]
+            db = np.asarray(db, dtype=np.float64).reshape(-1, 4)
+            ds = np.asarray(ds, dtype=np.float64).reshape(-1)
+            dm = np.asarray(dl).reshape(-1) == c
+            recs.append((db[dm], ds[dm], gb[m], gd[m]))
+        n_gt_by[c] = n_gt
+        if n_gt == 0:
+            continue
+        entries = [(s, i, j) for i, r in enumerate(recs) for j, s in enumerate(r[1])]
+        entries.sort(key=lambda e: -e[0])
+        taken = [np.zeros(len(r[2]), dtype=bool) for r in recs]
+        ious = [_iou(r[0], r[2]) for r in recs]
+        tp, fp = [], []
+        for _, i, j in entries:
+            row = ious[i][j] if ious[i].shape[1] else np.zeros(0)
+            k = int(np.argmax(row)) if row.size else -1
+            if k >= 0 and row[k] >= iou_thr:
+                if recs[i][3][k]:
+                    continue  # matched a difficult box: ignored
+                if not taken[i][k]:
+                    taken[i][k] = True
+                    tp.append(1.0)
+                    fp.append(0.0)
+                else:
+                    tp.append(0.0)
+                    fp.append(1.0)
+            else:
+                tp.append(0.0)
+                fp.append(1.0)
+        ctp, cfp = np.cumsum(tp), np.cumsum(fp)
+        rec = ctp / n_gt if len(ctp) else np.zeros(0)
+        prec = ctp / np.maximum(ctp + cfp, np.finfo(np.float64).eps) if len(ctp) else np.zeros(0)
+        ap[c] = average_precision(rec, prec)
+    value = float(np.mean(list(ap.values()))) if ap else float("nan")
+    return {"map": value, "ap": ap, "n_gt": n_gt_by}
