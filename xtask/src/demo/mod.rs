@@ -16,7 +16,7 @@ use drive::Leg;
 use ecofusion_client::{NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV};
 use ecofusion_types::manifest::{Manifest, StemKind};
 use ecofusion_types::{Branch, SceneKind, Sensor};
-use stats::{Cycle, SecondLine, Window};
+use stats::{Cycle, SecondLine, SensorLedger, Status, Window};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::mpsc;
@@ -207,8 +207,8 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
             say("demo", format_args!("LEFT IN /dev/shm: {}", names.join(", ")));
         }
     }
-    let total = outcome?;
-    summary(&total, late_j);
+    let live = outcome?;
+    summary(&live.total, &live.sensors, late_j);
     say("demo", format_args!("logs in {}", ws.rel(&logs)));
     if !left.is_empty() {
         return Err(Error::Demo(format!("{} shared-memory files left behind (see above)", left.len())));
@@ -253,10 +253,11 @@ impl Run<'_> {
         }
     }
 
-    fn drive(&self, legs: &[Leg], late_j: Option<f64>) -> Result<Window> {
+    fn drive(&self, legs: &[Leg], late_j: Option<f64>) -> Result<Live> {
         let mut sup = Supervisor::new();
+        let ns = self.iso.namespace.as_str();
         let mut serve = self.command(&self.bins.ecofusion);
-        serve.arg("serve").arg("--pack").arg(self.pack).args(["--namespace", &self.iso.namespace]);
+        serve.arg("serve").arg("--pack").arg(self.pack).args(["--namespace", ns]);
         let service = sup.spawn_logged("service", serve, &self.log("service"))?;
         // The service loads and checks every model before it serves.
         let t = Instant::now();
@@ -265,17 +266,19 @@ impl Run<'_> {
             std::thread::sleep(Duration::from_millis(50));
         }
         let mut echo = self.command(&self.bins.ecofusion);
-        echo.args(["echo", "detections", "--namespace", &self.iso.namespace]);
-        let (echo_id, lines) = sup.spawn_piped("echo", echo, &self.log("echo"))?;
+        echo.args(["echo", "detections", "--namespace", ns]);
+        let (echo_det, det_lines) = sup.spawn_piped("echo detections", echo, &self.log("echo-detections"))?;
+        let mut echo = self.command(&self.bins.ecofusion);
+        echo.args(["echo", "status", "--namespace", ns]);
+        let (echo_st, st_lines) = sup.spawn_piped("echo status", echo, &self.log("echo-status"))?;
+        let mut live = Live::new(det_lines, st_lines);
         let started = Instant::now();
-        let mut total = Window::default();
-        let mut second = Window::default();
         let mut next_tick = started + Duration::from_secs(1);
         let mut result = Ok(());
         'legs: for leg in legs {
             say("demo", format_args!("scene {} ({})", leg.scene, leg.dir.display()));
             let mut ctx = self.command(&self.bins.driver);
-            ctx.args(["--context", "--sequence"]).arg(&leg.dir).args(["--namespace", &self.iso.namespace]);
+            ctx.args(["--context", "--sequence"]).arg(&leg.dir).args(["--namespace", ns]);
             let mut drivers = vec![sup.spawn_logged("context", ctx, &self.log(&format!("{}-context", leg.scene)))?];
             for s in Sensor::ALL {
                 let mut d = self.command(&self.bins.driver);
@@ -283,7 +286,7 @@ impl Run<'_> {
                     "--speed",
                     &self.speed.to_string(),
                     "--namespace",
-                    &self.iso.namespace,
+                    ns,
                 ]);
                 drivers.push(sup.spawn_logged(s.name(), d, &self.log(&format!("{}-{}", leg.scene, s.name())))?);
             }
@@ -297,17 +300,17 @@ impl Run<'_> {
                     result = Err(e);
                     break 'legs;
                 }
-                drain(&lines, &mut [&mut total, &mut second]);
+                live.drain();
                 if Instant::now() >= next_tick {
-                    println!("{}", SecondLine { t_s: started.elapsed().as_secs_f64(), window: &second, late_j });
-                    if total.is_empty() && started.elapsed() > Duration::from_secs(10) {
+                    println!("{}", live.second_line(started.elapsed().as_secs_f64(), late_j));
+                    if live.total.is_empty() && started.elapsed() > Duration::from_secs(10) {
                         let log = supervisor::tail(&self.log("service"), 15);
                         result = Err(Error::Demo(format!(
                             "the service published no detections in 10 s; its last output:\n{log}"
                         )));
                         break 'legs;
                     }
-                    second = Window::default();
+                    live.second = Window::default();
                     next_tick += Duration::from_secs(1);
                 }
                 let sensors_done = drivers[1..].iter().all(|&d| sup.exited(d).is_some());
@@ -321,6 +324,9 @@ impl Run<'_> {
                     say("demo", format_args!("{} ignored SIGINT and was killed", sup.name(d)));
                 }
             }
+            std::thread::sleep(Duration::from_millis(100));
+            live.drain();
+            live.sensors.end_leg();
             for &d in &drivers[1..] {
                 if let Some(s) = sup.exited(d).filter(|s| !s.success() && s.code().is_some()) {
                     let log = sup.log(d).map(|l| supervisor::tail(l, 10)).unwrap_or_default();
@@ -329,36 +335,70 @@ impl Run<'_> {
                 }
             }
         }
-        let how = sup.stop(service, GRACE);
-        std::thread::sleep(Duration::from_millis(200));
-        drain(&lines, &mut [&mut total]);
-        sup.stop(echo_id, GRACE);
-        if let Stopped::Killed = how {
+        if let Stopped::Killed = sup.stop(service, GRACE) {
             say("demo", "the service ignored SIGINT and was killed");
         }
+        std::thread::sleep(Duration::from_millis(200));
+        live.drain();
+        sup.stop(echo_det, GRACE);
+        sup.stop(echo_st, GRACE);
         for (name, how) in sup.stop_all(GRACE) {
             say("demo", format_args!("stopped {name}: {how:?}"));
         }
         result?;
-        if total.is_empty() && !crate::interrupted() {
+        if live.total.is_empty() && !crate::interrupted() {
             let log = supervisor::tail(&self.log("service"), 15);
             return Err(Error::Demo(format!("the service published no detections; its last output:\n{log}")));
         }
-        Ok(total)
+        Ok(live)
     }
 }
 
-fn drain(lines: &mpsc::Receiver<String>, into: &mut [&mut Window]) {
-    while let Ok(line) = lines.try_recv() {
-        if let Some(c) = Cycle::parse(&line) {
-            for w in into.iter_mut() {
-                w.push(c.clone());
+/// What the demo has seen so far.
+struct Live {
+    detections: mpsc::Receiver<String>,
+    status: mpsc::Receiver<String>,
+    total: Window,
+    second: Window,
+    sensors: SensorLedger,
+}
+
+impl Live {
+    fn new(detections: mpsc::Receiver<String>, status: mpsc::Receiver<String>) -> Self {
+        Self {
+            detections,
+            status,
+            total: Window::default(),
+            second: Window::default(),
+            sensors: SensorLedger::default(),
+        }
+    }
+
+    fn drain(&mut self) {
+        while let Ok(line) = self.detections.try_recv() {
+            if let Some(c) = Cycle::parse(&line) {
+                self.total.push(c.clone());
+                self.second.push(c);
+            }
+        }
+        while let Ok(line) = self.status.try_recv() {
+            if let Some((s, st)) = Status::parse(&line) {
+                self.sensors.update(s, st);
             }
         }
     }
+
+    fn second_line(&self, t_s: f64, late_j: Option<f64>) -> String {
+        let mut line = SecondLine { t_s, window: &self.second, late_j }.to_string();
+        if let Some(l) = late_j.filter(|_| !self.total.is_empty()) {
+            let late = l * self.total.len() as f64;
+            line.push_str(&format!("  saved {:.0}%", 100.0 * (late - self.total.energy_j()) / late));
+        }
+        line
+    }
 }
 
-fn summary(total: &Window, late_j: Option<f64>) {
+fn summary(total: &Window, sensors: &SensorLedger, late_j: Option<f64>) {
     println!("\nsummary: {} cycles, {} deadline misses", total.len(), total.misses());
     println!(
         "  {:<9} {:>6} {:<28} {:>10} {:>10} {:>9} {:>9}",
@@ -390,5 +430,22 @@ fn summary(total: &Window, late_j: Option<f64>) {
             total.energy_j(),
             100.0 * saved / late
         );
+    }
+    let (used, all) = sensors.energy_j();
+    if all > 0.0 {
+        println!(
+            "  sensor energy {used:.1} J against {all:.1} J measuring every period: {:.1}% saved by clock gating",
+            100.0 * (all - used) / all
+        );
+        for s in Sensor::ALL {
+            let t = sensors.totals()[s.index()];
+            println!(
+                "    {:<13} {:>5} frames sent {:>5} suppressed {:>8.1} J",
+                s.name(),
+                t.frames_sent,
+                t.frames_suppressed,
+                t.energy_j
+            );
+        }
     }
 }

@@ -282,3 +282,120 @@ mod tests {
         assert!(SecondLine { t_s: 0.0, window: &empty, late_j: None }.to_string().contains("no detections"));
     }
 }
+
+/// The fields of one `ecofusion echo status` line the demo uses.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Status {
+    /// Frames published since the driver started.
+    pub frames_sent: u64,
+    /// Frame periods in which the sensor did not measure.
+    pub frames_suppressed: u64,
+    /// Sensor energy since the driver started, joules.
+    pub energy_j: f64,
+    /// Whether it is measuring now.
+    pub measuring: bool,
+}
+
+impl Status {
+    /// Reads one echo status line: `(sensor, status)`.
+    ///
+    /// ```
+    /// use xtask::demo::stats::Status;
+    /// let (s, st) = Status::parse(r#"{"sensor":"radar","frames_sent":3,"frames_suppressed":5,"energy_j":21.0,"measuring":false}"#).unwrap();
+    /// assert_eq!(s, ecofusion_types::Sensor::Radar);
+    /// assert_eq!((st.frames_sent, st.frames_suppressed, st.measuring), (3, 5, false));
+    /// ```
+    pub fn parse(line: &str) -> Option<(Sensor, Status)> {
+        let v: Value = serde_json::from_str(line).ok()?;
+        let sensor: Sensor = v.get("sensor")?.as_str()?.parse().ok()?;
+        Some((
+            sensor,
+            Status {
+                frames_sent: v.get("frames_sent")?.as_u64()?,
+                frames_suppressed: v.get("frames_suppressed").and_then(Value::as_u64).unwrap_or(0),
+                energy_j: v.get("energy_j")?.as_f64()?,
+                measuring: v.get("measuring").and_then(Value::as_bool).unwrap_or(true),
+            },
+        ))
+    }
+}
+
+/// Sensor energy over a drive whose drivers restart each leg: the newest
+/// status of each sensor in the current leg, and the sums of finished legs.
+#[derive(Debug, Clone, Default)]
+pub struct SensorLedger {
+    current: [Option<Status>; 4],
+    done: [Status; 4],
+}
+
+impl SensorLedger {
+    /// Records a status line of the current leg (counters only grow within a leg).
+    pub fn update(&mut self, sensor: Sensor, s: Status) {
+        let c = &mut self.current[sensor.index()];
+        if c.is_none_or(|old| s.frames_sent + s.frames_suppressed >= old.frames_sent + old.frames_suppressed) {
+            *c = Some(s);
+        }
+    }
+    /// Closes the current leg (its drivers have stopped).
+    pub fn end_leg(&mut self) {
+        for (d, c) in self.done.iter_mut().zip(self.current.iter_mut()) {
+            if let Some(s) = c.take() {
+                d.frames_sent += s.frames_sent;
+                d.frames_suppressed += s.frames_suppressed;
+                d.energy_j += s.energy_j;
+            }
+        }
+    }
+    /// Totals per sensor, finished legs plus the current one.
+    pub fn totals(&self) -> [Status; 4] {
+        let mut t = self.done;
+        for (t, c) in t.iter_mut().zip(self.current.iter()) {
+            if let Some(s) = c {
+                t.frames_sent += s.frames_sent;
+                t.frames_suppressed += s.frames_suppressed;
+                t.energy_j += s.energy_j;
+            }
+        }
+        t
+    }
+    /// `(used, always-measuring)` sensor energy in joules: what the drivers
+    /// report, and what the same frame periods would have cost measuring
+    /// every one (DESIGN.md §6: (P_meas + P_motor) / f per period).
+    pub fn energy_j(&self) -> (f64, f64) {
+        let t = self.totals();
+        let used = t.iter().map(|s| s.energy_j).sum();
+        let all = Sensor::ALL
+            .iter()
+            .map(|&s| (t[s.index()].frames_sent + t[s.index()].frames_suppressed) as f64 * s.frame_energy_j(true))
+            .sum();
+        (used, all)
+    }
+    /// The gateable sensors not measuring at their newest status.
+    pub fn gated_now(&self) -> SensorSet {
+        Sensor::ALL.into_iter().filter(|s| self.current[s.index()].is_some_and(|st| !st.measuring)).collect()
+    }
+}
+
+#[cfg(test)]
+mod ledger_tests {
+    use super::*;
+
+    #[test]
+    fn legs_add_up_and_gating_saves() {
+        let mut l = SensorLedger::default();
+        let st = |sent, supp, e, m| Status { frames_sent: sent, frames_suppressed: supp, energy_j: e, measuring: m };
+        // Leg 1: radar measured 4 periods (6 J each).
+        l.update(Sensor::Radar, st(2, 0, 12.0, true));
+        l.update(Sensor::Radar, st(4, 0, 24.0, true));
+        l.update(Sensor::Radar, st(3, 0, 18.0, true)); // late, older line: ignored
+        l.end_leg();
+        // Leg 2: radar gated 4 periods (0.6 J each): saved 4 x 5.4 J.
+        l.update(Sensor::Radar, st(0, 4, 2.4, false));
+        assert_eq!(l.gated_now(), SensorSet::EMPTY.with(Sensor::Radar));
+        let (used, all) = l.energy_j();
+        assert!((used - 26.4).abs() < 1e-9, "{used}");
+        assert!((all - 48.0).abs() < 1e-9, "{all}");
+        assert_eq!(l.totals()[Sensor::Radar.index()].frames_sent, 4);
+        assert!(Status::parse(r#"{"sensor":"sonar","frames_sent":1,"energy_j":1}"#).is_none());
+    }
+}
