@@ -15,5 +15,8 @@ pub mod fuse;
 pub mod ingest;
 pub mod optimize;
 pub mod pack;
+pub mod raster;
 pub mod runtime;
+#[cfg(test)]
+mod testvectors;
 pub mod serve;

@@ -167,9 +167,7 @@ mod tests {
 
     #[test]
     fn matches_python_vectors() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/testvectors/fusion_loss.json");
-        let text = std::fs::read_to_string(path).expect("models/testvectors/fusion_loss.json");
-        let f: File = serde_json::from_str(&text).unwrap();
+        let f: File = serde_json::from_value(crate::testvectors::load("fusion_loss.json")).unwrap();
         assert!(f.cases.len() >= 10);
         for c in &f.cases {
             let dets: Vec<BoxDet> = (c.detections.boxes.iter().zip(&c.detections.scores).zip(&c.detections.labels))

@@ -34,7 +34,7 @@ pub fn to_camera_right(dets: &[BoxDet], frame: BranchFrame, frame_size: [u32; 2]
             let (sx, sy) = (s / fw, s / fh);
             dets.iter()
                 .filter_map(|d| {
-                    let height = ObjectClass::try_from(d.label).map(|c| c.height_m() as f64).unwrap_or(1.5);
+                    let height = class_height_m(d.label);
                     let (x1, y1) = (d.bbox[0] * sx, d.bbox[1] * sy);
                     let (w, h) = ((d.bbox[2] - d.bbox[0]) * sx, (d.bbox[3] - d.bbox[1]) * sy);
                     calib::bev_box_to_camera([x1, y1, w, h], 0.0, height, Camera::Right)
@@ -43,6 +43,14 @@ pub fn to_camera_right(dets: &[BoxDet], frame: BranchFrame, frame_size: [u32; 2]
                 .collect()
         }
     }
+}
+
+/// The class height (DESIGN.md §5) in f64: `ObjectClass::height_m` is f32,
+/// and 1.8f32 widened is not 1.8 (a few µpx off the Python reference).
+/// Unknown labels take the car's 1.5 m.
+pub fn class_height_m(label: u32) -> f64 {
+    let h = ObjectClass::try_from(label).map(|c| c.height_m()).unwrap_or(1.5) as f64;
+    (h * 1000.0).round() / 1000.0
 }
 
 #[cfg(test)]
@@ -68,5 +76,44 @@ mod tests {
         for k in 0..4 {
             assert!((out2[0].bbox[k] - b[k]).abs() < 1e-9);
         }
+    }
+}
+
+#[cfg(test)]
+mod vector_tests {
+    use super::*;
+
+    /// Axis-aligned BEV boxes (the BEV branches' output form) through
+    /// [`to_camera_right`] against the Python geometry's projection.
+    #[test]
+    fn matches_python_projection_vectors() {
+        let doc = crate::testvectors::load("projection.json");
+        let mut checked = 0;
+        for c in doc["cases"].as_array().expect("cases") {
+            if c["camera"] != "camera_right" || c["rotation_deg"].as_f64() != Some(0.0) {
+                continue;
+            }
+            let pos: Vec<f64> = c["position"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+            let label = c["label"].as_u64().unwrap() as u32;
+            let det = BoxDet { bbox: [pos[0], pos[1], pos[0] + pos[2], pos[1] + pos[3]], score: 0.5, label };
+            let out = to_camera_right(&[det], BranchFrame::Bev, [1152, 1152]);
+            match c["expected"].as_array() {
+                None => assert!(out.is_empty(), "{}: expected out of view, got {out:?}", c["name"]),
+                Some(e) => {
+                    assert_eq!(out.len(), 1, "{}", c["name"]);
+                    for k in 0..4 {
+                        let want = e[k].as_f64().unwrap();
+                        assert!(
+                            (out[0].bbox[k] - want).abs() < 1e-6,
+                            "{} coord {k}: {} vs {want}",
+                            c["name"],
+                            out[0].bbox[k]
+                        );
+                    }
+                }
+            }
+            checked += 1;
+        }
+        assert!(checked >= 8, "only {checked} unrotated right-camera cases");
     }
 }

@@ -242,9 +242,7 @@ mod tests {
 
     #[test]
     fn matches_ensemble_boxes_vectors() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/testvectors/wbf.json");
-        let text = std::fs::read_to_string(path).expect("models/testvectors/wbf.json (data engineer's vectors)");
-        let f: File = serde_json::from_str(&text).unwrap();
+        let f: File = serde_json::from_value(crate::testvectors::load("wbf.json")).unwrap();
         let p = WbfParams {
             iou_thr: f.parameters.iou_thr,
             skip_box_thr: f.parameters.skip_box_thr,
