@@ -171,6 +171,23 @@ impl SensorPublisher {
         Ok(self.decide(monotonic_ns()))
     }
 
+    /// Sleeps until an advisory arrives or `timeout` passes (a WaitSet wait
+    /// on the advisory's event service, no polling), taking it in. Returns
+    /// whether one arrived. A driver calls this between frame times.
+    pub fn wait_advisory(&mut self, timeout: std::time::Duration) -> Result<bool, ClientError> {
+        match self.advisory_sub.receive(timeout)? {
+            Some(first) => {
+                let a = self.advisory_sub.try_latest()?.unwrap_or(first);
+                if self.advisory.is_none_or(|old| old.sequence != a.sequence || old.issued_ns != a.issued_ns) {
+                    tracing::debug!(sensor = self.sensor.name(), seq = a.sequence, gated = a.gated, "advisory");
+                }
+                self.advisory = Some(a);
+                Ok(true)
+            }
+            None => Ok(false),
+        }
+    }
+
     /// The decision at `now_ns` from the last advisory seen.
     pub fn decide(&self, now_ns: u64) -> MeasureDecision {
         match &self.advisory {

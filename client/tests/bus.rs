@@ -41,11 +41,10 @@ fn frame_round_trip_in_place() {
         let node = t.node("pub").unwrap();
         let names = t.names();
         let len = 4 * 1024 * 1024;
-        let p = FramePublisher::new(&node, &names.frames(Sensor::Lidar), &names.frame_events(Sensor::Lidar), len)
-            .unwrap();
+        let p =
+            FramePublisher::new(&node, &names.frames(Sensor::Lidar), &names.frame_events(Sensor::Lidar), len).unwrap();
         let node2 = t.node("sub").unwrap();
-        let s = FrameSubscriber::new(&node2, &names.frames(Sensor::Lidar), &names.frame_events(Sensor::Lidar))
-            .unwrap();
+        let s = FrameSubscriber::new(&node2, &names.frames(Sensor::Lidar), &names.frame_events(Sensor::Lidar)).unwrap();
         let mut loan = p.loan(len).unwrap();
         for (i, b) in loan.payload_mut().iter_mut().enumerate() {
             *b = (i % 251) as u8;
@@ -115,10 +114,7 @@ fn advisory_history_and_lease() {
         assert_eq!(s.frames_suppressed, 1);
         assert!((s.motor_energy_j - 0.6).abs() < 1e-9);
         // A sensor-less status subscription is refused with a clear error.
-        assert!(matches!(
-            StatusSubscriber::new(&node3, &t.names(), None),
-            Err(ClientError::SensorRequired { .. })
-        ));
+        assert!(matches!(StatusSubscriber::new(&node3, &t.names(), None), Err(ClientError::SensorRequired { .. })));
         let _ = FrameHeader::default();
         let sub = AdvisorySubscriber::new(&node3, &t.names(), None).unwrap();
         adv.publish(&ClockGatingAdvisory { sequence: 2, ..a }).unwrap();

@@ -7,3 +7,4 @@
 //!   sequences (`ecofusion-sim`).
 
 pub mod radiate;
+pub mod replay;

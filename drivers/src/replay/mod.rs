@@ -1,0 +1,266 @@
+//! Replay drivers: publish a RADIATE-layout sequence's frames of one sensor
+//! at their recorded rate through a [`SensorPublisher`], honouring the
+//! clock-gating advisory, or publish the sequence's scene kind as the
+//! driving context.
+//!
+//! A gated sensor stops *measuring*: its frame periods pass without a frame
+//! being decoded or published, its status says the motor still runs, and
+//! the period is accounted at motor power only (DESIGN.md §6). It measures
+//! again at the first frame period after the advisory ungates it or its
+//! lease runs out.
+
+use crate::radiate::{FrameShape, ReadError, Sequence};
+use ecofusion_client::{ClientError, ContextPublisher, SensorPublisher, Transport};
+use ecofusion_types::{DrivingContext, Sensor, monotonic_ns};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Why a replay stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The sequence or a frame could not be read.
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    /// The shared-memory bus failed.
+    #[error(transparent)]
+    Client(#[from] ClientError),
+    /// The sequence holds no frame of the sensor.
+    #[error("{}: no {sensor} frames (expected files in {}/)", dir.display(), sensor.radiate_folder())]
+    NoFrames {
+        /// The sequence folder.
+        dir: PathBuf,
+        /// The sensor.
+        sensor: Sensor,
+    },
+    /// A speed that is not a positive finite number.
+    #[error("--speed must be a positive number, got {0}")]
+    BadSpeed(f64),
+}
+
+/// Settings of one sensor's replay.
+#[derive(Debug, Clone)]
+pub struct ReplayConfig {
+    /// Which sensor's frames to publish.
+    pub sensor: Sensor,
+    /// The sequence folder.
+    pub sequence: PathBuf,
+    /// Playback speed (1.0 = recorded rate).
+    pub speed: f64,
+    /// Start again at the first frame after the last.
+    pub looping: bool,
+    /// Stop after this many frame periods (measured or gated).
+    pub max_periods: Option<u64>,
+    /// Namespace and iceoryx2 configuration.
+    pub transport: Transport,
+}
+
+/// What a replay did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ReplayReport {
+    /// Frame periods passed.
+    pub periods: u64,
+    /// Frames published.
+    pub sent: u64,
+    /// Periods gated (nothing measured).
+    pub suppressed: u64,
+    /// Frames skipped because they did not decode or did not fit the
+    /// sensor's geometry.
+    pub skipped: u64,
+    /// Sensor energy, joules.
+    pub energy_j: f64,
+}
+
+/// The recorded time offsets of a sensor's frames from the first one,
+/// scaled by `1 / speed`; the loop period is appended so a looping replay
+/// keeps the cadence across the wrap.
+fn schedule(times: &[u64], sensor: Sensor, speed: f64) -> (Vec<u64>, u64) {
+    let t0 = times.first().copied().unwrap_or(0);
+    let offs: Vec<u64> = times.iter().map(|t| (t.saturating_sub(t0) as f64 / speed) as u64).collect();
+    // A frame period after the last frame before the first comes again.
+    let gap = if times.len() >= 2 {
+        (times[times.len() - 1] - times[0]) / (times.len() as u64 - 1)
+    } else {
+        sensor.period_ns()
+    };
+    let span = offs.last().copied().unwrap_or(0) + (gap as f64 / speed) as u64;
+    (offs, span.max(1))
+}
+
+/// Replays `cfg.sensor`'s frames until the sequence ends (or forever with
+/// `looping`), `stop` is set, or `max_periods` passed.
+pub fn replay_sensor(cfg: &ReplayConfig, stop: &AtomicBool) -> Result<ReplayReport, ReplayError> {
+    if !(cfg.speed.is_finite() && cfg.speed > 0.0) {
+        return Err(ReplayError::BadSpeed(cfg.speed));
+    }
+    let span = tracing::info_span!("replay", sensor = cfg.sensor.name(), seq = %cfg.sequence.display());
+    let _enter = span.enter();
+    let seq = Sequence::open(&cfg.sequence)?;
+    let frames = seq.frames(cfg.sensor);
+    if frames.is_empty() {
+        return Err(ReplayError::NoFrames { dir: cfg.sequence.clone(), sensor: cfg.sensor });
+    }
+    let times: Vec<u64> = frames.iter().map(|f| f.timestamp_ns).collect();
+    let (offsets, loop_span) = schedule(&times, cfg.sensor, cfg.speed);
+    let mut publisher = SensorPublisher::new(&cfg.transport, cfg.sensor)?;
+    let max_len = cfg.sensor.geometry().max_payload_bytes();
+    // Lidar frames are CSV text: the point count is only known after
+    // parsing, and a sample's length is fixed at loan, so points are parsed
+    // here and copied once into an exactly sized sample. Images decode
+    // straight into the sample.
+    let mut scratch = if cfg.sensor == Sensor::Lidar { vec![0u8; max_len] } else { Vec::new() };
+    let mut report = ReplayReport::default();
+    let start = Instant::now();
+    tracing::info!(frames = frames.len(), speed = cfg.speed, looping = cfg.looping, "replay started");
+    let mut k = 0usize;
+    let mut lap = 0u64;
+    loop {
+        if stop.load(Ordering::Relaxed) || cfg.max_periods.is_some_and(|m| report.periods >= m) {
+            break;
+        }
+        if k == frames.len() {
+            if !cfg.looping {
+                break;
+            }
+            k = 0;
+            lap += 1;
+        }
+        let due = start + Duration::from_nanos(lap * loop_span + offsets[k]);
+        // Sleep until the frame time, waking for advisories (and to check `stop`).
+        while !stop.load(Ordering::Relaxed) {
+            let left = due.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            publisher.wait_advisory(left.min(Duration::from_millis(100)))?;
+        }
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let frame = &frames[k];
+        let measure = publisher.poll_advisory()?.measure();
+        if measure {
+            match publish_frame(&seq, frame, &mut publisher, &mut scratch, max_len) {
+                Ok(true) => report.sent += 1,
+                Ok(false) => report.skipped += 1,
+                Err(ReplayError::Read(e)) => {
+                    tracing::warn!("frame skipped: {e}");
+                    report.skipped += 1;
+                }
+                Err(e) => return Err(e),
+            }
+        } else {
+            report.suppressed += 1;
+        }
+        publisher.finish_period(measure)?;
+        report.periods += 1;
+        k += 1;
+    }
+    let m = publisher.meter();
+    report.energy_j = m.measuring_energy_j() + m.motor_energy_j();
+    tracing::info!(sent = report.sent, suppressed = report.suppressed, energy_j = report.energy_j, "replay stopped");
+    Ok(report)
+}
+
+/// Decodes `frame` into a loaned sample and sends it. `Ok(false)` when the
+/// frame does not fit the sensor's declared geometry (logged, not sent).
+fn publish_frame(
+    seq: &Sequence,
+    frame: &crate::radiate::FrameRef,
+    publisher: &mut SensorPublisher,
+    scratch: &mut [u8],
+    max_len: usize,
+) -> Result<bool, ReplayError> {
+    let sensor = publisher.sensor();
+    let sent = if sensor == Sensor::Lidar {
+        let shape = seq.load_into(frame, scratch)?;
+        let FrameShape::Points { count } = shape else {
+            return Ok(false);
+        };
+        let len = shape.payload_len();
+        if count == 0 {
+            tracing::warn!(index = frame.index, "empty lidar frame not sent");
+            return Ok(false);
+        }
+        let mut loan = publisher.loan(len)?;
+        loan.payload_mut().copy_from_slice(&scratch[..len]);
+        let h = loan.header_mut();
+        h.point_count = count;
+        h.source_time_ns = frame.timestamp_ns;
+        h.source_index = frame.index;
+        loan.send()?
+    } else {
+        let mut loan = publisher.loan(max_len)?;
+        let shape = seq.load_into(frame, loan.payload_mut())?;
+        let FrameShape::Image { width, height, stride } = shape else {
+            return Ok(false);
+        };
+        if shape.payload_len() != max_len {
+            tracing::warn!(index = frame.index, width, height, "frame does not match the sensor's geometry; not sent");
+            return Ok(false);
+        }
+        let h = loan.header_mut();
+        h.width = width;
+        h.height = height;
+        h.stride = stride;
+        h.source_time_ns = frame.timestamp_ns;
+        h.source_index = frame.index;
+        loan.send()?
+    };
+    publisher.record_sent(sent);
+    Ok(true)
+}
+
+/// Settings of the context driver.
+#[derive(Debug, Clone)]
+pub struct ContextConfig {
+    /// The sequence folder (its `meta.json` names the scene kind).
+    pub sequence: PathBuf,
+    /// Republish this often (default 1 s) so a late subscriber gets it.
+    pub period: Duration,
+    /// Stop after this many publications.
+    pub max_messages: Option<u64>,
+    /// Namespace and iceoryx2 configuration.
+    pub transport: Transport,
+}
+
+/// Publishes the sequence's scene kind as the driving context until `stop`.
+/// Returns how many messages were published.
+pub fn publish_context(cfg: &ContextConfig, stop: &AtomicBool) -> Result<u64, ReplayError> {
+    let seq = Sequence::open(&cfg.sequence)?;
+    let scene = seq.meta().scene;
+    let node = cfg.transport.node("driver-context")?;
+    let publisher = ContextPublisher::new(&node, &cfg.transport.names(), None)?;
+    tracing::info!(scene = scene.name(), seq = %cfg.sequence.display(), "context driver up");
+    let mut n = 0u64;
+    while !stop.load(Ordering::Relaxed) && cfg.max_messages.is_none_or(|m| n < m) {
+        n += 1;
+        publisher.publish(&DrivingContext {
+            sequence: n,
+            time_ns: monotonic_ns(),
+            scene: scene as u32,
+            reserved: 0,
+        })?;
+        let until = Instant::now() + cfg.period;
+        while !stop.load(Ordering::Relaxed) && Instant::now() < until {
+            std::thread::sleep(until.saturating_duration_since(Instant::now()).min(Duration::from_millis(50)));
+        }
+    }
+    Ok(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedule_scales_and_wraps() {
+        let t = [1_000_000_000, 1_250_000_000, 1_500_000_000];
+        let (o, span) = schedule(&t, Sensor::Radar, 2.0);
+        assert_eq!(o, vec![0, 125_000_000, 250_000_000]);
+        assert_eq!(span, 375_000_000);
+        let (o, span) = schedule(&[5], Sensor::Lidar, 1.0);
+        assert_eq!(o, vec![0]);
+        assert_eq!(span, 100_000_000);
+    }
+}
