@@ -101,3 +101,52 @@ def export_gate(gate: DeepGate, feature_shapes: dict[str, tuple], n_configs: int
     args = tuple(torch.randn(*feature_shapes[k]) for k in keys)
     _export(ExportGate(gate), args, path, keys, ["losses"])
     return {"inputs": [_spec(k, "float32", feature_shapes[k]) for k in keys], "output": _spec("losses", "float32", [1, n_configs])}
+
+
+def write_pack(
+    net,
+    out: str | Path,
+    *,
+    name: str,
+    knowledge: dict[str, int],
+    knowledge_losses: dict[str, list[float]],
+    provenance: dict,
+    fixture_inputs: dict,
+    fixture: dict,
+    configurations: list[list[int]] | None = None,
+    extra_energy: dict | None = None,
+) -> dict:
+    """Exports every stem, branch and gate of ``net`` into ``out`` and writes ``manifest.json``,
+    ``parity.json`` and ``parity_inputs.npz``; returns the manifest.
+    """
+    from . import manifest as mf
+    from . import parity
+    from .nets import BRANCHES, STEMS
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    net = net.eval()
+    cfg = net.cfg
+    shapes = {k: cfg.feature_shape(k) for k in FEATURES}
+    phi = configurations if configurations is not None else mf.all_configurations()
+    stem_specs = {k: export_stem(net.stems[k], out / mf.stem_file(k)) for k in STEMS}
+    for k in FEATURES:
+        got = tuple(stem_specs[FEATURES[k][0]]["output"]["shape"])
+        if got != tuple(shapes[k]):
+            raise ExportError(f"stem {FEATURES[k][0]}: output {got}, the branches expect {shapes[k]}")
+    branch_specs = {b: export_branch(net.branches[b], b, shapes, out / mf.branch_file(b)) for b in BRANCHES}
+    gate_specs = {g: export_gate(net.gates[g], shapes, len(phi), out / mf.gate_file(g)) for g in ("deep", "attention")}
+    m = mf.build_manifest(
+        name=name,
+        stem_specs=stem_specs,
+        branch_specs=branch_specs,
+        gate_specs=gate_specs,
+        knowledge=knowledge,
+        knowledge_losses=knowledge_losses,
+        provenance=provenance,
+        configurations=phi,
+        extra_energy=extra_energy,
+    )
+    mf.write(m, out / "manifest.json")
+    parity.write_reference(out, net, fixture_inputs, fixture)
+    return m
