@@ -326,6 +326,12 @@ impl Run<'_> {
             }
             std::thread::sleep(Duration::from_millis(100));
             live.drain();
+            for (&d, s) in drivers[1..].iter().zip(Sensor::ALL) {
+                let text = sup.log(d).and_then(|l| std::fs::read_to_string(l).ok()).unwrap_or_default();
+                if let Some((_, report)) = text.lines().rev().find_map(Status::parse_report).filter(|(r, _)| *r == s) {
+                    live.sensors.report(s, report);
+                }
+            }
             live.sensors.end_leg();
             for &d in &drivers[1..] {
                 if let Some(s) = sup.exited(d).filter(|s| !s.success() && s.code().is_some()) {

@@ -290,6 +290,8 @@ pub struct Status {
     pub frames_sent: u64,
     /// Frame periods in which the sensor did not measure.
     pub frames_suppressed: u64,
+    /// Frame periods since the driver started.
+    pub periods: u64,
     /// Sensor energy since the driver started, joules.
     pub energy_j: f64,
     /// Whether it is measuring now.
@@ -308,13 +310,40 @@ impl Status {
     pub fn parse(line: &str) -> Option<(Sensor, Status)> {
         let v: Value = serde_json::from_str(line).ok()?;
         let sensor: Sensor = v.get("sensor")?.as_str()?.parse().ok()?;
+        let frames_sent = v.get("frames_sent")?.as_u64()?;
+        let frames_suppressed = v.get("frames_suppressed").and_then(Value::as_u64).unwrap_or(0);
         Some((
             sensor,
             Status {
-                frames_sent: v.get("frames_sent")?.as_u64()?,
-                frames_suppressed: v.get("frames_suppressed").and_then(Value::as_u64).unwrap_or(0),
+                frames_sent,
+                frames_suppressed,
+                periods: frames_sent + frames_suppressed,
                 energy_j: v.get("energy_j")?.as_f64()?,
                 measuring: v.get("measuring").and_then(Value::as_bool).unwrap_or(true),
+            },
+        ))
+    }
+
+    /// Reads the report line `ecofusion-driver` prints when it ends
+    /// (`{"sensor", "periods", "sent", "suppressed", "energy_j", ...}`):
+    /// exact where status lines may miss the last periods.
+    ///
+    /// ```
+    /// use xtask::demo::stats::Status;
+    /// let (_, st) = Status::parse_report(r#"{"sensor":"lidar","periods":40,"sent":30,"suppressed":10,"skipped":0,"energy_j":38.4}"#).unwrap();
+    /// assert_eq!((st.periods, st.frames_sent, st.frames_suppressed), (40, 30, 10));
+    /// ```
+    pub fn parse_report(line: &str) -> Option<(Sensor, Status)> {
+        let v: Value = serde_json::from_str(line.trim()).ok()?;
+        let sensor: Sensor = v.get("sensor")?.as_str()?.parse().ok()?;
+        Some((
+            sensor,
+            Status {
+                frames_sent: v.get("sent")?.as_u64()?,
+                frames_suppressed: v.get("suppressed")?.as_u64()?,
+                periods: v.get("periods")?.as_u64()?,
+                energy_j: v.get("energy_j")?.as_f64()?,
+                measuring: true,
             },
         ))
     }
@@ -332,9 +361,13 @@ impl SensorLedger {
     /// Records a status line of the current leg (counters only grow within a leg).
     pub fn update(&mut self, sensor: Sensor, s: Status) {
         let c = &mut self.current[sensor.index()];
-        if c.is_none_or(|old| s.frames_sent + s.frames_suppressed >= old.frames_sent + old.frames_suppressed) {
+        if c.is_none_or(|old| s.periods >= old.periods) {
             *c = Some(s);
         }
+    }
+    /// Records a driver's final report for the current leg (replaces its status lines).
+    pub fn report(&mut self, sensor: Sensor, s: Status) {
+        self.current[sensor.index()] = Some(s);
     }
     /// Closes the current leg (its drivers have stopped).
     pub fn end_leg(&mut self) {
@@ -342,6 +375,7 @@ impl SensorLedger {
             if let Some(s) = c.take() {
                 d.frames_sent += s.frames_sent;
                 d.frames_suppressed += s.frames_suppressed;
+                d.periods += s.periods;
                 d.energy_j += s.energy_j;
             }
         }
@@ -353,6 +387,7 @@ impl SensorLedger {
             if let Some(s) = c {
                 t.frames_sent += s.frames_sent;
                 t.frames_suppressed += s.frames_suppressed;
+                t.periods += s.periods;
                 t.energy_j += s.energy_j;
             }
         }
@@ -364,10 +399,7 @@ impl SensorLedger {
     pub fn energy_j(&self) -> (f64, f64) {
         let t = self.totals();
         let used = t.iter().map(|s| s.energy_j).sum();
-        let all = Sensor::ALL
-            .iter()
-            .map(|&s| (t[s.index()].frames_sent + t[s.index()].frames_suppressed) as f64 * s.frame_energy_j(true))
-            .sum();
+        let all = Sensor::ALL.iter().map(|&s| t[s.index()].periods as f64 * s.frame_energy_j(true)).sum();
         (used, all)
     }
     /// The gateable sensors not measuring at their newest status.
@@ -383,7 +415,13 @@ mod ledger_tests {
     #[test]
     fn legs_add_up_and_gating_saves() {
         let mut l = SensorLedger::default();
-        let st = |sent, supp, e, m| Status { frames_sent: sent, frames_suppressed: supp, energy_j: e, measuring: m };
+        let st = |sent, supp, e, m| Status {
+            frames_sent: sent,
+            frames_suppressed: supp,
+            periods: sent + supp,
+            energy_j: e,
+            measuring: m,
+        };
         // Leg 1: radar measured 4 periods (6 J each).
         l.update(Sensor::Radar, st(2, 0, 12.0, true));
         l.update(Sensor::Radar, st(4, 0, 24.0, true));
@@ -396,6 +434,14 @@ mod ledger_tests {
         assert!((used - 26.4).abs() < 1e-9, "{used}");
         assert!((all - 48.0).abs() < 1e-9, "{all}");
         assert_eq!(l.totals()[Sensor::Radar.index()].frames_sent, 4);
+        // A final report replaces the leg's status lines.
+        l.report(
+            Sensor::Radar,
+            Status { frames_sent: 0, frames_suppressed: 5, periods: 5, energy_j: 3.0, measuring: true },
+        );
+        l.end_leg();
+        let (used, all) = l.energy_j();
+        assert!((used - 27.0).abs() < 1e-9 && (all - 54.0).abs() < 1e-9, "{used} {all}");
         assert!(Status::parse(r#"{"sensor":"sonar","frames_sent":1,"energy_j":1}"#).is_none());
     }
 }
