@@ -14,13 +14,14 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import sys
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from . import fusion
+from . import fusion, geometry, raster
 
 log = logging.getLogger(__name__)
 
@@ -377,16 +378,210 @@ def fusion_loss_vectors() -> dict:
     }
 
 
+# ---------------------------------------------------------------------------
+# Lidar rasterisation
+# ---------------------------------------------------------------------------
+
+
+def _hand_points() -> tuple[np.ndarray, list[str]]:
+    """Hand-placed points, each with the rule it exercises."""
+    cell = geometry.LIDAR_BEV_CELL_M
+    rows = [
+        ((0.5, 10.0, 0.0, 200.0), "ahead, 10 m, right camera view centre-ish; BEV value 128 + 100"),
+        ((0.5, 10.0, -1.5, 250.0), "same x, y at z = -1.5 exactly: ground, not in the BEV; in the forward image"),
+        ((0.5, 10.0, -1.49, 30.0), "z just above ground: BEV pixel shared with the first point, max value wins"),
+        ((0.52, 10.01, 0.3, 60.0), "same BEV pixel again with a lower value"),
+        ((-3.0, 25.0, 0.5, -20.0), "negative intensity clamps to 0: value 128"),
+        ((3.0, 25.0, 0.5, 900.0), "intensity above 255 clamps: value 255"),
+        ((4.0, 30.0, 1.0, 101.0), "odd intensity: floor(101 / 2) = 50, value 178"),
+        ((0.0, 0.0, 0.0, 10.0), "at the origin: BEV pixel (576, 576); range 0 is behind the right camera"),
+        ((-0.01, 0.01, 0.0, 10.0), "just left of and ahead of the centre: px floor(575.94) = 575, py floor(575.94) = 575"),
+        ((99.9, 0.0, 0.0, 50.0), "right edge of the grid: px 1151"),
+        ((100.0, 0.0, 0.0, 50.0), "x = 100 m: px = 1152, outside the grid"),
+        ((-100.0, 0.0, 0.0, 50.0), "x = -100 m: px = 0, inside"),
+        ((-100.01, 0.0, 0.0, 50.0), "x just below -100 m: px = -1, outside"),
+        ((0.0, 150.0, 0.0, 50.0), "150 m ahead: outside both grids (range > 100 m)"),
+        ((0.0, -20.0, 0.0, 80.0), "20 m behind: in the BEV, behind the camera"),
+        ((-12.0, 8.0, 0.2, 120.0), "ahead-left, outside the right camera's field of view"),
+        ((6.0, 8.0, -1.0, 40.0), "ahead-right, low: in view near the image's right half"),
+        ((1.0, 99.0, 0.0, 40.0), "99 m ahead: forward value 255 - floor(254 * r / 100) small"),
+        ((1.0, 40.0, 0.0, 40.0), "40 m ahead, same camera column region as a nearer point"),
+        ((1.0, 20.0, 0.0, 40.0), "20 m ahead"),
+        ((2.0, 15.0, -1.8, 7.0), "ground point ahead: forward image only"),
+        ((float("nan"), 5.0, 0.0, 10.0), "NaN x (written null): dropped"),
+        ((1.0, 5.0, 0.0, float("nan")), "NaN intensity (written null): dropped"),
+    ]
+    pts = np.array([[*r[0], i % 32] for i, r in enumerate(rows)], dtype=np.float32)
+    return pts, [r[1] for r in rows]
+
+
+def _scan_points(rng: np.random.Generator) -> np.ndarray:
+    """A small synthetic scan: rings over ground and a few boxy obstacles, plus far returns.
+
+    Coordinates are multiples of 1/64 m and intensities integers, so every value
+    is short in JSON and exact in float32.
+    """
+    pts = []
+    for ring in range(0, 32, 3):
+        n = 40
+        elev = np.deg2rad(-30.67 + ring * 1.33)
+        az = rng.uniform(-np.pi, np.pi, size=n)
+        r = np.where(elev < 0, np.minimum(1.7 / np.tan(-elev + 1e-3), 90.0), rng.uniform(5, 120, size=n))
+        r = r * rng.uniform(0.9, 1.1, size=n)
+        x = r * np.cos(elev) * np.sin(az)
+        y = r * np.cos(elev) * np.cos(az)
+        z = r * np.sin(elev)
+        pts.append(np.stack([x, y, z, rng.integers(0, 256, size=n), np.full(n, ring)], axis=1))
+    for cx, cy in [(2.0, 12.0), (-5.0, 20.0), (8.0, 35.0), (0.0, -15.0)]:
+        n = 50
+        pts.append(
+            np.stack(
+                [cx + rng.uniform(-0.9, 0.9, n), cy + rng.uniform(-2.2, 2.2, n), rng.uniform(-1.6, 0.0, n), rng.integers(20, 241, n), rng.integers(0, 32, n)],
+                axis=1,
+            )
+        )
+    p = np.concatenate(pts)
+    p[:, :3] = np.round(p[:, :3] * 64.0) / 64.0
+    p = p.astype(np.float32)
+    # Keep the vectors robust to a last-ulp difference in the camera matrix: no
+    # forward-projected point within 1e-6 px of a pixel boundary.
+    cam = geometry.transform_points(geometry.lidar_to_camera(geometry.Camera.RIGHT), p[:, :3].astype(np.float64))
+    uv, _ = geometry.project_points(geometry.CAMERA_RIGHT_INTRINSICS, cam)
+    frac = np.abs(uv - np.round(uv))
+    return p[np.all(frac > 1e-6, axis=1)]
+
+
+def lidar_raster_vectors() -> dict:
+    """Rasterisation cases: points and the sparse nonzero pixels of both images."""
+    params = raster.DEFAULT
+    hand, notes = _hand_points()
+    scan = _scan_points(np.random.default_rng(32))
+    cases = []
+    for name, what, pts, pt_notes in [
+        ("hand_placed", "one point per rule (see point_notes)", hand, notes),
+        ("synthetic_scan", "seeded 32-ring scan with ground, obstacles, out-of-range returns", scan, None),
+    ]:
+        bev = raster.lidar_bev(pts, params)
+        fwd = raster.lidar_forward(pts, params)
+        case = {
+            "name": name,
+            "description": what,
+            "points": [[float(v) if np.isfinite(v) else None for v in row[:4]] + [int(row[4])] for row in pts],
+        }
+        if pt_notes is not None:
+            case["point_notes"] = pt_notes
+        case["expected"] = {"bev": raster.sparse(bev), "forward": raster.sparse(fwd)}
+        cases.append(case)
+    return {
+        "description": (
+            "Lidar rasterisation reference (rules in models/ecofusion_models/raster.py). points: [x, y, z, intensity, "
+            "ring] lidar frame, each exactly a float32 (use them as f32, widen to f64 for all arithmetic; null stands "
+            "for NaN, which JSON cannot write). expected.bev / expected.forward: every nonzero pixel as [row, col, value] in "
+            "row-major order; all other pixels are 0. Images: BEV bev_size_px (w, h), forward forward_size_px (w, h) "
+            "uint8 single channel. Must match bit for bit."
+        ),
+        "params": params.to_json(),
+        "cases": cases,
+    }
+
+
+# ---------------------------------------------------------------------------
+# BEV box -> camera projection
+# ---------------------------------------------------------------------------
+
+
+def _place(x_m: float, y_m: float, w_m: float, l_m: float) -> list[float]:
+    """RADIATE position [x, y, w, h] (radar px) of a w_m x l_m footprint centred at (x_m, y_m)."""
+    cx, cy = geometry.radar_m_to_px((x_m, y_m))
+    w, h = w_m / geometry.RADAR_M_PER_PX, l_m / geometry.RADAR_M_PER_PX
+    return [cx - w / 2.0, cy - h / 2.0, w, h]
+
+
+def projection_vectors() -> dict:
+    """BEV boxes and their pseudo-3D camera boxes, plus the transforms and a few point projections."""
+    boxes = [
+        ("car_ahead_20m", _place(0.0, 20.0, 1.8, 4.5), 0.0, 1),
+        ("car_ahead_20m_rotated_30", _place(0.0, 20.0, 1.8, 4.5), 30.0, 1),
+        ("van_ahead_left_12m", _place(-3.5, 12.0, 2.0, 5.2), 0.0, 2),
+        ("truck_far_60m_rotated_-80", _place(4.0, 60.0, 2.5, 9.0), -80.0, 3),
+        ("bus_right_25m", _place(6.0, 25.0, 2.6, 11.0), 5.0, 4),
+        ("motorbike_8m", _place(1.0, 8.0, 0.8, 2.0), 12.5, 5),
+        ("bicycle_15m_crossing", _place(-2.0, 15.0, 0.6, 1.8), 90.0, 6),
+        ("pedestrian_5m", _place(0.5, 5.0, 0.6, 0.6), 0.0, 7),
+        ("group_of_pedestrians_10m_right", _place(3.0, 10.0, 2.0, 1.5), 45.0, 8),
+        ("car_very_far_95m", _place(0.0, 95.0, 1.8, 4.5), 0.0, 1),
+        ("car_behind", _place(0.0, -20.0, 1.8, 4.5), 0.0, 1),
+        ("car_far_right_out_of_view", _place(60.0, 5.0, 1.8, 4.5), 0.0, 1),
+        ("car_straddling_camera_plane_right", _place(2.5, 1.0, 1.8, 4.5), 0.0, 1),
+        ("car_partly_out_of_view_left", _place(-9.0, 10.0, 1.8, 4.5), 0.0, 1),
+        ("car_beside_left_out_of_view", _place(-3.0, 0.0, 1.8, 4.5), 0.0, 1),
+        ("bus_close_4m_fills_the_image", _place(0.0, 4.0, 2.6, 3.0), 0.0, 4),
+    ]
+    cases = []
+    for name, pos, rot, label in boxes:
+        height = geometry.CLASS_HEIGHT_M[label]
+        for cam in geometry.Camera:
+            b = geometry.bev_box_to_camera(pos, rot, height, cam)
+            cases.append(
+                {
+                    "name": f"{name}/{cam.value}",
+                    "position": pos,
+                    "rotation_deg": rot,
+                    "label": label,
+                    "height_m": height,
+                    "camera": cam.value,
+                    "corners_px": [list(c) for c in geometry.bev_box_corners(pos, rot)],
+                    "aabb_px": list(geometry.bev_aabb(pos, rot)),
+                    "expected": None if b is None else list(b),
+                }
+            )
+    points = []
+    for cam in geometry.Camera:
+        for p in [(0.0, 10.0, 0.0), (3.0, 20.0, -1.7), (-5.0, 8.0, 1.0), (0.2, 0.05, 0.0), (0.0, -5.0, 0.0), (30.0, 10.0, 0.5)]:
+            pc = geometry.transform_point(geometry.radar_to_camera(cam), p)
+            uv = geometry.project(cam.intrinsics, pc)
+            points.append({"camera": cam.value, "radar_m": list(p), "camera_m": list(pc), "pixel": None if uv is None else list(uv)})
+    return {
+        "description": (
+            "BEV box -> camera box reference (port of shared-types/src/calib.rs in models/ecofusion_models/geometry.py). "
+            "position [x, y, w, h] radar px, rotation_deg, height_m (class height of label), camera; corners_px: the "
+            "footprint corners (bev_box_corners), aabb_px: their axis-aligned bounds (the BEV branches' target box); "
+            "expected: [x1, y1, x2, y2] camera px or null when not in view. points: radar-frame points through "
+            "radar_to_camera and project (null: behind the near plane). transforms: row-major 4x4."
+        ),
+        "tolerance": {"pixel": 1e-9, "matrix": 1e-15},
+        "transforms": {
+            "radar_to_camera_left": geometry.radar_to_camera(geometry.Camera.LEFT),
+            "radar_to_camera_right": geometry.radar_to_camera(geometry.Camera.RIGHT),
+            "lidar_to_camera_left": geometry.lidar_to_camera(geometry.Camera.LEFT),
+            "lidar_to_camera_right": geometry.lidar_to_camera(geometry.Camera.RIGHT),
+        },
+        "points": points,
+        "cases": cases,
+    }
+
+
 #: Each vector file and the function that builds it.
 BUILDERS: dict[str, Callable[[], dict]] = {
     "wbf.json": wbf_vectors,
     "fusion_loss.json": fusion_loss_vectors,
+    "lidar_raster.json": lidar_raster_vectors,
+    "projection.json": projection_vectors,
 }
 
 
+_FLAT_LIST = re.compile(r"\[\s*([^\[\]{}\"]*?)\s*\]")
+
+
 def render(doc: dict) -> str:
-    """The exact text written for a vector document (stable across runs)."""
-    return json.dumps(doc, indent=1, sort_keys=False) + "\n"
+    """The exact text written for a vector document (stable across runs).
+
+    Indented JSON with innermost lists of numbers on one line. Strictly valid
+    JSON: ``allow_nan=False``, so a non-finite value is a generator bug.
+    """
+    text = json.dumps(doc, indent=1, allow_nan=False)
+    text = _FLAT_LIST.sub(lambda m: "[" + re.sub(r"\s*\n\s*", " ", m.group(1)) + "]", text)
+    return text + "\n"
 
 
 def generate(out_dir: Path = DEFAULT_DIR) -> list[Path]:

@@ -1,0 +1,147 @@
+"""The stems' input preprocessing, in one place (DESIGN.md §3, §8).
+
+Stems take ``uint8`` NHWC at the sensor's native resolution; resizing and
+normalisation happen inside the exported stem graph. The training cache
+(``dataset.py``) stores inputs already resized with the very same function, so
+what the models train on is what the exported stems compute:
+
+- :func:`resize_for_stem` (``kind``, ``uint8 [N, H, W, C]``) -> ``float32
+  [N, C, h, w]`` on the 0..255 scale at the stem's internal size
+  (:data:`STEM_SIZE`): a cast, then for the lidar images a 3x3 max filter
+  (stride 1, so each sparse return covers 3x3 pixels and survives the
+  down-sampling), then ``torch.nn.functional.interpolate(mode='bilinear',
+  align_corners=False, antialias=False)``.
+- :func:`normalise` (``kind``, float NCHW) -> ``(x - mean) / std`` with
+  HydraFusion's constants (:data:`MEAN`, :data:`STD`).
+- :func:`stem_input` = ``normalise(resize_for_stem(...))``: what the stem's
+  ``conv1`` sees. Export it inside the stem module (``StemPreprocess``).
+
+All of it is plain torch ops that the TorchScript ONNX exporter maps to
+``Transpose``, ``Cast``, ``MaxPool``, ``Resize`` (linear, half_pixel) and
+elementwise ``Sub``/``Div``.
+
+>>> import torch
+>>> x = torch.zeros(1, 376, 672, 3, dtype=torch.uint8)
+>>> tuple(resize_for_stem("camera", x).shape)
+(1, 3, 188, 336)
+>>> tuple(stem_input("radar", torch.zeros(2, 1152, 1152, 1, dtype=torch.uint8)).shape)
+(2, 1, 288, 288)
+"""
+
+from __future__ import annotations
+
+from typing import Union
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+#: Stem kinds (the manifest's ``StemKind`` names).
+KINDS: tuple[str, ...] = ("camera", "radar", "lidar_bev", "lidar_forward")
+
+#: Native input (height, width, channels) per stem kind: the sensor's or the raster's.
+NATIVE_SHAPE: dict[str, tuple[int, int, int]] = {
+    "camera": (376, 672, 3),
+    "radar": (1152, 1152, 1),
+    "lidar_bev": (1152, 1152, 1),
+    "lidar_forward": (376, 672, 1),
+}
+
+#: Internal (height, width) each stem resizes to. Early-fusion branches
+#: concatenate stem features, so radar and lidar_bev must agree, and so must
+#: camera and lidar_forward. Every factor is an integer (2 and 4): with a
+#: non-integer factor (1152 -> 320) ONNX Runtime's Resize computes its sample
+#: positions differently from torch and the outputs differ by up to 0.04 on the
+#: 0..255 scale; with integer factors they agree to float rounding.
+STEM_SIZE: dict[str, tuple[int, int]] = {
+    "camera": (188, 336),
+    "radar": (288, 288),
+    "lidar_bev": (288, 288),
+    "lidar_forward": (188, 336),
+}
+
+#: Per-channel mean on the 0..255 scale (HydraFusion's; lidar_forward reuses the
+#: BEV lidar value: both are sparse lidar images with mostly empty pixels).
+MEAN: dict[str, tuple[float, ...]] = {
+    "camera": (88.127, 90.561, 90.510),
+    "radar": (15.5574,),
+    "lidar_bev": (2.17140,),
+    "lidar_forward": (2.17140,),
+}
+#: Per-channel standard deviation on the 0..255 scale (HydraFusion's; lidar_forward as lidar_bev).
+STD: dict[str, tuple[float, ...]] = {
+    "camera": (66.745, 74.389, 75.687),
+    "radar": (18.4687,),
+    "lidar_bev": (20.9803,),
+    "lidar_forward": (20.9803,),
+}
+
+#: Stem kinds whose input is a sparse lidar raster (max-filtered before resizing).
+SPARSE_KINDS = frozenset({"lidar_bev", "lidar_forward"})
+
+Tensorish = Union[torch.Tensor, np.ndarray]
+
+
+class PreprocessError(ValueError):
+    """Wrong stem kind or input shape/dtype (the message names what was expected)."""
+
+
+def _check(kind: str, x: torch.Tensor) -> None:
+    if kind not in NATIVE_SHAPE:
+        raise PreprocessError(f"unknown stem kind {kind!r}; expected one of {', '.join(KINDS)}")
+    if x.dim() != 4 or tuple(x.shape[1:]) != NATIVE_SHAPE[kind]:
+        raise PreprocessError(f"{kind} stem input: expected [N, {', '.join(map(str, NATIVE_SHAPE[kind]))}] NHWC, got {list(x.shape)}")
+    if x.dtype != torch.uint8:
+        raise PreprocessError(f"{kind} stem input: expected uint8, got {x.dtype}")
+
+
+def resize_for_stem(kind: str, uint8_nhwc: Tensorish) -> torch.Tensor:
+    """``uint8 [N, H, W, C]`` at native size -> ``float32 [N, C, h, w]`` (0..255 scale) at :data:`STEM_SIZE`.
+
+    Traceable (no data-dependent control flow); the shape checks use static shapes.
+    """
+    if torch.jit.is_tracing():  # exporting: shapes are fixed by the example input
+        x = uint8_nhwc
+    else:
+        x = torch.as_tensor(uint8_nhwc)
+        _check(kind, x)
+    x = x.permute(0, 3, 1, 2).to(torch.float32)
+    if kind in SPARSE_KINDS:
+        x = F.max_pool2d(x, kernel_size=3, stride=1, padding=1)
+    return F.interpolate(x, size=STEM_SIZE[kind], mode="bilinear", align_corners=False, antialias=False)
+
+
+def normalise(kind: str, x: torch.Tensor) -> torch.Tensor:
+    """``(x - mean) / std`` per channel, for float NCHW on the 0..255 scale."""
+    if kind not in MEAN:
+        raise PreprocessError(f"unknown stem kind {kind!r}; expected one of {', '.join(KINDS)}")
+    mean = torch.tensor(MEAN[kind], dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
+    std = torch.tensor(STD[kind], dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
+    return (x - mean) / std
+
+
+def stem_input(kind: str, uint8_nhwc: Tensorish) -> torch.Tensor:
+    """What the stem's ``conv1`` sees: :func:`normalise` of :func:`resize_for_stem`."""
+    return normalise(kind, resize_for_stem(kind, uint8_nhwc))
+
+
+class StemPreprocess(torch.nn.Module):
+    """:func:`stem_input` as a module, to put in front of a stem before export.
+
+    ``from_resized=True`` skips the resize (for training on cached, already
+    resized inputs): ``forward`` then takes float NCHW at :data:`STEM_SIZE`.
+    """
+
+    def __init__(self, kind: str, from_resized: bool = False):
+        super().__init__()
+        if kind not in KINDS:
+            raise PreprocessError(f"unknown stem kind {kind!r}; expected one of {', '.join(KINDS)}")
+        self.kind = kind
+        self.from_resized = from_resized
+        self.register_buffer("mean", torch.tensor(MEAN[kind], dtype=torch.float32).view(1, -1, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(STD[kind], dtype=torch.float32).view(1, -1, 1, 1), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        if not self.from_resized:
+            x = resize_for_stem(self.kind, x)
+        return (x - self.mean) / self.std
