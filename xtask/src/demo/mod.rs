@@ -13,7 +13,7 @@ pub mod supervisor;
 use crate::cmd::{self, say};
 use crate::{Error, Result, Workspace, io_err, setup};
 use drive::Leg;
-use ecofusion_client::{NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV};
+use ecofusion_client::{NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, Transport};
 use ecofusion_types::manifest::{Manifest, StemKind};
 use ecofusion_types::{Branch, SceneKind, Sensor};
 use stats::{Cycle, SecondLine, SensorLedger, Status, Window};
@@ -166,6 +166,38 @@ impl Isolation {
         c.env(NAMESPACE_ENV, &self.namespace).env(PREFIX_ENV, &self.prefix).env(ROOT_ENV, &self.root);
     }
 
+    /// The transport every demo process builds from the environment.
+    pub fn transport(&self) -> Transport {
+        Transport::new(&self.namespace).with_prefix(&self.prefix).with_root(&self.root)
+    }
+
+    /// Once every demo process has stopped: removes the resources of nodes
+    /// that died without cleaning up (a child killed after ignoring SIGINT),
+    /// then the prefix's global management file, which iceoryx2 leaves by
+    /// design. Returns how many dead nodes `try_cleanup_dead_nodes` removed
+    /// (iceoryx2 may already have removed them when the cleanup node was
+    /// created, so 0 does not mean nothing was cleaned).
+    pub fn clean_up(&self) -> usize {
+        let mut cleaned = 0;
+        match self.transport().node("xtask-demo-cleanup") {
+            Ok(node) => {
+                let c = node.try_cleanup_dead_nodes();
+                cleaned = c.cleanups as usize;
+                if c.failed_cleanups > 0 {
+                    say("demo", format_args!("{} dead nodes could not be cleaned up", c.failed_cleanups));
+                }
+            }
+            Err(e) => say("demo", format_args!("no cleanup node: {e}")),
+        }
+        for p in self.leftovers() {
+            if p.file_name().is_some_and(|n| n.to_string_lossy().contains("global_mgmt")) {
+                let _ = std::fs::remove_file(&p);
+            }
+        }
+        let _ = std::fs::remove_dir_all(&self.root);
+        cleaned
+    }
+
     /// Shared-memory files under this prefix still in `/dev/shm`.
     pub fn leftovers(&self) -> Vec<PathBuf> {
         let mut v: Vec<PathBuf> = std::fs::read_dir("/dev/shm")
@@ -198,7 +230,10 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&logs).map_err(io_err(&logs))?;
     let run = Run { bins: &bins, iso: &iso, ort: &ort, pack: &pack, logs: &logs, speed: args.speed };
     let outcome = run.drive(&legs, late_j);
-    let _ = std::fs::remove_dir_all(&iso.root);
+    let cleaned = iso.clean_up();
+    if cleaned > 0 {
+        say("demo", format_args!("cleaned up {cleaned} dead iceoryx2 nodes"));
+    }
     let left = iso.leftovers();
     match (&outcome, left.is_empty()) {
         (_, true) => say("demo", format_args!("nothing left in /dev/shm under prefix {}", iso.prefix)),
@@ -229,6 +264,9 @@ struct Run<'a> {
 }
 
 const GRACE: Duration = Duration::from_secs(3);
+/// What `ecofusion serve` logs once its cycle loop runs.
+const READY_LINE: &str = "service loop up";
+const READY_WAIT: Duration = Duration::from_secs(30);
 
 impl Run<'_> {
     fn command(&self, program: &Path) -> Command {
@@ -259,10 +297,26 @@ impl Run<'_> {
         let mut serve = self.command(&self.bins.ecofusion);
         serve.arg("serve").arg("--pack").arg(self.pack).args(["--namespace", ns]);
         let service = sup.spawn_logged("service", serve, &self.log("service"))?;
-        // The service loads and checks every model before it serves.
+        // The service loads and checks every model before its loop is up
+        // (it logs `service loop up`); drivers started earlier would only
+        // lose frames, so wait for it, but not forever.
         let t = Instant::now();
-        while t.elapsed() < Duration::from_secs(2) && !crate::interrupted() {
+        loop {
             self.check_alive(&mut sup, service)?;
+            if crate::interrupted() {
+                return Err(Error::Interrupted);
+            }
+            if std::fs::read_to_string(self.log("service")).is_ok_and(|l| l.contains(READY_LINE)) {
+                say("demo", format_args!("service up after {:.1}s", t.elapsed().as_secs_f64()));
+                break;
+            }
+            if t.elapsed() > READY_WAIT {
+                say(
+                    "demo",
+                    format_args!("service alive but no `{READY_LINE}` in its log after {READY_WAIT:?}; going on"),
+                );
+                break;
+            }
             std::thread::sleep(Duration::from_millis(50));
         }
         let mut echo = self.command(&self.bins.ecofusion);
@@ -453,5 +507,71 @@ fn summary(total: &Window, sensors: &SensorLedger, late_j: Option<f64>) {
                 t.energy_j
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ecofusion_client::DetectionPublisher;
+
+    #[test]
+    fn missing_pack_says_how_to_make_one() {
+        let d = std::env::temp_dir().join(format!("xtask-nopack-{}", std::process::id()));
+        let ws = Workspace::at(&d);
+        let e = load_pack(&ws, &ws.pack()).unwrap_err().to_string();
+        assert!(e.contains("manifest.json") && e.contains("cargo xtask train --full"), "{e}");
+        std::fs::create_dir_all(ws.pack()).unwrap();
+        std::fs::write(ws.pack().join("manifest.json"), "{\"format_version\": 1,\n \"name\": 3}").unwrap();
+        let e = load_pack(&ws, &ws.pack()).unwrap_err().to_string();
+        assert!(e.contains("invalid model-pack manifest") && e.contains("line 2"), "{e}");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    /// A process with a node and a publisher under a test prefix is killed
+    /// with SIGKILL (so it cannot clean up); `clean_up` must leave nothing.
+    #[test]
+    fn clean_up_removes_what_a_killed_process_left() {
+        let iso = Isolation {
+            namespace: format!("xtcl{}", std::process::id()),
+            prefix: format!("xtcl{}_", std::process::id()),
+            root: std::env::temp_dir().join(format!("xtask-cleanup-{}", std::process::id())),
+        };
+        let log = std::env::temp_dir().join(format!("xtask-cleanup-{}.log", std::process::id()));
+        let mut sup = Supervisor::new();
+        let mut helper = Command::new(std::env::current_exe().unwrap());
+        helper.args(["--exact", "demo::tests::publisher_helper", "--nocapture", "--ignored"]);
+        iso.apply(&mut helper);
+        let (id, rx) = sup.spawn_piped("helper", helper, &log).unwrap();
+        loop {
+            match rx.recv_timeout(Duration::from_secs(30)) {
+                Ok(l) if l == "published" => break,
+                Ok(_) => continue,
+                Err(e) => panic!("helper never published ({e}): {}", supervisor::tail(&log, 20)),
+            }
+        }
+        assert!(!iso.leftovers().is_empty(), "the helper made no shared memory under {}", iso.prefix);
+        // SIGKILL at once: the helper cannot clean up after itself.
+        assert_eq!(sup.stop(id, Duration::ZERO), Stopped::Killed);
+        assert!(!iso.leftovers().is_empty(), "the killed helper left nothing to clean up");
+        iso.clean_up();
+        assert_eq!(iso.leftovers(), Vec::<PathBuf>::new());
+        assert!(!iso.root.exists());
+        let _ = std::fs::remove_file(log);
+    }
+
+    /// Run by `clean_up_removes_what_a_killed_process_left` in a child process.
+    #[test]
+    #[ignore = "helper process of clean_up_removes_what_a_killed_process_left"]
+    fn publisher_helper() {
+        if std::env::var_os(PREFIX_ENV).is_none() {
+            return;
+        }
+        let t = Transport::from_env(None);
+        let node = t.node("helper").unwrap();
+        let publisher = DetectionPublisher::new(&node, &t.names(), None).unwrap();
+        publisher.publish(&ecofusion_types::DetectionFrame::default()).unwrap();
+        println!("published");
+        std::thread::sleep(Duration::from_secs(60));
     }
 }

@@ -267,7 +267,7 @@ mod tests {
         let exe = std::env::current_exe().unwrap();
         let mut mid = Command::new(exe);
         mid.args(["--exact", "demo::supervisor::tests::orphan_helper", "--nocapture", "--ignored"]);
-        mid.env("XTASK_ORPHAN_HELPER", "1");
+        mid.env("XTASK_ORPHAN_HELPER", &l);
         let (mid_id, rx) = s.spawn_piped("mid", mid, &l).unwrap();
         let grandchild: u32 = loop {
             let line = rx.recv_timeout(Duration::from_secs(20)).expect("helper printed no pid");
@@ -289,11 +289,11 @@ mod tests {
     #[test]
     #[ignore = "helper process of children_die_with_the_parent"]
     fn orphan_helper() {
-        if std::env::var_os("XTASK_ORPHAN_HELPER").is_none() {
+        let Some(log) = std::env::var_os("XTASK_ORPHAN_HELPER") else {
             return;
-        }
+        };
         let mut s = Supervisor::new();
-        let id = s.spawn_logged("sleeper", sleep30(), &log("orphan-inner")).unwrap();
+        let id = s.spawn_logged("sleeper", sleep30(), Path::new(&log)).unwrap();
         println!("grandchild {}", s.pid(id));
         std::mem::forget(s); // never stop it ourselves: only the kernel may
         std::thread::sleep(Duration::from_secs(30));
