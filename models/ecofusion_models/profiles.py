@@ -1,0 +1,78 @@
+"""Training profiles: how much data, how many steps, which widths.
+
+``smoke`` proves the pipeline end to end in under 3 minutes on 2 cores (random-quality
+weights); ``full`` builds the reference pack within the 90-minute budget. Detector training
+is budgeted in wall-clock seconds: after a short warm-up the step count is fixed from the
+measured throughput, so the cosine schedule ends when the budget does (and a resumed run
+keeps the step count it fixed).
+
+>>> PROFILES["smoke"].det_budget_s < PROFILES["full"].det_budget_s
+True
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from .nets import NetConfig
+
+
+@dataclass(frozen=True)
+class Profile:
+    """One training profile."""
+
+    name: str
+    #: ``ecofusion-sim dataset`` arguments when the data folder is empty.
+    sim_args: tuple[str, ...]
+    #: Network widths and resolutions.
+    net: NetConfig = field(default_factory=NetConfig)
+    #: Detector (stems + branches) training: wall-clock budget, step cap, batch size.
+    det_budget_s: float = 60.0
+    det_max_steps: int = 100_000
+    det_min_steps: int = 10
+    batch: int = 4
+    lr: float = 0.02
+    weight_decay: float = 1e-4
+    warmup_steps: int = 50
+    #: Frames per split the gate targets are computed on (``None``: all).
+    target_frames: int | None = None
+    #: Gate training epochs and batch size.
+    gate_epochs: int = 40
+    gate_batch: int = 32
+    gate_lr: float = 1e-3
+    #: Probability that a gate training sample has some radar/lidar features zeroed.
+    sensor_dropout: float = 0.5
+    #: Checkpoint interval, seconds.
+    checkpoint_s: float = 60.0
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        """JSON-friendly form."""
+        d = asdict(self)
+        d["sim_args"] = list(self.sim_args)
+        return d
+
+
+PROFILES: dict[str, Profile] = {
+    "smoke": Profile(
+        name="smoke",
+        sim_args=("--sequences-per-kind", "1", "--frames", "4", "--seed", "7"),
+        net=NetConfig(width=8, head_channels=8, representation=64),
+        det_budget_s=35.0,
+        det_min_steps=8,
+        batch=2,
+        warmup_steps=5,
+        target_frames=12,
+        gate_epochs=5,
+        checkpoint_s=15.0,
+    ),
+    "full": Profile(
+        name="full",
+        sim_args=("--sequences-per-kind", "4", "--frames", "40", "--seed", "1"),
+        det_budget_s=40 * 60.0,
+        batch=4,
+        warmup_steps=100,
+        target_frames=None,
+        gate_epochs=60,
+    ),
+}

@@ -1,0 +1,505 @@
+"""The training pipeline: detectors, gate targets, gates, knowledge table, evaluation, pack.
+
+Stages (each resumable from ``<work>/``):
+
+1. ``det``: stems and all seven branches trained jointly (paper §5: "with all of the stems
+   and branches enabled"), SGD with warm-up and cosine decay over a wall-clock budget;
+   checkpoint ``det.pt``.
+2. ``targets``: every branch on every frame, every configuration of Φ fused and scored
+   (:mod:`ecofusion_models.targets`); also the gates' resampled input features; ``targets.pt``.
+3. ``gates``: deep and attention gates on the training frames' targets, with sensor dropout
+   (radar and/or lidar features zeroed, configurations needing them masked out of the loss);
+   ``gates.pt``.
+4. knowledge table (validation frames), evaluation (test frames: per-branch and late-fusion
+   mAP in the right camera's frame, per-scene table, gate Spearman rho), export of the pack.
+
+Data comes as :class:`Frame` lists per split (``train``, ``val``, ``test``); see
+:func:`ecofusion_models.cli.load_frames` for the RADIATE-layout source.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from . import evaluate, manifest as mf, preprocess, targets as tg
+from .fusion import Detections
+from .nets import BRANCH_FRAME, BRANCHES, FEATURES, EcoFusionNet, NetConfig, resample
+from .profiles import Profile
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Frame:
+    """One synchronised sample at model resolution.
+
+    ``inputs``: feature key -> ``float32 [C, h, w]`` on the 0..255 scale, i.e.
+    :func:`ecofusion_models.preprocess.resize_for_stem` of the native frame (not normalised).
+    ``targets``: branch frame (``bev``, ``camera_right``) -> ``boxes [K, 4]`` native px and
+    ``labels [K]``; ``difficult`` flags the camera boxes VOC ignores.
+    """
+
+    inputs: dict[str, torch.Tensor]
+    targets: dict[str, dict[str, torch.Tensor]]
+    scene: str
+    sequence: str
+    index: int = 0
+    difficult: np.ndarray | None = None
+
+    def camera_gt(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Right-camera ground truth: boxes, labels, difficult flags."""
+        t = self.targets["camera_right"]
+        boxes = t["boxes"].numpy().astype(np.float64).reshape(-1, 4)
+        labels = t["labels"].numpy().astype(np.int64)
+        diff = self.difficult if self.difficult is not None else np.zeros(len(labels), dtype=bool)
+        return boxes, labels, np.asarray(diff, dtype=bool)
+
+
+class TrainError(RuntimeError):
+    """The pipeline cannot go on (no data, a broken checkpoint, ...); the message says why."""
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _atomic_save(obj, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _fmt_s(s: float) -> str:
+    s = max(0, int(s))
+    return f"{s // 60}m{s % 60:02d}s"
+
+
+def normalised(kind: str, x: torch.Tensor) -> torch.Tensor:
+    """Cached 0..255 input -> what the stem's ``conv1`` sees."""
+    return preprocess.normalise(kind, x)
+
+
+def batch_inputs(frames: list[Frame]) -> dict[str, torch.Tensor]:
+    """Stacked, normalised inputs by feature key."""
+    return {k: normalised(FEATURES[k][0], torch.stack([f.inputs[k] for f in frames])) for k in FEATURES}
+
+
+def load_net(path: str | Path) -> EcoFusionNet:
+    """An :class:`EcoFusionNet` from a ``det.pt`` / ``gates.pt`` / ``final.pt`` checkpoint."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    if "net_cfg" not in ck or "model" not in ck:
+        raise TrainError(f"{path}: not an EcoFusion checkpoint (no net_cfg/model)")
+    net = EcoFusionNet(NetConfig.from_dict(ck["net_cfg"]), n_configs=ck.get("n_configs", 127))
+    net.load_state_dict(ck["model"])
+    return net.eval()
+
+
+class Progress:
+    """Logs progress with an ETA at most every ``every_s`` seconds."""
+
+    def __init__(self, what: str, total: int, every_s: float = 10.0) -> None:
+        self.what, self.total, self.every_s = what, max(1, total), every_s
+        self.t0 = time.monotonic()
+        self.last = 0.0
+
+    def update(self, done: int, extra: str = "", force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self.last < self.every_s:
+            return
+        self.last = now
+        el = now - self.t0
+        eta = el / max(done, 1) * (self.total - done)
+        log.info("%s %d/%d (%.0f%%) elapsed %s eta %s %s", self.what, done, self.total, 100 * done / self.total, _fmt_s(el), _fmt_s(eta), extra)
+
+
+# ----------------------------------------------------------------------------- stage 1
+
+
+def train_detectors(net: EcoFusionNet, frames: list[Frame], profile: Profile, work: Path) -> EcoFusionNet:
+    """Stage 1: stems and the seven branches, jointly; resumes from ``work/det.pt``."""
+    if not frames:
+        raise TrainError("no training frames")
+    ck_path = work / "det.pt"
+    params = [p for n, p in net.named_parameters() if not n.startswith("gates.")]
+    opt = torch.optim.SGD(params, lr=profile.lr, momentum=0.9, weight_decay=profile.weight_decay)
+    step, total, spent = 0, None, 0.0
+    if ck_path.is_file():
+        ck = torch.load(ck_path, map_location="cpu", weights_only=False)
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        step, total, spent = ck["step"], ck["total"], ck["spent_s"]
+        if ck.get("done"):
+            log.info("det: %s is complete (%d steps), skipping", ck_path, step)
+            return net
+        log.info("det: resuming at step %d of %s", step, total)
+    rng = random.Random(profile.seed + step)
+    net.train()
+    t_start = time.monotonic() - spent
+    last_ck = time.monotonic()
+    calib_steps = 10
+    running: dict[str, float] = {}
+    prog = Progress("det", total or profile.det_max_steps)
+    while total is None or step < total:
+        if total is None and step >= calib_steps:
+            rate = step / (time.monotonic() - t_start)
+            total = int(min(profile.det_max_steps, max(profile.det_min_steps, rate * profile.det_budget_s)))
+            prog.total = total
+            log.info("det: %.2f steps/s measured, fixing the schedule at %d steps", rate, total)
+        horizon = total or profile.det_max_steps
+        if step < profile.warmup_steps:
+            lr = profile.lr * (0.1 + 0.9 * step / profile.warmup_steps)
+        else:
+            lr = 0.5 * profile.lr * (1 + math.cos(math.pi * min(1.0, (step - profile.warmup_steps) / max(1, horizon - profile.warmup_steps))))
+        for g in opt.param_groups:
+            g["lr"] = lr
+        batch = [frames[rng.randrange(len(frames))] for _ in range(profile.batch)]
+        feats = net.features(batch_inputs(batch))
+        loss = torch.zeros(())
+        for b in BRANCHES:
+            tgts = [f.targets[BRANCH_FRAME[b]] for f in batch]
+            parts = net.branches[b].losses(net.branch_feats(b, feats), tgts)
+            lb = sum(parts.values())
+            lv = float(lb.detach())
+            running[b] = 0.9 * running.get(b, lv) + 0.1 * lv
+            loss = loss + lb
+        if not torch.isfinite(loss):
+            raise TrainError(f"det: loss is {float(loss)} at step {step}")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 10.0)
+        opt.step()
+        step += 1
+        prog.update(step, f"lr {lr:.4f} loss {float(loss):.3f} " + " ".join(f"{b}={v:.2f}" for b, v in running.items()))
+        if time.monotonic() - last_ck > profile.checkpoint_s:
+            _atomic_save(
+                {"model": net.state_dict(), "opt": opt.state_dict(), "step": step, "total": total, "spent_s": time.monotonic() - t_start, "net_cfg": net.cfg.to_dict(), "done": False},
+                ck_path,
+            )
+            last_ck = time.monotonic()
+    prog.update(step, "done", force=True)
+    _atomic_save(
+        {"model": net.state_dict(), "opt": opt.state_dict(), "step": step, "total": total, "spent_s": time.monotonic() - t_start, "net_cfg": net.cfg.to_dict(), "done": True, "running_loss": running},
+        ck_path,
+    )
+    return net.eval()
+
+
+# ----------------------------------------------------------------------------- stage 2
+
+
+@dataclass
+class Targets:
+    """Per frame of one split: gate input (resampled features), true losses, branch detections."""
+
+    gate_in: torch.Tensor  # [N, 5*width, grid, grid]
+    losses: np.ndarray  # [N, |Φ|]
+    dets: list[dict[str, Detections]]
+    scenes: list[str]
+    gt: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
+
+
+@torch.no_grad()
+def compute_targets(net: EcoFusionNet, frames: list[Frame], phi: list[list[int]], what: str) -> Targets:
+    """Stage 2 for one split."""
+    net.eval()
+    gate_in, losses, dets, scenes, gts = [], [], [], [], []
+    prog = Progress(f"targets[{what}]", len(frames))
+    for i, f in enumerate(frames):
+        feats = net.features(batch_inputs([f]))
+        gate_in.append(resample([feats[k] for k in FEATURES], net.cfg.gate_grid)[0])
+        d = tg.run_branches(net, feats)[0]
+        gt = f.camera_gt()
+        losses.append(tg.configuration_losses(d, gt[0], gt[1], gt[2], phi))
+        dets.append(d)
+        scenes.append(f.scene)
+        gts.append(gt)
+        prog.update(i + 1)
+    prog.update(len(frames), "done", force=True)
+    n = len(frames)
+    return Targets(
+        gate_in=torch.stack(gate_in) if gate_in else torch.zeros(0),
+        losses=np.stack(losses) if losses else np.zeros((0, len(phi)), np.float32),
+        dets=dets,
+        scenes=scenes,
+        gt=gts,
+    ) if n else Targets(torch.zeros(0), np.zeros((0, len(phi)), np.float32), [], [], [])
+
+
+# ----------------------------------------------------------------------------- stage 3
+
+
+def sensor_masks(phi: list[list[int]]) -> dict[str, torch.Tensor]:
+    """Per gateable sensor, ``bool [|Φ|]``: which configurations need it."""
+    return {s: torch.tensor([s in mf.configuration_sensors(c) for c in phi]) for s in ("radar", "lidar")}
+
+
+def feature_channels(width: int) -> dict[str, slice]:
+    """Channel range of each feature key in the gates' concatenated input."""
+    return {k: slice(i * width, (i + 1) * width) for i, k in enumerate(FEATURES)}
+
+
+def sensor_dropout(x: torch.Tensor, valid: torch.Tensor, width: int, masks: dict[str, torch.Tensor], p: float, rng: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Zeroes radar and/or lidar features of random samples; returns inputs and the loss mask."""
+    x = x.clone()
+    valid = valid.clone()
+    ch = feature_channels(width)
+    keys = {"radar": ["radar"], "lidar": ["lidar_bev", "lidar_forward"]}
+    for i in range(x.shape[0]):
+        if float(torch.rand((), generator=rng)) >= p:
+            continue
+        choice = int(torch.randint(1, 4, (), generator=rng))  # 1 radar, 2 lidar, 3 both
+        for bit, sensor in ((1, "radar"), (2, "lidar")):
+            if choice & bit:
+                for k in keys[sensor]:
+                    x[i, ch[k]] = 0
+                valid[i] &= ~masks[sensor]
+    return x, valid
+
+
+def train_gates(net: EcoFusionNet, train_t: Targets, phi: list[list[int]], profile: Profile, work: Path) -> EcoFusionNet:
+    """Stage 3: deep and attention gates, masked smooth-L1 on the true losses."""
+    ck_path = work / "gates.pt"
+    if ck_path.is_file():
+        ck = torch.load(ck_path, map_location="cpu", weights_only=False)
+        if ck.get("done"):
+            net.gates.load_state_dict(ck["gates"])
+            log.info("gates: %s is complete, skipping", ck_path)
+            return net
+    if len(train_t.losses) == 0:
+        raise TrainError("gates: no training targets")
+    masks = sensor_masks(phi)
+    x_all = train_t.gate_in
+    y_all = torch.from_numpy(train_t.losses).float()
+    n = x_all.shape[0]
+    for kind in ("deep", "attention"):
+        gate = net.gates[kind]
+        gate.train()
+        opt = torch.optim.Adam(gate.parameters(), lr=profile.gate_lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=profile.gate_epochs)
+        g = torch.Generator().manual_seed(profile.seed + (0 if kind == "deep" else 1))
+        prog = Progress(f"gate[{kind}]", profile.gate_epochs, every_s=5.0)
+        for ep in range(profile.gate_epochs):
+            perm = torch.randperm(n, generator=g)
+            tot = 0.0
+            for s in range(0, n, profile.gate_batch):
+                idx = perm[s : s + profile.gate_batch]
+                x, valid = sensor_dropout(x_all[idx], torch.ones(len(idx), len(phi), dtype=torch.bool), net.cfg.width, masks, profile.sensor_dropout, g)
+                pred = gate.trunk(x)
+                err = torch.nn.functional.smooth_l1_loss(pred, y_all[idx], reduction="none", beta=0.5)
+                loss = (err * valid).sum() / valid.sum().clamp(min=1)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                tot += float(loss) * len(idx)
+            sched.step()
+            prog.update(ep + 1, f"loss {tot / n:.4f}")
+        prog.update(profile.gate_epochs, "done", force=True)
+        gate.eval()
+    _atomic_save({"gates": net.gates.state_dict(), "done": True}, ck_path)
+    return net
+
+
+@torch.no_grad()
+def predict_losses(net: EcoFusionNet, t: Targets, kind: str) -> np.ndarray:
+    """Gate ``kind``'s predictions for every frame of ``t``."""
+    if len(t.losses) == 0:
+        return np.zeros_like(t.losses)
+    return net.gates[kind].eval().trunk(t.gate_in).numpy()
+
+
+# ----------------------------------------------------------------------------- stage 4
+
+
+def knowledge_table(t: Targets, fallback: Targets | None = None) -> tuple[dict[str, int], dict[str, list[float]]]:
+    """Per scene kind: the configuration with the lowest mean loss, and the mean losses.
+
+    Scenes without validation frames fall back to ``fallback`` (training frames).
+    """
+    table: dict[str, int] = {}
+    rows: dict[str, list[float]] = {}
+    for src in (t, fallback):
+        if src is None:
+            continue
+        scenes = np.array(src.scenes)
+        for s in mf.SCENES:
+            if s in rows:
+                continue
+            m = scenes == s
+            if m.any():
+                mean = src.losses[m].mean(axis=0)
+                rows[s] = [float(v) for v in mean]
+                table[s] = int(np.argmin(mean))
+    return table, rows
+
+
+def _config_dets(t: Targets, config: list[int]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    out = []
+    for d in t.dets:
+        f = tg.fuse(d, config) if len(config) > 1 else d[BRANCHES[config[0]]]
+        out.append((f.boxes, f.scores, f.labels))
+    return out
+
+
+def spearman(pred: np.ndarray, true: np.ndarray) -> dict:
+    """Spearman's rho, pooled over (frame, configuration) and mean per frame."""
+    from scipy.stats import spearmanr
+
+    if pred.size < 3 or np.std(true) == 0 or np.std(pred) == 0:
+        return {"pooled": float("nan"), "per_frame_mean": float("nan")}
+    pooled = float(spearmanr(pred.reshape(-1), true.reshape(-1)).statistic)
+    per = [spearmanr(p, y).statistic for p, y in zip(pred, true) if np.std(y) > 0 and np.std(p) > 0]
+    return {"pooled": pooled, "per_frame_mean": float(np.nanmean(per)) if per else float("nan")}
+
+
+def evaluate_split(net: EcoFusionNet, t: Targets, phi: list[list[int]]) -> dict:
+    """Test-split metrics: mAP per branch and late fusion, per scene, gate correlation."""
+    late = mf.LATE_FUSION
+    singles = {b: [i] for i, b in enumerate(BRANCHES)}
+    metrics: dict = {"map_implementation": evaluate.IMPLEMENTATION, "frames": len(t.dets)}
+    metrics["map_branch"] = {b: evaluate.voc_map(_config_dets(t, c), t.gt)["map"] for b, c in singles.items()}
+    metrics["map_late_fusion"] = evaluate.voc_map(_config_dets(t, late), t.gt)["map"]
+    per_scene: dict[str, dict] = {}
+    scenes = np.array(t.scenes)
+    li = mf.configuration_index(late)
+    for s in sorted(set(t.scenes)):
+        idx = np.where(scenes == s)[0]
+        sub = Targets(t.gate_in[idx] if len(t.gate_in) else t.gate_in, t.losses[idx], [t.dets[i] for i in idx], [t.scenes[i] for i in idx], [t.gt[i] for i in idx])
+        row = {b: evaluate.voc_map(_config_dets(sub, c), sub.gt)["map"] for b, c in singles.items()}
+        row["late_fusion"] = evaluate.voc_map(_config_dets(sub, late), sub.gt)["map"]
+        loss = {b: float(sub.losses[:, mf.configuration_index(c)].mean()) for b, c in singles.items()}
+        loss["late_fusion"] = float(sub.losses[:, li].mean())
+        best = int(np.argmin(sub.losses.mean(axis=0)))
+        per_scene[s] = {"frames": len(idx), "map": row, "mean_loss": loss, "best_configuration": phi[best], "best_branch_by_map": max(singles, key=lambda b: (row[b] if not math.isnan(row[b]) else -1))}
+    metrics["per_scene"] = per_scene
+    for kind in ("deep", "attention"):
+        metrics[f"gate_{kind}_spearman"] = spearman(predict_losses(net, t, kind), t.losses)
+    metrics["loss_late_fusion_mean"] = float(t.losses[:, li].mean()) if len(t.losses) else float("nan")
+    metrics["loss_oracle_mean"] = float(t.losses.min(axis=1).mean()) if len(t.losses) else float("nan")
+    return metrics
+
+
+def _f(v) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"
+
+
+def per_scene_markdown(metrics: dict) -> str:
+    """The per-scene table committed with the pack (``SCENES.md``)."""
+    cols = list(BRANCHES) + ["late_fusion"]
+    lines = [
+        "# Per-scene results on held-out test sequences",
+        "",
+        f"mAP@0.5 in the right camera's frame ({metrics['map_implementation']}); "
+        "each cell: mAP / mean fusion loss. Best single branch per row in bold.",
+        "",
+        "| scene | frames | " + " | ".join(cols) + " |",
+        "|---|---|" + "---|" * len(cols),
+    ]
+    for s, r in metrics["per_scene"].items():
+        best = r["best_branch_by_map"]
+        cells = []
+        for c in cols:
+            cell = f"{_f(r['map'][c])} / {_f(r['mean_loss'][c])}"
+            cells.append(f"**{cell}**" if c == best else cell)
+        lines.append(f"| {s} | {r['frames']} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("All test frames: " + ", ".join(f"{b} {_f(v)}" for b, v in metrics["map_branch"].items()) + f", late fusion {_f(metrics['map_late_fusion'])}.")
+    for kind in ("deep", "attention"):
+        r = metrics[f"gate_{kind}_spearman"]
+        lines.append(f"Gate `{kind}` Spearman rho vs true loss: pooled {_f(r['pooled'])}, mean per frame {_f(r['per_frame_mean'])}.")
+    return "\n".join(lines) + "\n"
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        return None if math.isnan(float(o)) else float(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    return o
+
+
+def run_pipeline(
+    splits: dict[str, list[Frame]],
+    profile: Profile,
+    work: Path,
+    out: Path,
+    *,
+    fixture: Callable[[], tuple[dict[str, np.ndarray], dict]],
+    provenance: dict,
+) -> dict:
+    """All stages; writes the pack into ``out`` and returns its manifest."""
+    work.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(profile.seed)
+    phi = mf.all_configurations()
+    net = EcoFusionNet(profile.net, n_configs=len(phi))
+    t0 = time.monotonic()
+    log.info("frames: %s", {k: len(v) for k, v in splits.items()})
+    net = train_detectors(net, splits["train"], profile, work)
+    t_det = time.monotonic() - t0
+
+    tpath = work / "targets.pt"
+    if tpath.is_file():
+        targets = torch.load(tpath, map_location="cpu", weights_only=False)
+        log.info("targets: loaded %s", tpath)
+    else:
+        targets = {}
+        for split in ("train", "val", "test"):
+            frames = splits.get(split, [])
+            if profile.target_frames is not None and len(frames) > profile.target_frames:
+                step = len(frames) / profile.target_frames
+                frames = [frames[int(i * step)] for i in range(profile.target_frames)]
+            targets[split] = compute_targets(net, frames, phi, split)
+        _atomic_save(targets, tpath)
+    t_tg = time.monotonic() - t0 - t_det
+
+    gate_train = targets["train"]
+    net = train_gates(net, gate_train, phi, profile, work)
+    knowledge, knowledge_losses = knowledge_table(targets["val"], targets["train"])
+    test = targets["test"] if len(targets["test"].dets) else targets["val"]
+    metrics = evaluate_split(net, test, phi)
+    metrics["split_frames"] = {k: len(v) for k, v in splits.items()}
+    metrics["timing_s"] = {"detectors": round(t_det, 1), "targets": round(t_tg, 1), "total_before_export": round(time.monotonic() - t0, 1)}
+    ck = torch.load(work / "det.pt", map_location="cpu", weights_only=False)
+    metrics["det_steps"] = ck["step"]
+    metrics["det_batch"] = profile.batch
+    metrics = _jsonable(metrics)
+    _atomic_save({"model": net.state_dict(), "net_cfg": net.cfg.to_dict(), "n_configs": len(phi)}, work / "final.pt")
+    (work / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n")
+    log.info("metrics: late fusion mAP %s, branches %s", metrics["map_late_fusion"], metrics["map_branch"])
+
+    from .export import write_pack
+
+    inputs, fixture_desc = fixture()
+    prov = {**provenance, "profile": profile.name, "metrics": metrics}
+    m = write_pack(
+        net,
+        out,
+        name=f"ecofusion-{profile.name}",
+        knowledge={s: int(v) for s, v in knowledge.items()},
+        knowledge_losses=knowledge_losses,
+        provenance=prov,
+        fixture_inputs=inputs,
+        fixture=fixture_desc,
+        configurations=phi,
+    )
+    (out / "SCENES.md").write_text(per_scene_markdown(metrics))
+    from . import parity
+
+    problems = parity.check_pack(out)
+    if problems:
+        raise TrainError("parity failed after export:\n" + "\n".join(problems))
+    log.info("pack written to %s (parity holds)", out)
+    return m
