@@ -188,6 +188,42 @@ def weighted_boxes_fusion(
     return out
 
 
+def branch_to_camera(frame: str, detections: Detections) -> Detections:
+    """A branch's output in its own frame -> right-camera pixels (DESIGN.md §5 step 6).
+
+    ``frame`` is the branch frame (``camera_right``: returned as is; ``bev``:
+    each axis-aligned radar-pixel box becomes the camera box of its pseudo-3D
+    cuboid, :func:`geometry.bev_box_to_camera` with rotation 0 and the class
+    height; boxes out of view or with a label outside 1..8 are dropped, the
+    rest keep their order, score and label).
+
+    >>> bev = Detections([[571.0, 448.0, 581.0, 474.0]], [0.8], [1])  # a car 20 m ahead
+    >>> cam = branch_to_camera("bev", bev)
+    >>> len(cam), bool(cam.boxes[0, 0] < 330.0 < cam.boxes[0, 2])
+    (1, True)
+    """
+    from . import geometry
+
+    if frame == "camera_right":
+        return detections
+    if frame != "bev":
+        raise FusionError(f"branch frame {frame!r}: expected 'camera_right' or 'bev'")
+    _check_boxes(detections.boxes, "bev boxes")
+    out_b, out_s, out_l = [], [], []
+    for b, s, lab in zip(detections.boxes, detections.scores, detections.labels):
+        h = geometry.CLASS_HEIGHT_M.get(int(lab))
+        if h is None:
+            continue
+        cam = geometry.bev_box_to_camera((b[0], b[1], b[2] - b[0], b[3] - b[1]), 0.0, h, geometry.Camera.RIGHT)
+        if cam is not None:
+            out_b.append(cam)
+            out_s.append(s)
+            out_l.append(lab)
+    if not out_b:
+        return Detections.empty()
+    return Detections(np.array(out_b), np.array(out_s), np.array(out_l))
+
+
 def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """IoU matrix ``[len(a), len(b)]`` of x1, y1, x2, y2 boxes (continuous, no +1).
 

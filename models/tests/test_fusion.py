@@ -189,3 +189,20 @@ def test_loss_rejects_bad_input():
         fusion_loss(Detections.empty(), np.zeros((1, 4)), np.array([1]), gt_difficult=[True, False])
     with pytest.raises(FusionError, match="gt_boxes"):
         fusion_loss(Detections.empty(), np.array([[5, 0, 1, 1]], dtype=float), np.array([1]))
+
+
+def test_branch_to_camera():
+    from ecofusion_models import geometry as g
+
+    cam = det([[1, 2, 3, 4]], [0.5], [1])
+    assert fusion.branch_to_camera("camera_right", cam) is cam
+    cx, cy = g.radar_m_to_px((0.0, 20.0))
+    ahead = [cx - 5, cy - 13, cx + 5, cy + 13]
+    behind = [cx - 5, cy + 200, cx + 5, cy + 226]
+    out = fusion.branch_to_camera("bev", det([ahead, behind, ahead], [0.9, 0.8, 0.7], [4, 1, 99]))
+    assert out.labels.tolist() == [4] and out.scores.tolist() == [0.9]
+    expect = g.bev_box_to_camera((ahead[0], ahead[1], 10, 26), 0.0, 3.0, g.Camera.RIGHT)
+    np.testing.assert_allclose(out.boxes[0], expect)
+    assert len(fusion.branch_to_camera("bev", Detections.empty())) == 0
+    with pytest.raises(FusionError, match="branch frame"):
+        fusion.branch_to_camera("lidar", cam)
