@@ -8,15 +8,20 @@
 pub mod pipeline;
 
 // EcoFusion pipeline stages (issue 5).
+pub mod branches;
+pub mod deadline;
+pub mod ecofusion;
 pub mod advisory;
 pub mod echo;
 pub mod energy;
 pub mod fuse;
+pub mod gate;
 pub mod ingest;
 pub mod optimize;
 pub mod pack;
 pub mod raster;
 pub mod runtime;
+pub mod stems;
 #[cfg(test)]
 mod testvectors;
 pub mod serve;

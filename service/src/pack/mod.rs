@@ -300,3 +300,69 @@ pub fn check_io(file: &str, s: &Session, inputs: &[TensorSpec], outputs: &[Tenso
     check_side(file, "input", s.inputs(), inputs, out);
     check_side(file, "output", s.outputs(), outputs, out);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny-pack")
+    }
+
+    fn rt() -> &'static Runtime {
+        crate::runtime::try_default().expect("ONNX Runtime (cargo xtask setup, or ORT_DYLIB_PATH)")
+    }
+
+    #[test]
+    fn tiny_pack_loads_and_checks() {
+        let p = ModelPack::load(tiny()).unwrap();
+        assert_eq!(p.manifest().configurations.len(), 127);
+        let s = p.open(rt()).unwrap();
+        assert_eq!(s.branches.len(), 7);
+        assert_eq!(s.stems.len(), 4);
+        assert!(p.energy_profile("px2").is_ok());
+        assert!(p.energy_profile("host").unwrap_err().to_string().contains("ecofusion profile"));
+    }
+
+    #[test]
+    fn every_mismatch_is_reported_by_name() {
+        let p = ModelPack::load(tiny()).unwrap();
+        let mut m = p.manifest().clone();
+        m.stems[0].input.shape[1] = 999; // camera height
+        m.branches[4].inputs[1].tensor.name = "camera_rigth".into();
+        m.branches[0].outputs[2].dtype = DType::Float32;
+        m.gates.deep.inputs.pop();
+        let bad = ModelPack::from_manifest(tiny(), m).unwrap();
+        let e = bad.open(rt()).unwrap_err();
+        let PackError::Mismatch { mismatches } = &e else { panic!("{e}") };
+        let all = mismatches.join("\n");
+        assert!(all.contains("stem_camera.onnx: input `image` has shape"), "{all}");
+        assert!(
+            all.contains("branch_camera_both.onnx: input #1 is named `camera_right` in the model, `camera_rigth`"),
+            "{all}"
+        );
+        assert!(all.contains("branch_radar.onnx: output `labels` is Int64 in the model, Float32"), "{all}");
+        assert!(all.contains("gate_deep.onnx: 5 inputs in the model"), "{all}");
+        assert_eq!(mismatches.len(), 4, "{all}");
+    }
+
+    #[test]
+    fn missing_file_and_bad_json_name_the_path() {
+        let dir = std::env::temp_dir().join(format!("ecofusion-pack-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let text = std::fs::read_to_string(tiny().join(MANIFEST_FILE)).unwrap();
+        std::fs::write(dir.join(MANIFEST_FILE), &text).unwrap();
+        let e = ModelPack::load(&dir).unwrap_err().to_string();
+        assert!(e.contains("stem_camera.onnx") && e.contains("missing") && e.contains("make_tiny_pack.py"), "{e}");
+        std::fs::write(
+            dir.join(MANIFEST_FILE),
+            text.replacen("\"format_version\": 1", "\"format_version\": \"one\"", 1),
+        )
+        .unwrap();
+        let e = ModelPack::load(&dir).unwrap_err().to_string();
+        assert!(e.contains("manifest.json:2:") && e.contains("format_version") || e.contains("invalid type"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+        let e = ModelPack::load("/nonexistent/pack").unwrap_err().to_string();
+        assert!(e.contains("/nonexistent/pack/manifest.json") && e.contains("fix"), "{e}");
+    }
+}

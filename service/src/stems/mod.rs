@@ -1,0 +1,247 @@
+//! Stems: ResNet-18 `conv1..layer1` per sensor, run straight on the
+//! shared-memory payload.
+//!
+//! Camera and radar frames go to ONNX Runtime as a `TensorRef` over the
+//! sample's bytes (`uint8 [1, H, W, C]`, no copy; a frame whose row stride has
+//! padding is compacted into a scratch buffer first). Lidar frames are
+//! rasterised once per frame ([`crate::raster`]) into the BEV and forward
+//! images the two lidar stems take. Features are copied out of the run's
+//! output into a [`FeatureMap`] (outputs borrow the session).
+
+use crate::pack::PackSessions;
+use crate::pipeline::SensorView;
+use crate::raster::Rasterizer;
+use ecofusion_types::Sensor;
+use ecofusion_types::manifest::{Manifest, StemKind, TensorSpec};
+use ort::session::{RunOptions, Session};
+use ort::value::TensorRef;
+
+/// A stem applied to a sensor's frame.
+pub use crate::energy::StemRun;
+
+/// A stage of a cycle failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StageError {
+    /// The cycle's deadline terminated the run.
+    #[error("{stage}: terminated at the deadline")]
+    Terminated {
+        /// The stage (`stem camera@camera_left`, `branch radar`, `gate deep`).
+        stage: String,
+    },
+    /// ONNX Runtime failed.
+    #[error("{stage}: {message}")]
+    Ort {
+        /// The stage.
+        stage: String,
+        /// ONNX Runtime's message.
+        message: String,
+    },
+    /// The input does not fit the model.
+    #[error("{stage}: {message}")]
+    Input {
+        /// The stage.
+        stage: String,
+        /// What does not fit.
+        message: String,
+    },
+}
+
+impl StageError {
+    /// The stage that failed.
+    pub fn stage(&self) -> &str {
+        match self {
+            StageError::Terminated { stage } | StageError::Ort { stage, .. } | StageError::Input { stage, .. } => stage,
+        }
+    }
+}
+
+/// Maps an ort run error to [`StageError`], as terminated when the watchdog fired.
+pub(crate) fn run_error(stage: &str, e: ort::Error, terminated: bool) -> StageError {
+    if terminated {
+        StageError::Terminated { stage: stage.into() }
+    } else {
+        StageError::Ort { stage: stage.into(), message: e.to_string() }
+    }
+}
+
+/// One stem's output, `float32` NCHW.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Feature {
+    /// Shape.
+    pub shape: Vec<usize>,
+    /// Data, row-major.
+    pub data: Vec<f32>,
+}
+
+/// The features computed in a cycle, by stem run.
+#[derive(Debug, Clone, Default)]
+pub struct FeatureMap {
+    entries: Vec<(StemRun, Feature)>,
+}
+
+impl FeatureMap {
+    /// The features of `run`, if computed.
+    pub fn get(&self, run: StemRun) -> Option<&Feature> {
+        self.entries.iter().find(|(r, _)| *r == run).map(|(_, f)| f)
+    }
+    /// The stem runs computed, in order.
+    pub fn runs(&self) -> Vec<StemRun> {
+        self.entries.iter().map(|(r, _)| *r).collect()
+    }
+    /// Whether `run` was computed.
+    pub fn contains(&self, run: StemRun) -> bool {
+        self.get(run).is_some()
+    }
+    /// Forgets everything.
+    pub fn clear(&mut self) {
+        self.entries.clear();
+    }
+    /// Stores features of `run`, replacing earlier ones.
+    pub fn insert(&mut self, run: StemRun, f: Feature) {
+        match self.entries.iter_mut().find(|(r, _)| *r == run) {
+            Some(e) => e.1 = f,
+            None => self.entries.push((run, f)),
+        }
+    }
+}
+
+/// Runs stems on frames; owns the lidar rasteriser and a scratch buffer.
+#[derive(Debug)]
+pub struct StemRunner {
+    raster: Rasterizer,
+    /// (sequence, capture time) of the lidar frame currently rasterised.
+    rastered: Option<(u64, u64)>,
+    scratch: Vec<u8>,
+}
+
+fn image_dims(spec: &TensorSpec, stage: &str) -> Result<[usize; 4], StageError> {
+    let bad = || StageError::Input {
+        stage: stage.into(),
+        message: format!("stem input shape {:?} is not [1, H, W, C]", spec.shape),
+    };
+    if spec.shape.len() != 4 || spec.shape.iter().any(|&d| d <= 0) || spec.shape[0] != 1 {
+        return Err(bad());
+    }
+    Ok([1, spec.shape[1] as usize, spec.shape[2] as usize, spec.shape[3] as usize])
+}
+
+fn extract(stage: &str, outputs: &ort::session::SessionOutputs<'_>, out: &mut Feature) -> Result<(), StageError> {
+    let v = &outputs[0];
+    let (shape, data) = v
+        .try_extract_tensor::<f32>()
+        .map_err(|e| StageError::Ort { stage: stage.into(), message: format!("features: {e}") })?;
+    out.shape = shape.iter().map(|&d| d.max(0) as usize).collect();
+    out.data.clear();
+    out.data.extend_from_slice(data);
+    Ok(())
+}
+
+fn run_u8(
+    stage: &str,
+    session: &mut Session,
+    dims: [usize; 4],
+    bytes: &[u8],
+    ro: &RunOptions,
+    terminated: impl Fn() -> bool,
+) -> Result<Feature, StageError> {
+    let t = TensorRef::from_array_view((dims, bytes))
+        .map_err(|e| StageError::Input { stage: stage.into(), message: e.to_string() })?;
+    let outputs = session.run_with_options(ort::inputs![t], ro).map_err(|e| run_error(stage, e, terminated()))?;
+    let mut f = Feature::default();
+    extract(stage, &outputs, &mut f)?;
+    Ok(f)
+}
+
+impl StemRunner {
+    /// A runner for `manifest`'s stems.
+    pub fn new(manifest: &Manifest) -> Result<Self, crate::raster::RasterError> {
+        Ok(StemRunner { raster: Rasterizer::new(&manifest.lidar_raster)?, rastered: None, scratch: Vec::new() })
+    }
+
+    /// Runs stem run `run` on `view` and stores its features in `out`.
+    /// `terminated` says whether the watchdog fired (to tell a termination
+    /// from a failure).
+    #[tracing::instrument(name = "stem", level = "debug", skip_all, fields(stem = ?run.0, sensor = %run.1))]
+    pub fn run(
+        &mut self,
+        sessions: &mut PackSessions,
+        manifest: &Manifest,
+        run: StemRun,
+        view: &SensorView<'_>,
+        ro: &RunOptions,
+        terminated: impl Fn() -> bool,
+        out: &mut FeatureMap,
+    ) -> Result<(), StageError> {
+        let (kind, sensor) = run;
+        let stage = format!("stem {kind:?}@{sensor}");
+        let spec = manifest.stem(kind).ok_or_else(|| StageError::Input {
+            stage: stage.clone(),
+            message: "no such stem in the manifest".into(),
+        })?;
+        let session = sessions
+            .stems
+            .get_mut(&kind)
+            .ok_or_else(|| StageError::Input { stage: stage.clone(), message: "stem not opened".into() })?;
+        let dims = image_dims(&spec.input, &stage)?;
+        let feature = match kind {
+            StemKind::Camera | StemKind::Radar => {
+                let h = view.header;
+                let c = dims[3];
+                if h.width as usize != dims[2] || h.height as usize != dims[1] {
+                    return Err(StageError::Input {
+                        stage,
+                        message: format!("frame {}x{} but the stem takes {}x{}", h.width, h.height, dims[2], dims[1]),
+                    });
+                }
+                let row = dims[2] * c;
+                let stride = h.stride as usize;
+                if stride < row || view.payload.len() < stride * dims[1] {
+                    return Err(StageError::Input {
+                        stage,
+                        message: format!(
+                            "stride {stride} / payload {} too small for {c}-channel rows of {row} bytes",
+                            view.payload.len()
+                        ),
+                    });
+                }
+                if stride == row {
+                    // Zero copy: ONNX Runtime reads the shared-memory bytes.
+                    run_u8(&stage, session, dims, &view.payload[..row * dims[1]], ro, &terminated)?
+                } else {
+                    self.scratch.clear();
+                    for r in 0..dims[1] {
+                        self.scratch.extend_from_slice(&view.payload[r * stride..r * stride + row]);
+                    }
+                    run_u8(&stage, session, dims, &self.scratch, ro, &terminated)?
+                }
+            }
+            StemKind::LidarBev | StemKind::LidarForward => {
+                if sensor != Sensor::Lidar {
+                    return Err(StageError::Input { stage, message: "lidar stems serve the lidar only".into() });
+                }
+                let key = (view.header.sequence, view.header.capture_time_ns);
+                if self.rastered != Some(key) {
+                    self.rastered = None;
+                    self.raster
+                        .rasterize(view.payload)
+                        .map_err(|e| StageError::Input { stage: stage.clone(), message: e.to_string() })?;
+                    self.rastered = Some(key);
+                }
+                let (img, [w, h]) = if kind == StemKind::LidarBev {
+                    (self.raster.bev(), self.raster.params().bev_size_px)
+                } else {
+                    (self.raster.forward(), self.raster.params().forward_size_px)
+                };
+                if dims[1] != h as usize || dims[2] != w as usize || dims[3] != 1 {
+                    return Err(StageError::Input {
+                        stage,
+                        message: format!("raster {w}x{h}x1 but the stem takes {:?}", spec.input.shape),
+                    });
+                }
+                run_u8(&stage, session, dims, img, ro, &terminated)?
+            }
+        };
+        out.insert(run, feature);
+        Ok(())
+    }
+}
