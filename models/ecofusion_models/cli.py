@@ -1,0 +1,202 @@
+"""``python -m ecofusion_models.cli train --profile smoke|full --data DIR --out DIR``.
+
+Rebuilds a model pack from nothing: if ``--data`` holds no sequence, it is generated with
+the project's simulator (``$ECOFUSION_SIM`` if set, else ``cargo run --release -p
+ecofusion-drivers --bin ecofusion-sim``) using the profile's arguments; sequences are
+cached at model resolution (:mod:`ecofusion_models.dataset`), then
+:func:`ecofusion_models.train.run_pipeline` trains, evaluates and exports. Progress with
+ETAs goes to the console and to ``<work>/train.log``; every stage checkpoints under
+``<work>`` (default ``models/runs/<profile>``), so rerunning the same command resumes.
+
+Splits: sequences whose ``meta.json`` says ``"set": "test"`` are the held-out test set;
+of the others, the last sequence (by name) of each scene kind with at least two becomes
+validation (for the knowledge table), the rest train.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import dataset as ds
+from .nets import FEATURES
+from .profiles import PROFILES, Profile
+from .train import Frame, TrainError, run_pipeline
+
+log = logging.getLogger("ecofusion_models.cli")
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def find_sequences(data: Path) -> list[Path]:
+    """Every RADIATE-layout sequence folder (one with ``meta.json``) under ``data``, sorted."""
+    if not data.is_dir():
+        return []
+    found = sorted({p.parent for p in data.glob("meta.json")} | {p.parent for p in data.glob("*/meta.json")} | {p.parent for p in data.glob("*/*/meta.json")})
+    return [p for p in found if (p / "Navtech_Cartesian").is_dir()]
+
+
+def simulator_command() -> list[str]:
+    """How to run ``ecofusion-sim``."""
+    exe = os.environ.get("ECOFUSION_SIM")
+    if exe:
+        return shlex.split(exe)
+    return ["cargo", "run", "--release", "-q", "-p", "ecofusion-drivers", "--bin", "ecofusion-sim", "--"]
+
+
+def generate_data(data: Path, profile: Profile) -> None:
+    """Runs ``ecofusion-sim dataset --out DATA <profile args>``."""
+    data.mkdir(parents=True, exist_ok=True)
+    cmd = simulator_command() + ["dataset", "--out", str(data), *profile.sim_args]
+    log.info("data: %s is empty, generating: %s", data, shlex.join(cmd))
+    t0 = time.monotonic()
+    r = subprocess.run(cmd, cwd=REPO)
+    if r.returncode != 0:
+        raise TrainError(f"simulator failed (exit {r.returncode}): {shlex.join(cmd)}")
+    log.info("data: generated in %.0f s", time.monotonic() - t0)
+
+
+def _target(t: ds.Target, keep_difficult: bool) -> dict[str, torch.Tensor]:
+    keep = np.ones(len(t.labels), bool) if keep_difficult else ~t.difficult
+    return {"boxes": torch.from_numpy(t.boxes[keep].astype(np.float32)), "labels": torch.from_numpy(t.labels[keep].astype(np.int64))}
+
+
+def to_frame(item: ds.CachedItem, train: bool) -> Frame:
+    """A cached sample as a :class:`~ecofusion_models.train.Frame`.
+
+    Training frames leave ``difficult`` boxes out of the detector targets (as VOC training
+    does); evaluation frames keep them and carry the flags, which the loss and mAP ignore.
+    """
+    cam = item.targets["camera_right"]
+    targets = {"bev": _target(item.targets["bev"], keep_difficult=not train), "camera_right": _target(cam, keep_difficult=not train)}
+    inputs = {k: item.inputs[k].to(torch.float16) for k in FEATURES}
+    return Frame(inputs, targets, item.scene, item.sequence, item.radar_index, None if train else cam.difficult.copy())
+
+
+def split_sequences(cache: Path) -> dict[str, list[str]]:
+    """Sequence names per split (see the module docstring)."""
+    import json
+
+    metas = [json.loads((p / "meta.json").read_text()) for p in sorted(cache.iterdir()) if (p / "meta.json").is_file()]
+    test = [m["name"] for m in metas if m.get("set") == "test"]
+    rest = [m for m in metas if m.get("set") != "test"]
+    by_scene: dict[str, list[str]] = {}
+    for m in rest:
+        by_scene.setdefault(m["scene"], []).append(m["name"])
+    val = [sorted(v)[-1] for v in by_scene.values() if len(v) >= 2]
+    train = [m["name"] for m in rest if m["name"] not in val]
+    return {"train": sorted(train), "val": sorted(val), "test": sorted(test)}
+
+
+def load_frames(data: Path, cache: Path) -> tuple[dict[str, list[Frame]], list[Path], dict[str, list[str]]]:
+    """Caches the sequences under ``data`` and loads them as frames per split."""
+    seqs = find_sequences(data)
+    if not seqs:
+        raise TrainError(f"{data}: no RADIATE-layout sequence (a folder with meta.json and Navtech_Cartesian/)")
+    log.info("cache: %d sequences into %s", len(seqs), cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    ds.build_cache(seqs, cache)
+    names = split_sequences(cache)
+    built = {p.name for p in seqs}
+    names = {k: [n for n in v if n in built] for k, v in names.items()}
+    if not names["train"]:
+        raise TrainError(f"{data}: no training sequence (every sequence is set=test?)")
+    splits = {}
+    for split, seq_names in names.items():
+        d = ds.CachedDataset(cache, sequences=seq_names) if seq_names else []
+        splits[split] = [to_frame(d[i], train=(split == "train")) for i in range(len(d))]
+    return splits, seqs, names
+
+
+def fixture_from(seq_dir: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """The parity fixture: the first sample of a sequence at native resolution (uint8 NHWC, batch 1)."""
+    sample = next(ds.iter_samples(seq_dir))
+    inputs = {k: np.ascontiguousarray(sample.images[k][None]) for k in FEATURES}
+    desc = {
+        "sequence": sample.sequence,
+        "scene": sample.scene,
+        "radar_index": sample.radar_index,
+        "frame_index": sample.frame_index,
+        "path": os.path.relpath(seq_dir, REPO) if seq_dir.is_relative_to(REPO) else seq_dir.name,
+        "note": "lidar_bev / lidar_forward are the rasters of the synchronised lidar frame (ecofusion_models.raster)",
+    }
+    return inputs, desc
+
+
+def git_commit() -> str:
+    """``HEAD`` plus ``-dirty`` when tracked files under models/ differ."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "models"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+        return head + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _rel(p: Path) -> str:
+    p = p.resolve()
+    return str(p.relative_to(REPO)) if p.is_relative_to(REPO) else p.name
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    profile = PROFILES[args.profile]
+    if args.budget_s is not None:
+        profile = replace(profile, det_budget_s=args.budget_s)
+    work = args.work or (REPO / "models" / "runs" / profile.name)
+    work.mkdir(parents=True, exist_ok=True)
+    fh = logging.FileHandler(work / "train.log")
+    fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    logging.getLogger().addHandler(fh)
+    torch.set_num_threads(args.threads)
+    t0 = time.monotonic()
+    log.info("train: profile %s, data %s, out %s, work %s", profile.name, args.data, args.out, work)
+    if not find_sequences(args.data):
+        generate_data(args.data, profile)
+    splits, seqs, names = load_frames(args.data, work / "cache")
+    test_dirs = [p for p in seqs if p.name in names["test"]] or [p for p in seqs if p.name in names["train"]]
+    provenance = {
+        "dataset": f"{_rel(args.data)}: {len(seqs)} simulated RADIATE-layout sequences ({', '.join(f'{k} {len(v)}' for k, v in names.items())}); "
+        f"frames train {len(splits['train'])}, val {len(splits['val'])}, test {len(splits['test'])}; "
+        f"simulator args: {' '.join(profile.sim_args)}",
+        "command": f"python -m ecofusion_models.cli train --profile {profile.name} --data {_rel(args.data)} --out {_rel(args.out)}",
+        "commit": git_commit(),
+    }
+    run_pipeline(splits, profile, work, args.out, fixture=lambda: fixture_from(test_dirs[0]), provenance=provenance)
+    log.info("train: done in %.0f s; pack in %s", time.monotonic() - t0, args.out)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry point."""
+    ap = argparse.ArgumentParser(prog="python -m ecofusion_models.cli", description="EcoFusion training pipeline")
+    sub = ap.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train", help="train, evaluate and export a model pack")
+    t.add_argument("--profile", choices=sorted(PROFILES), default="smoke")
+    t.add_argument("--data", type=Path, required=True, help="RADIATE-layout data folder (generated if empty)")
+    t.add_argument("--out", type=Path, required=True, help="pack folder to write")
+    t.add_argument("--work", type=Path, help="checkpoints, cache and log (default models/runs/<profile>)")
+    t.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    t.add_argument("--budget-s", type=float, help="override the profile's detector training budget, seconds")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        if args.command == "train":
+            return cmd_train(args)
+    except (TrainError, ds.DatasetError) as e:
+        log.error("%s", e)
+        return 1
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
