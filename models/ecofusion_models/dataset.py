@@ -396,9 +396,42 @@ def cache_sequence(path: Path, cache_dir: Path, raster_params: raster.LidarRaste
     return out
 
 
-def build_cache(sequence_dirs: Iterable[Path], cache_dir: Path, raster_params: raster.LidarRaster = raster.DEFAULT, force: bool = False) -> list[Path]:
-    """Caches every sequence (see :func:`cache_sequence`); returns the per-sequence cache folders."""
-    return [cache_sequence(Path(p), Path(cache_dir), raster_params, force) for p in sequence_dirs]
+def build_cache(
+    sequence_dirs: Iterable[Path],
+    cache_dir: Path,
+    raster_params: raster.LidarRaster = raster.DEFAULT,
+    force: bool = False,
+    workers: int = 1,
+) -> list[Path]:
+    """Caches every sequence (see :func:`cache_sequence`); returns the per-sequence cache folders.
+
+    ``workers`` > 1 caches that many sequences at once in worker processes
+    (each sequence is still written by one process).
+    """
+    dirs = [Path(p) for p in sequence_dirs]
+    if workers <= 1 or len(dirs) <= 1:
+        return [cache_sequence(p, Path(cache_dir), raster_params, force) for p in dirs]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futs = [pool.submit(cache_sequence, p, Path(cache_dir), raster_params, force) for p in dirs]
+        return [f.result() for f in futs]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m ecofusion_models.dataset CACHE_DIR SEQUENCE_DIR...``: builds (or refreshes) the cache."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Build the preprocessed training cache of RADIATE-layout sequences.")
+    ap.add_argument("cache_dir", type=Path)
+    ap.add_argument("sequences", type=Path, nargs="+")
+    ap.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    ap.add_argument("--workers", type=int, default=1)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    for d in build_cache(args.sequences, args.cache_dir, force=args.force, workers=args.workers):
+        print(d)
+    return 0
 
 
 @dataclass
@@ -477,3 +510,7 @@ def collate(items: list[CachedItem]) -> dict:
         "sequence": [it.sequence for it in items],
         "radar_index": [it.radar_index for it in items],
     }
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

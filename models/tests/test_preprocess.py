@@ -68,6 +68,7 @@ def test_from_resized_equals_full():
     assert torch.equal(full, cached)
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
 @pytest.mark.parametrize("kind", pp.KINDS)
 def test_onnx_export_parity(kind, tmp_path):
     h, w, c = pp.NATIVE_SHAPE[kind]
