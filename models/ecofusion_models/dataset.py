@@ -329,10 +329,11 @@ def _stem_array(kind: str, img: np.ndarray) -> np.ndarray:
 
 
 def cache_sequence(path: Path, cache_dir: Path, raster_params: raster.LidarRaster = raster.DEFAULT, force: bool = False) -> Path:
-    """Caches one sequence into ``cache_dir/<name>/`` (skips a complete cache with the same fingerprint)."""
+    """Caches one sequence into ``cache_dir/<folder name>/`` (skips a complete cache with the same fingerprint)."""
     seq = open_sequence(path)
     name, scene, set_ = _meta(seq)
-    out = Path(cache_dir) / name
+    # Named after the sequence folder (RADIATE names folders after the sequence).
+    out = Path(cache_dir) / Path(path).name
     fp = fingerprint(raster_params)
     meta_path = out / "meta.json"
     if meta_path.exists() and not force:
@@ -344,7 +345,7 @@ def cache_sequence(path: Path, cache_dir: Path, raster_params: raster.LidarRaste
             pass
     radar_frames = [int(_get(f, "index")) for f in _radar_frames(seq)]
     n = len(radar_frames)
-    tmp = Path(cache_dir) / f".{name}.tmp{os.getpid()}"
+    tmp = Path(cache_dir) / f".{out.name}.tmp{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)

@@ -187,15 +187,15 @@ def test_cache_dtypes_are_exact():
 
 
 def test_cache_round_trip(fake, tmp_path):
-    fake["a"] = FakeSequence("fog_1_0", seed=1)
-    fake["b"] = FakeSequence("city_2_0", seed=2, with_truth=False)
-    dirs = ds.build_cache(["a", "b"], tmp_path)
+    fake["data/fog_1_0"] = FakeSequence("fog_1_0", seed=1)
+    fake["data/city_2_0"] = FakeSequence("city_2_0", seed=2, with_truth=False)
+    dirs = ds.build_cache(["data/fog_1_0", "data/city_2_0"], tmp_path)
     assert [d.name for d in dirs] == ["fog_1_0", "city_2_0"]
     data = ds.CachedDataset(tmp_path)
     assert len(data) == 4
     item = data[0]  # city_2_0 sorts first
     assert (item.sequence, item.scene, item.radar_index) == ("city_2_0", "city", 1)
-    ref = ds.load_sample(fake["b"], 1)
+    ref = ds.load_sample(fake["data/city_2_0"], 1)
     for key, kind in ds.INPUTS.items():
         expect = pp.resize_for_stem(kind, torch.from_numpy(ref.images[key])[None])[0]
         assert item.inputs[key].dtype == torch.float32
