@@ -26,6 +26,8 @@ enum Command {
     Serve(ServeArgs),
     /// Print each message of a topic as one JSON line.
     Echo(EchoArgs),
+    /// Measure every stem and branch of a pack on this host; writes a `host` energy profile.
+    Profile(ecofusion_service::ecofusion::cli::ProfileArgs),
 }
 
 #[derive(Args, Debug)]
@@ -57,6 +59,8 @@ struct ServeArgs {
     /// Never gate sensors.
     #[arg(long)]
     no_gating: bool,
+    #[command(flatten)]
+    pipeline: ecofusion_service::ecofusion::cli::PipelineArgs,
 }
 
 #[derive(Args, Debug)]
@@ -87,7 +91,7 @@ fn stop_flag() -> Arc<AtomicBool> {
 }
 
 fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,ort=warn".into());
     tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
 }
 
@@ -116,15 +120,38 @@ fn run_serve(a: ServeArgs) -> ExitCode {
         );
         return ExitCode::from(2);
     }
-    let _cfg = serve_config(&a);
-    // The EcoFusion pipeline (stems, gates, branches, fusion) plugs in here
-    // through `ecofusion_service::serve::serve`; until it is linked, refuse to
-    // run rather than publish invented detections.
-    eprintln!(
-        "error: found {} but this build has no EcoFusion pipeline linked to run it; nothing is published.",
-        manifest.display()
-    );
-    ExitCode::from(3)
+    let cfg = serve_config(&a);
+    let mut pipeline = match a.pipeline.build(&a.pack) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(3);
+        }
+    };
+    let stop = stop_flag();
+    match ecofusion_service::serve::serve(&cfg, &mut pipeline, &stop) {
+        Ok(report) => {
+            println!("{}", report.to_json());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run_profile(a: ecofusion_service::ecofusion::cli::ProfileArgs) -> ExitCode {
+    match ecofusion_service::ecofusion::cli::run_profile(&a) {
+        Ok(path) => {
+            println!("{}", path.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
 }
 
 fn run_echo(a: EchoArgs) -> ExitCode {
@@ -152,5 +179,6 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Serve(a) => run_serve(a),
         Command::Echo(a) => run_echo(a),
+        Command::Profile(a) => run_profile(a),
     }
 }

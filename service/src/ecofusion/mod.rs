@@ -9,6 +9,8 @@
 //! decision is logged in a `cycle` span: scene, the top candidates'
 //! predicted losses, the chosen configuration, energy and per-stage latency.
 
+pub mod cli;
+
 use crate::deadline::{DeadlineError, Watchdog};
 use crate::energy::{CostModel, MissingCost, StemRun};
 use crate::fuse::wbf::{WbfParams, weighted_boxes_fusion};

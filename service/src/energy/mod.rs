@@ -8,7 +8,7 @@
 //! The same sums over latencies give the profiled latency the optimizer
 //! checks against the time left.
 
-// profile: see below
+pub mod profile;
 
 use ecofusion_types::manifest::{Cost, EnergyProfile, Manifest, StemKind};
 use ecofusion_types::{Branch, BranchSet, Sensor};
@@ -97,6 +97,7 @@ impl CostModel {
     pub fn energy_of_run(&self, stems: &[StemRun], branches: BranchSet) -> f64 {
         stems.iter().map(|(k, _)| self.stem_cost(*k).energy_j).sum::<f64>()
             + branches.iter().map(|b| self.branches[b.index()].energy_j).sum::<f64>()
+            + 0.0 // an empty f64 sum is -0.0
     }
 
     /// Profiled latency still needed to run φ when the stem runs in `done`

@@ -282,7 +282,10 @@ impl Runtime {
         if !path.is_file() {
             return Err(RuntimeError::Model { path: path.to_path_buf(), message: "file not found".into() });
         }
-        let builder = Session::builder(&self.env).map_err(|e| model_err(&e))?;
+        let builder = Session::builder(&self.env)
+            .map_err(|e| model_err(&e))?
+            .with_log_level(ort::logging::LogLevel::Warning)
+            .map_err(|e| model_err(&e))?;
         let builder = match self.effective {
             ExecutionProvider::Cpu => builder,
             ExecutionProvider::Cuda => {
