@@ -200,6 +200,27 @@ pub fn lidar_to_camera(camera: Camera) -> Mat4 {
     sensor_to_camera(&LIDAR_EXTRINSICS, &camera.extrinsics())
 }
 
+/// Radar frame to lidar frame: the rigid transform under which the SDK's
+/// lidar-to-camera and radar-to-camera matrices agree, i.e.
+/// `lidar_to_camera(Right)⁻¹ · radar_to_camera(Right)`. The simulator writes
+/// `velo_lidar` points in this frame. (Through the left camera the two paths
+/// differ by about 1 cm: the SDK adds translation differences in the camera
+/// frame, which differs between the eyes by about a degree.)
+pub fn radar_to_lidar() -> Mat4 {
+    mat4_mul(&invert_rigid(&lidar_to_camera(Camera::Right)), &radar_to_camera(Camera::Right))
+}
+
+/// Matrix product `a · b`.
+pub fn mat4_mul(a: &Mat4, b: &Mat4) -> Mat4 {
+    let mut out = [[0.0; 4]; 4];
+    for i in 0..4 {
+        for j in 0..4 {
+            out[i][j] = (0..4).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    out
+}
+
 /// Applies a homogeneous transform to a point (divides by `w`).
 pub fn transform_point(m: &Mat4, p: [f64; 3]) -> [f64; 3] {
     let v = [p[0], p[1], p[2], 1.0];
@@ -438,6 +459,19 @@ mod tests {
         // (C·Rx·Ry·Rz)[1] is Rx·Ry·Rz's third row: [.., .., cos(ax)·cos(ay)] at [1][2].
         assert!((m[2][1] - ax.cos() * ay.cos()).abs() < 1e-12);
         assert_eq!(m[0][3], -CAMERA_RIGHT_EXTRINSICS.translation[0]);
+    }
+
+    #[test]
+    fn lidar_frame_agrees_with_both_cameras() {
+        let a = radar_to_lidar();
+        for cam in Camera::ALL {
+            let p = [4.0, 30.0, -1.0];
+            let via_lidar = transform_point(&lidar_to_camera(cam), transform_point(&a, p));
+            let direct = transform_point(&radar_to_camera(cam), p);
+            for i in 0..3 {
+                assert!((via_lidar[i] - direct[i]).abs() < 2e-2, "{cam:?} {via_lidar:?} {direct:?}");
+            }
+        }
     }
 
     #[test]

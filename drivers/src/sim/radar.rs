@@ -1,0 +1,233 @@
+//! Navtech CTS350-X rendering. Returns are formed in the sensor's native polar
+//! grid (400 azimuths × 576 range bins of 0.1736 m, so the azimuth blur grows
+//! with range as in the real sensor), with speckle, a Rayleigh noise floor,
+//! clutter and multipath ghosts, then resampled to the 1152x1152 cartesian
+//! image RADIATE ships (radar at (576, 576), image-up forward, black beyond
+//! 100 m).
+
+use super::rng::Rng64;
+use super::weather::RadarEffects;
+use super::world::{Layout, Part, Surface, World};
+use ecofusion_types::ObjectClass;
+use ecofusion_types::calib::{RADAR_CENTRE_PX, RADAR_M_PER_PX, RADAR_SIZE_PX};
+use std::sync::OnceLock;
+
+/// Azimuth bins per revolution.
+pub const AZIMUTHS: usize = 400;
+/// Range bins (0.1736 m each, 100 m).
+pub const RANGE_BINS: usize = 576;
+const N: usize = RADAR_SIZE_PX as usize;
+/// Edge sampling step, metres.
+const SAMPLE_M: f64 = 0.12;
+
+/// One rendered radar frame.
+#[derive(Debug, Clone)]
+pub struct RadarFrame {
+    /// Gray8, 1152x1152.
+    pub gray: Vec<u8>,
+    /// Per actor: share of its radar-facing outline not shadowed by another
+    /// object (1 for actors out of range).
+    pub visible: Vec<f32>,
+}
+
+struct Sample {
+    az: f64,
+    range: f64,
+    amp: f32,
+    owner: Option<u32>,
+    solid: bool,
+}
+
+fn radar_facing_samples(p: &Part, amp_of: impl Fn(f64) -> f32, out: &mut Vec<Sample>) {
+    let c = p.corners();
+    for i in 0..4 {
+        let a = c[i];
+        let b = c[(i + 1) % 4];
+        // Corners are counter-clockwise: the outward normal is the edge turned clockwise.
+        let n = [b[1] - a[1], a[0] - b[0]];
+        let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+        if n[0] * -mid[0] + n[1] * -mid[1] <= 0.0 {
+            continue;
+        }
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        let steps = (len / SAMPLE_M).ceil().max(1.0) as usize;
+        for s in 0..=steps {
+            let f = s as f64 / steps as f64;
+            let q = [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])];
+            let range = q[0].hypot(q[1]);
+            out.push(Sample {
+                az: q[0].atan2(q[1]).rem_euclid(std::f64::consts::TAU),
+                range,
+                amp: amp_of(range),
+                owner: p.owner,
+                solid: !matches!(p.surface, Surface::Person | Surface::Glass),
+            });
+        }
+    }
+}
+
+/// Gentle range dependence of the dB-scaled returns.
+fn range_gain(r: f64) -> f32 {
+    (25.0 / r.max(1.0)).powf(0.5).clamp(0.45, 1.6) as f32
+}
+
+struct PolarToCart {
+    /// Per cartesian pixel: azimuth (fractional bins) and range (fractional bins), or negative range outside.
+    map: Vec<(f32, f32)>,
+}
+
+fn polar_map() -> &'static PolarToCart {
+    static MAP: OnceLock<PolarToCart> = OnceLock::new();
+    MAP.get_or_init(|| {
+        let mut map = Vec::with_capacity(N * N);
+        for i in 0..N {
+            for j in 0..N {
+                let x = (j as f64 + 0.5 - RADAR_CENTRE_PX) * RADAR_M_PER_PX;
+                let y = (RADAR_CENTRE_PX - (i as f64 + 0.5)) * RADAR_M_PER_PX;
+                let r = x.hypot(y) / RADAR_M_PER_PX;
+                let az = x.atan2(y).rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU * AZIMUTHS as f64;
+                map.push((az as f32, if r < RANGE_BINS as f64 - 1.0 { r as f32 } else { -1.0 }));
+            }
+        }
+        PolarToCart { map }
+    })
+}
+
+/// Renders one radar frame of `world` at time `t` (`parts` = `world.parts_at(t)`).
+pub fn render_radar(world: &World, t: f64, parts: &[Part], fx: &RadarEffects, rng: &mut Rng64) -> RadarFrame {
+    let mut samples = Vec::new();
+    for p in parts {
+        let rcs = p.rcs * fx.attenuation;
+        radar_facing_samples(p, |r| rcs * range_gain(r), &mut samples);
+    }
+    // Shadowing: per azimuth bin, the nearest solid return and its owner.
+    let mut nearest = vec![(f64::INFINITY, u32::MAX); AZIMUTHS];
+    let az_bin = |az: f64| ((az / std::f64::consts::TAU * AZIMUTHS as f64) as usize).min(AZIMUTHS - 1);
+    for s in &samples {
+        if s.solid && s.range > 1.0 {
+            let b = az_bin(s.az);
+            if s.range < nearest[b].0 {
+                nearest[b] = (s.range, s.owner.unwrap_or(u32::MAX - 1));
+            }
+        }
+    }
+    let mut seen = vec![(0u32, 0u32); world.actors.len()];
+    let mut polar = vec![0f32; AZIMUTHS * RANGE_BINS];
+    let splat = |polar: &mut Vec<f32>, az: f64, range: f64, amp: f32| {
+        let fa = az / std::f64::consts::TAU * AZIMUTHS as f64;
+        let fr = range / RADAR_M_PER_PX;
+        if fr >= RANGE_BINS as f64 - 1.0 {
+            return;
+        }
+        let (a0, r0) = (fa.floor() as i64, fr.floor() as i64);
+        // Beam pattern: σ 0.55 azimuth bins (~1.8° beamwidth), 0.6 range bins.
+        for da in -2..=2i64 {
+            for dr in -2..=2i64 {
+                let a = a0 + da;
+                let r = r0 + dr;
+                if r < 0 || r >= RANGE_BINS as i64 {
+                    continue;
+                }
+                let ea = (a as f64 + 0.5 - fa) / 0.55;
+                let er = (r as f64 + 0.5 - fr) / 0.6;
+                let g = (-(ea * ea + er * er) / 2.0).exp() as f32;
+                let q = a.rem_euclid(AZIMUTHS as i64) as usize * RANGE_BINS + r as usize;
+                let v = amp * g;
+                if v > polar[q] {
+                    polar[q] = v;
+                }
+            }
+        }
+    };
+    for s in &samples {
+        let b = az_bin(s.az);
+        let (near, who) = nearest[b];
+        let own = s.owner.unwrap_or(u32::MAX - 1);
+        let shadowed = near < s.range - 0.6 && who != own;
+        if let Some(o) = s.owner {
+            seen[o as usize].1 += 1;
+            if !shadowed {
+                seen[o as usize].0 += 1;
+            }
+        }
+        let amp = if shadowed { s.amp * 0.15 } else { s.amp };
+        splat(&mut polar, s.az, s.range, amp);
+    }
+    // Multipath: vehicles mirrored in the nearer building wall, unshadowed.
+    if fx.multipath > 0.0 {
+        let ego = world.ego_position(t);
+        let wall = match world.layout {
+            Layout::City | Layout::Junction => Some(9.5),
+            Layout::Suburban => Some(11.0),
+            Layout::Motorway => Some(12.2),
+            Layout::Rural => None,
+        };
+        if let Some(wall) = wall {
+            for (i, a) in world.actors.iter().enumerate() {
+                if !matches!(a.class, ObjectClass::Car | ObjectClass::Van | ObjectClass::Truck | ObjectClass::Bus) {
+                    continue;
+                }
+                let (c, _, _) = world.actor_box(i, t);
+                if c[0].hypot(c[1]) > 45.0 {
+                    continue;
+                }
+                let wx = if c[0] + ego[0] >= 0.0 { wall - ego[0] } else { -wall - ego[0] };
+                let gain = fx.multipath * (0.5 + 0.5 * rng.unit_f32());
+                let mut ghost = Vec::new();
+                for p in parts.iter().filter(|p| p.owner == Some(i as u32)) {
+                    let mut g = *p;
+                    g.centre[0] = 2.0 * wx - p.centre[0];
+                    g.axis[0] = -p.axis[0];
+                    let rcs = p.rcs * fx.attenuation * gain;
+                    radar_facing_samples(&g, |r| rcs * range_gain(r), &mut ghost);
+                }
+                for s in ghost {
+                    splat(&mut polar, s.az, s.range, s.amp);
+                }
+            }
+        }
+    }
+    // Clutter blobs: small unannotated reflectors and side lobes.
+    for _ in 0..fx.clutter_blobs {
+        let az = rng.unit() * std::f64::consts::TAU;
+        let range = 3.0 + 95.0 * rng.unit();
+        let amp = (35.0 + 90.0 * rng.unit_f32()) * range_gain(range);
+        splat(&mut polar, az, range, amp);
+    }
+    // Speckle on returns, noise floor (Rayleigh, brighter near the sensor), per-azimuth gain.
+    let floor = fx.noise_floor;
+    for a in 0..AZIMUTHS {
+        let gain = 0.88 + 0.24 * rng.unit_f32();
+        for r in 0..RANGE_BINS {
+            let q = a * RANGE_BINS + r;
+            let u = 1.0 - rng.unit_f32();
+            let rayleigh = (-(4.0 / std::f32::consts::PI) * u.ln()).sqrt();
+            let near = 1.0 + 2.5 * (-(r as f32) / 25.0).exp();
+            let speck = 1.0 + fx.speckle * (rng.unit_f32() - 0.5) * 2.0;
+            let mut v = polar[q] * speck.max(0.0) + floor * near * rayleigh;
+            if r < 5 {
+                v += 140.0 * (1.0 - r as f32 / 5.0); // the ego vehicle's own reflection
+            }
+            polar[q] = v * gain;
+        }
+    }
+    // Polar to cartesian (bilinear).
+    let map = polar_map();
+    let mut gray = vec![0u8; N * N];
+    for (px, &(fa, fr)) in gray.iter_mut().zip(&map.map) {
+        if fr < 0.0 {
+            continue;
+        }
+        let (a0, r0) = (fa.floor(), fr.floor());
+        let (ta, tr) = (fa - a0, fr - r0);
+        let a0 = a0 as usize % AZIMUTHS;
+        let a1 = (a0 + 1) % AZIMUTHS;
+        let r0 = r0 as usize;
+        let r1 = (r0 + 1).min(RANGE_BINS - 1);
+        let v = (polar[a0 * RANGE_BINS + r0] * (1.0 - tr) + polar[a0 * RANGE_BINS + r1] * tr) * (1.0 - ta)
+            + (polar[a1 * RANGE_BINS + r0] * (1.0 - tr) + polar[a1 * RANGE_BINS + r1] * tr) * ta;
+        *px = v.clamp(0.0, 255.0) as u8;
+    }
+    let visible = seen.iter().map(|&(v, n)| if n == 0 { 1.0 } else { v as f32 / n as f32 }).collect();
+    RadarFrame { gray, visible }
+}
