@@ -60,20 +60,25 @@ STEM_SIZE: dict[str, tuple[int, int]] = {
     "lidar_forward": (188, 336),
 }
 
-#: Per-channel mean on the 0..255 scale (HydraFusion's; lidar_forward reuses the
-#: BEV lidar value: both are sparse lidar images with mostly empty pixels).
+#: Per-channel mean on the 0..255 scale. Camera, radar and lidar_bev are
+#: HydraFusion's (DESIGN.md §8). HydraFusion has no forward lidar image; its
+#: value is measured: the mean and standard deviation of
+#: ``resize_for_stem("lidar_forward", ...)`` over every radar frame of one
+#: simulated 2-second sequence per scene kind (``ecofusion-sim generate
+#: --seconds 2 --seed 3``; fog seed 1, 3 s): 47.75 and 82.30 (per scene
+#: 42.2..54.3 and 79.4..85.4).
 MEAN: dict[str, tuple[float, ...]] = {
     "camera": (88.127, 90.561, 90.510),
     "radar": (15.5574,),
     "lidar_bev": (2.17140,),
-    "lidar_forward": (2.17140,),
+    "lidar_forward": (47.75,),
 }
-#: Per-channel standard deviation on the 0..255 scale (HydraFusion's; lidar_forward as lidar_bev).
+#: Per-channel standard deviation on the 0..255 scale (sources as :data:`MEAN`).
 STD: dict[str, tuple[float, ...]] = {
     "camera": (66.745, 74.389, 75.687),
     "radar": (18.4687,),
     "lidar_bev": (20.9803,),
-    "lidar_forward": (20.9803,),
+    "lidar_forward": (82.30,),
 }
 
 #: Stem kinds whose input is a sparse lidar raster (max-filtered before resizing).
