@@ -8,3 +8,4 @@
 
 pub mod radiate;
 pub mod replay;
+pub mod sim;

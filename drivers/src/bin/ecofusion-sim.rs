@@ -4,6 +4,7 @@
 //! ecofusion-sim generate --scene fog --seconds 10 --seed 1 --out data/fog_1_0
 //! ecofusion-sim dataset --out data --sequences-per-scene 3 --seconds 10 --seed 7
 //! ecofusion-sim contact-sheet --out docs/contact-sheet.png [--data data]
+//! ecofusion-sim inspect --seq data/fog_1_0
 //! ```
 
 use clap::{Parser, Subcommand};
@@ -60,6 +61,13 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Print what the RADIATE reader reads from a sequence, as JSON (frame
+    /// lists, timestamps, sync, radar objects, camera boxes).
+    Inspect {
+        /// Sequence folder.
+        #[arg(long)]
+        seq: PathBuf,
+    },
     /// Write the contact sheet (one frame of every sensor for every scene kind).
     ContactSheet {
         /// PNG to write.
@@ -101,6 +109,9 @@ fn main() -> ExitCode {
             sim::generate_dataset(&out, sequences_per_scene, seconds, seed, cli.threads)
                 .map(|all| println!("{} sequences written under {}", all.len(), out.display()))
         }
+        Cmd::Inspect { seq } => ecofusion_drivers::radiate::Sequence::open(&seq)
+            .map(|s| println!("{}", s.summary_json()))
+            .map_err(sim::SimError::from),
         Cmd::ContactSheet { out, data, seed } => match data {
             Some(d) => sim::contact::contact_sheet_from_data(&d, &out),
             None => sim::contact::contact_sheet_fresh(&out, seed),

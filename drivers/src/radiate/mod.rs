@@ -333,6 +333,71 @@ impl Sequence {
     }
 }
 
+impl Sequence {
+    /// Everything the reader derives, as JSON, for comparing readers (the
+    /// Python reader's test uses it through `ecofusion-sim inspect`): meta,
+    /// per-sensor frame lists `[index, timestamp_ns]`, the synchronised
+    /// frames of every radar frame, radar objects per radar frame and camera
+    /// boxes per camera frame.
+    pub fn summary_json(&self) -> serde_json::Value {
+        use serde_json::json;
+        let frames: serde_json::Map<String, serde_json::Value> = Sensor::ALL
+            .into_iter()
+            .map(|s| {
+                (
+                    s.name().to_owned(),
+                    json!(self.frames(s).iter().map(|f| json!([f.index, f.timestamp_ns])).collect::<Vec<_>>()),
+                )
+            })
+            .collect();
+        let sync: Vec<_> = self
+            .frames(Sensor::Radar)
+            .iter()
+            .map(|r| {
+                let sf = self.sync(r.index);
+                let m: serde_json::Map<String, serde_json::Value> =
+                    Sensor::ALL.into_iter().map(|s| (s.name().to_owned(), json!(sf.get(s).map(|f| f.index)))).collect();
+                serde_json::Value::Object(m)
+            })
+            .collect();
+        let radar_objects: serde_json::Map<String, serde_json::Value> = self
+            .frames(Sensor::Radar)
+            .iter()
+            .map(|r| {
+                let objs = self.radar_objects(r.index).unwrap_or_default();
+                let v: Vec<_> = objs
+                    .iter()
+                    .map(|o| json!({"id": o.id, "class_name": o.class.name(), "position": o.position, "rotation": o.rotation_deg, "difficult": o.difficult}))
+                    .collect();
+                (r.index.to_string(), json!(v))
+            })
+            .collect();
+        let mut camera_boxes = serde_json::Map::new();
+        for s in [Sensor::CameraLeft, Sensor::CameraRight] {
+            let m: serde_json::Map<String, serde_json::Value> = self
+                .frames(s)
+                .iter()
+                .filter_map(|f| {
+                    let b = self.camera_boxes(s, f.index)?;
+                    let v: Vec<_> = b
+                        .iter()
+                        .map(|c| json!({"id": c.id, "class_name": c.class.name(), "bbox": c.bbox, "difficult": c.difficult}))
+                        .collect();
+                    Some((f.index.to_string(), json!(v)))
+                })
+                .collect();
+            camera_boxes.insert(s.name().to_owned(), serde_json::Value::Object(m));
+        }
+        json!({
+            "meta": {"name": self.meta.name, "type": self.meta.scene.name(), "set": self.meta.set},
+            "frames": frames,
+            "sync": sync,
+            "radar_objects": radar_objects,
+            "camera_boxes": camera_boxes,
+        })
+    }
+}
+
 fn read_meta(dir: &Path) -> Result<Meta, ReadError> {
     let path = dir.join("meta.json");
     let folder_name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();

@@ -40,6 +40,28 @@ struct Sample {
 
 fn radar_facing_samples(p: &Part, amp_of: impl Fn(f64) -> f32, out: &mut Vec<Sample>) {
     let c = p.corners();
+    let solid = !matches!(p.surface, Surface::Person | Surface::Glass);
+    // Scatterers inside small footprints (vehicles, people) fill the blob;
+    // large scenery only returns from its faces.
+    if p.half[0] * p.half[1] < 40.0 {
+        let (nu, nv) = ((p.half[0] / 0.35).ceil() as usize, (p.half[1] / 0.35).ceil() as usize);
+        for i in 0..nu {
+            for j in 0..nv {
+                let fu = ((i as f64 + 0.5) / nu as f64) * 2.0 - 1.0;
+                let fv = ((j as f64 + 0.5) / nv as f64) * 2.0 - 1.0;
+                let (a, b) = (fu * p.half[0], fv * p.half[1]);
+                let q = [p.centre[0] + a * p.axis[0] - b * p.axis[1], p.centre[1] + a * p.axis[1] + b * p.axis[0]];
+                let range = q[0].hypot(q[1]);
+                out.push(Sample {
+                    az: q[0].atan2(q[1]).rem_euclid(std::f64::consts::TAU),
+                    range,
+                    amp: 0.55 * amp_of(range),
+                    owner: p.owner,
+                    solid: false,
+                });
+            }
+        }
+    }
     for i in 0..4 {
         let a = c[i];
         let b = c[(i + 1) % 4];
@@ -60,7 +82,7 @@ fn radar_facing_samples(p: &Part, amp_of: impl Fn(f64) -> f32, out: &mut Vec<Sam
                 range,
                 amp: amp_of(range),
                 owner: p.owner,
-                solid: !matches!(p.surface, Surface::Person | Surface::Glass),
+                solid,
             });
         }
     }
@@ -120,7 +142,7 @@ pub fn render_radar(world: &World, t: f64, parts: &[Part], fx: &RadarEffects, rn
             return;
         }
         let (a0, r0) = (fa.floor() as i64, fr.floor() as i64);
-        // Beam pattern: σ 0.55 azimuth bins (~1.8° beamwidth), 0.6 range bins.
+        // Beam pattern: σ 0.55 azimuth bins (~1.8° beamwidth), 0.9 range bins.
         for da in -2..=2i64 {
             for dr in -2..=2i64 {
                 let a = a0 + da;
@@ -129,7 +151,7 @@ pub fn render_radar(world: &World, t: f64, parts: &[Part], fx: &RadarEffects, rn
                     continue;
                 }
                 let ea = (a as f64 + 0.5 - fa) / 0.55;
-                let er = (r as f64 + 0.5 - fr) / 0.6;
+                let er = (r as f64 + 0.5 - fr) / 0.9;
                 let g = (-(ea * ea + er * er) / 2.0).exp() as f32;
                 let q = a.rem_euclid(AZIMUTHS as i64) as usize * RANGE_BINS + r as usize;
                 let v = amp * g;
