@@ -125,9 +125,10 @@ impl Transport {
         v
     }
 
-    /// The iceoryx2 configuration: the global one with prefix and root replaced.
+    /// The iceoryx2 configuration: the defaults with prefix and root replaced
+    /// (no iceoryx2 config file is read, so every process agrees).
     pub fn iceoryx_config(&self) -> Result<Config, ClientError> {
-        let mut cfg = Config::global_config().clone();
+        let mut cfg = Config::default();
         if let Some(p) = &self.prefix {
             let name = FileName::new(p.as_bytes()).map_err(|e| ClientError::InvalidName {
                 what: "iceoryx2 prefix",
