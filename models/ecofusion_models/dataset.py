@@ -321,7 +321,7 @@ def fingerprint(raster_params: raster.LidarRaster = raster.DEFAULT) -> str:
 
 
 def _stem_array(kind: str, img: np.ndarray) -> np.ndarray:
-    x = preprocess.resize_for_stem(kind, torch.from_numpy(np.ascontiguousarray(img))[None])[0].numpy()
+    x = preprocess.resize_for_stem(kind, torch.from_numpy(np.require(img, requirements=["C", "W"]))[None])[0].numpy()
     out = x.astype(cache_dtype(kind))
     if out.dtype == np.float16 and not np.array_equal(out.astype(np.float32), x):
         raise DatasetError(f"{kind}: float16 cache would not be exact (stem size {preprocess.STEM_SIZE[kind]})")
