@@ -1,0 +1,110 @@
+//! The cycle loop's bookkeeping, with a frame from a real driver process:
+//! deadline misses are flagged and counted, a failing pipeline publishes
+//! nothing, the published frame carries the sources of the frames used.
+
+use ecofusion_client::DetectionSubscriber;
+use ecofusion_service::pipeline::{CycleInput, CycleOutput, Pipeline};
+use ecofusion_service::serve::{ServeConfig, serve};
+use ecofusion_tests::{System, binary, fixture_sequence, wait_for};
+use ecofusion_types::wire::NO_FRAME;
+use ecofusion_types::{Branch, BranchSet, Detection, Sensor, SensorSet};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// Slow on odd cycles (misses the deadline), failing every fifth cycle.
+struct Moody;
+
+#[derive(Debug)]
+struct Failed;
+
+impl std::fmt::Display for Failed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("scripted failure")
+    }
+}
+impl std::error::Error for Failed {}
+
+impl Pipeline for Moody {
+    type Error = Failed;
+    fn process(&mut self, input: &CycleInput<'_>) -> Result<CycleOutput, Self::Error> {
+        if input.cycle % 5 == 0 {
+            return Err(Failed);
+        }
+        if input.cycle % 2 == 1 {
+            std::thread::sleep(
+                input.deadline.saturating_duration_since(std::time::Instant::now()) + Duration::from_millis(20),
+            );
+        }
+        Ok(CycleOutput {
+            detections: vec![Detection {
+                x1: 1.0,
+                y1: 2.0,
+                x2: 3.0,
+                y2: 4.0,
+                score: 0.5,
+                label: 1,
+                branch_mask: 1,
+                reserved: 0,
+            }],
+            configuration: Some(0),
+            branches: BranchSet::EMPTY.with(Branch::Radar),
+            sensors_used: input.available().intersection(SensorSet::EMPTY.with(Sensor::Radar)),
+            sensors_wanted: SensorSet::ALL,
+            predicted_loss: Some(1.5),
+            energy_j: 0.9,
+            gate: 4,
+            overrun_stage: None,
+        })
+    }
+}
+
+#[test]
+fn deadline_misses_and_failures_are_counted_and_sources_carried() {
+    let mut sys = System::new("cyc");
+    let driver = binary("ecofusion-drivers", "ecofusion-driver");
+    let seq = fixture_sequence(env!("CARGO_TARGET_TMPDIR"));
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut cfg = ServeConfig::new(sys.transport.clone());
+    cfg.advisory.enabled = false;
+    let node = sys.transport.node("consumer").unwrap();
+    let det = DetectionSubscriber::new(&node, &sys.transport.names(), None).unwrap();
+    let server = {
+        let stop = stop.clone();
+        std::thread::spawn(move || serve(&cfg, &mut Moody, &stop))
+    };
+    sys.spawn("radar", &driver, &["--sensor", "radar", "--sequence", seq.to_str().unwrap(), "--loop"]);
+    let mut frames = Vec::new();
+    let got = wait_for(Duration::from_secs(15), || {
+        while let Some(f) = det.try_receive().unwrap() {
+            frames.push(f);
+        }
+        let with_radar = frames.iter().filter(|f| f.sensors_used != 0).count();
+        (with_radar >= 4 && frames.len() >= 12).then_some(())
+    });
+    stop.store(true, Ordering::Relaxed);
+    let report = server.join().unwrap().unwrap();
+    assert!(got.is_some(), "{} frames\n{}", frames.len(), sys.logs());
+    // Failing cycles publish nothing; the others publish, flagged by deadline.
+    assert!(frames.iter().all(|f| f.cycle % 5 != 0), "a failed cycle published");
+    for f in &frames {
+        assert_eq!(f.deadline_met == 0, f.cycle % 2 == 1, "cycle {} deadline flag {}", f.cycle, f.deadline_met);
+        assert_eq!(f.detections().len(), 1);
+        assert_eq!(f.configuration, 0);
+        assert_eq!(f.predicted_loss, 1.5);
+        if f.deadline_met == 0 {
+            assert!(f.latency_ms > 100.0, "late frame with latency {}", f.latency_ms);
+        }
+    }
+    let r = frames.iter().find(|f| f.sensors_used != 0).unwrap();
+    let i = Sensor::Radar.index();
+    assert_ne!(r.frame_sequence[i], NO_FRAME);
+    assert!(r.source_time_ns[i] >= 1_574_859_771_000_000_000, "source time {}", r.source_time_ns[i]);
+    assert_eq!(r.capture_time_ns[Sensor::Lidar.index()], NO_FRAME);
+    assert!(report.pipeline_errors >= 2);
+    assert!(report.deadline_misses >= 4);
+    assert_eq!(report.published + report.pipeline_errors, report.cycles);
+    drop(det);
+    drop(node);
+    sys.finish();
+}
