@@ -28,7 +28,7 @@ impl std::error::Error for Failed {}
 impl Pipeline for Moody {
     type Error = Failed;
     fn process(&mut self, input: &CycleInput<'_>) -> Result<CycleOutput, Self::Error> {
-        if input.cycle % 5 == 0 {
+        if input.cycle.is_multiple_of(5) {
             return Err(Failed);
         }
         if input.cycle % 2 == 1 {
