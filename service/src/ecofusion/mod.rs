@@ -10,6 +10,7 @@
 //! predicted losses, the chosen configuration, energy and per-stage latency.
 
 pub mod cli;
+pub mod synthetic;
 
 use crate::deadline::{DeadlineError, Watchdog};
 use crate::energy::{CostModel, MissingCost, StemRun};

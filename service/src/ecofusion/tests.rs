@@ -2,68 +2,18 @@
 //! with synthetic frames.
 
 use super::*;
-use crate::pipeline::SensorView;
-use ecofusion_types::{FrameHeader, LidarPoint, SceneKind, Sensor};
+use ecofusion_types::{SceneKind, Sensor};
 use std::time::Duration;
 
 pub(crate) fn tiny_pack() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny-pack")
 }
 
-/// Owned frames of all four sensors.
-pub(crate) struct Frames {
-    headers: [FrameHeader; 4],
-    payloads: [Vec<u8>; 4],
-}
+pub(crate) use super::synthetic::SyntheticFrames;
 
-impl Frames {
-    pub(crate) fn new(seq: u64) -> Self {
-        let now = ecofusion_types::monotonic_ns();
-        let mut payloads: [Vec<u8>; 4] = Default::default();
-        let mut headers = [FrameHeader::default(); 4];
-        for s in [Sensor::CameraLeft, Sensor::CameraRight, Sensor::Radar] {
-            let (w, h) = match s.geometry() {
-                ecofusion_types::SensorGeometry::Image { width, height, .. } => (width, height),
-                _ => unreachable!(),
-            };
-            let h_ = FrameHeader::image(s, seq, now, w, h);
-            payloads[s.index()] = (0..h_.expected_payload_len().unwrap()).map(|i| (i * 7 % 251) as u8).collect();
-            headers[s.index()] = h_;
-        }
-        let pts: Vec<LidarPoint> = (0..2000)
-            .map(|i| {
-                let a = i as f32 * 0.01;
-                LidarPoint {
-                    x: 10.0 * a.sin(),
-                    y: 10.0 * a.cos() + 5.0,
-                    z: -1.0 + (i % 5) as f32 * 0.3,
-                    intensity: (i % 256) as f32,
-                    ring: (i % 32) as u32,
-                }
-            })
-            .collect();
-        payloads[Sensor::Lidar.index()] = bytemuck::cast_slice(&pts).to_vec();
-        headers[Sensor::Lidar.index()] = FrameHeader::points(Sensor::Lidar, seq, now, pts.len() as u32);
-        Frames { headers, payloads }
-    }
-
-    pub(crate) fn input(
-        &self,
-        present: SensorSet,
-        gated: SensorSet,
-        scene: Option<SceneKind>,
-        budget: Duration,
-    ) -> CycleInput<'_> {
-        let started = Instant::now();
-        let mut frames: [Option<SensorView<'_>>; 4] = [None; 4];
-        for s in Sensor::ALL {
-            if present.contains(s) && !gated.contains(s) {
-                frames[s.index()] =
-                    Some(SensorView { header: &self.headers[s.index()], payload: &self.payloads[s.index()] });
-            }
-        }
-        CycleInput { cycle: 1, started, deadline: started + budget, frames, gated, scene }
-    }
+/// Small lidar frames keep the unit tests quick.
+fn frames(seq: u64) -> SyntheticFrames {
+    SyntheticFrames::new(seq, 2000)
 }
 
 fn pipeline(gate: GateKind) -> EcoFusionPipeline {
@@ -88,7 +38,7 @@ fn objective_argmin(p: &EcoFusionPipeline, losses: &[f32], ok: impl Fn(BranchSet
 #[test]
 fn knowledge_gate_cycle_follows_the_table_and_fuses() {
     let mut p = pipeline(GateKind::Knowledge);
-    let f = Frames::new(1);
+    let f = frames(1);
     for scene in [SceneKind::Fog, SceneKind::Motorway] {
         let out = p.process(&f.input(SensorSet::ALL, SensorSet::EMPTY, Some(scene), Duration::from_secs(5))).unwrap();
         let losses = &p.pack.manifest().gates.knowledge_losses[&scene];
@@ -111,7 +61,7 @@ fn knowledge_gate_cycle_follows_the_table_and_fuses() {
 #[test]
 fn gated_and_missing_sensors_are_never_used() {
     let mut p = pipeline(GateKind::Knowledge);
-    let f = Frames::new(2);
+    let f = frames(2);
     let gated = SensorSet::EMPTY.with(Sensor::Lidar);
     let out = p.process(&f.input(SensorSet::ALL, gated, Some(SceneKind::Fog), Duration::from_secs(5))).unwrap();
     assert!(!out.sensors_used.contains(Sensor::Lidar));
@@ -137,7 +87,7 @@ fn gated_and_missing_sensors_are_never_used() {
 fn deep_and_attention_gates_run_on_every_stem() {
     for g in [GateKind::Deep, GateKind::Attention] {
         let mut p = pipeline(g);
-        let f = Frames::new(3);
+        let f = frames(3);
         let out = p.process(&f.input(SensorSet::ALL, SensorSet::EMPTY, None, Duration::from_secs(5))).unwrap();
         assert_eq!(p.features().runs().len(), 5, "{g}: all five stem runs feed the gate");
         assert_eq!(out.gate, g.code());
@@ -148,7 +98,7 @@ fn deep_and_attention_gates_run_on_every_stem() {
         let branches: f64 = p.configs[c].iter().map(|b| p.costs.branch_cost(b).energy_j).sum();
         assert!((out.energy_j as f64 - stems - branches).abs() < 1e-5, "{g}");
         // Different frames give different predictions (the gate reads the features).
-        let mut f2 = Frames::new(4);
+        let mut f2 = frames(4);
         f2.payloads[Sensor::Radar.index()].iter_mut().for_each(|v| *v = 255);
         let first = p.last_losses().to_vec();
         assert_eq!(first.len(), 127);
@@ -169,7 +119,7 @@ fn fixed_late_fusion_projects_bev_boxes_into_the_camera() {
     cfg.fixed_configuration = probe.configuration_index(late_fusion());
     drop(probe);
     let mut p = EcoFusionPipeline::new(cfg).unwrap();
-    let f = Frames::new(5);
+    let f = frames(5);
     let out = p.process(&f.input(SensorSet::ALL, SensorSet::EMPTY, None, Duration::from_secs(5))).unwrap();
     assert_eq!(out.branches, late_fusion());
     let bev_bits = BranchSet::from_iter([Branch::Radar, Branch::Lidar]).bits();
@@ -183,7 +133,7 @@ fn deadline_passed_flags_the_overrunning_stage() {
     cfg.gate = GateKind::Fixed;
     cfg.fixed_configuration = Some(126); // all seven branches
     let mut p = EcoFusionPipeline::new(cfg).unwrap();
-    let f = Frames::new(6);
+    let f = frames(6);
     let out = p.process(&f.input(SensorSet::ALL, SensorSet::EMPTY, None, Duration::ZERO)).unwrap();
     assert!(out.overrun_stage.is_some(), "a zero budget overruns");
     assert!(out.branches.is_empty());
