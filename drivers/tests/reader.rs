@@ -156,7 +156,9 @@ fn bad_json_names_file_and_line() {
     assert!(msg.contains("annotations.json:"), "{msg}");
     let line = e.line_number().unwrap();
     assert!(line > 1, "{msg}");
-    let (_t, r) = open_damaged("meta", |d| std::fs::write(d.join("meta.json"), "{\"name\": \"x\",\n \"type\": \"sleet\"}").unwrap());
+    let (_t, r) = open_damaged("meta", |d| {
+        std::fs::write(d.join("meta.json"), "{\"name\": \"x\",\n \"type\": \"sleet\"}").unwrap()
+    });
     let e = r.unwrap_err();
     assert!(e.to_string().contains("meta.json:2:") && e.to_string().contains("sleet"), "{e}");
 }

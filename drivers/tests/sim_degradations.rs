@@ -2,13 +2,13 @@
 //! Fog halves camera contrast on objects beyond 40 m and lidar returns from
 //! objects beyond 30 m; radar detections of objects change by under 20%.
 
+use ecofusion_drivers::sim::bev_box;
 use ecofusion_drivers::sim::camera::{CameraRig, render_camera};
 use ecofusion_drivers::sim::lidar::{LidarRig, render_lidar};
 use ecofusion_drivers::sim::radar::render_radar;
 use ecofusion_drivers::sim::rng::Rng64;
 use ecofusion_drivers::sim::weather::Degradation;
 use ecofusion_drivers::sim::world::{Layout, World};
-use ecofusion_drivers::sim::bev_box;
 use ecofusion_types::SceneKind;
 use ecofusion_types::calib::{self, Camera, GROUND_Z_M};
 
@@ -22,7 +22,8 @@ fn range(c: [f64; 2]) -> f64 {
 
 /// RMS luminance contrast inside a box.
 fn box_contrast(rgb: &[u8], b: [f64; 4]) -> f64 {
-    let (x0, y0, x1, y1) = (b[0] as usize, b[1] as usize, (b[2].ceil() as usize).min(672), (b[3].ceil() as usize).min(376));
+    let (x0, y0, x1, y1) =
+        (b[0] as usize, b[1] as usize, (b[2].ceil() as usize).min(672), (b[3].ceil() as usize).min(376));
     let mut v = Vec::new();
     for y in y0..y1 {
         for x in x0..x1 {
@@ -50,7 +51,8 @@ fn fog_halves_camera_contrast_beyond_40_m() {
                 continue;
             }
             let bb = bev_box(c, axis, size);
-            let Some(bx) = calib::bev_box_to_camera(bb.position, bb.rotation, actor.class.height_m() as f64, Camera::Right)
+            let Some(bx) =
+                calib::bev_box_to_camera(bb.position, bb.rotation, actor.class.height_m() as f64, Camera::Right)
             else {
                 continue;
             };
@@ -85,7 +87,11 @@ fn fog_halves_lidar_returns_beyond_30_m() {
                 let (dx, dy) = (q[0] - c[0], q[1] - c[1]);
                 let (u, v) = (dx * axis[0] + dy * axis[1], -dx * axis[1] + dy * axis[0]);
                 let h = q[2] - GROUND_Z_M;
-                if u.abs() <= size[0] / 2.0 + 0.1 && v.abs() <= size[1] / 2.0 + 0.1 && h > 0.05 && h < a.class.height_m() as f64 + 0.1 {
+                if u.abs() <= size[0] / 2.0 + 0.1
+                    && v.abs() <= size[1] / 2.0 + 0.1
+                    && h > 0.05
+                    && h < a.class.height_m() as f64 + 0.1
+                {
                     n += 1;
                 }
             }

@@ -28,6 +28,8 @@ fn same_seed_same_bytes_any_thread_count() {
     other.sensors = vec![ecofusion_types::Sensor::Radar];
     generate(&other, &tmp.path().join("c")).unwrap();
     let tc = read_tree(&tmp.path().join("c"));
-    let radar = |t: &[(String, Vec<u8>)]| t.iter().find(|(n, _)| n.ends_with("Navtech_Cartesian/000001.png")).unwrap().1.clone();
+    let radar = |t: &[(String, Vec<u8>)]| {
+        t.iter().find(|(n, _)| n.ends_with("Navtech_Cartesian/000001.png")).unwrap().1.clone()
+    };
     assert_ne!(radar(&ta), radar(&tc));
 }

@@ -40,7 +40,13 @@ fn camera_boxes_are_projected_bev_boxes() {
                 let Some(t) = tracks.iter().find(|t| t.id == b.id) else { continue };
                 let Some(bev) = t.bboxes[r.index as usize - 1] else { continue };
                 let p = calib::bev_box_to_camera(bev.position, bev.rotation, t.class.height_m() as f64, cam).unwrap();
-                assert!(close(p, b.bbox), "object {} in {s} frame {}: projected {p:?}, box {:?}", b.id, c.index, b.bbox);
+                assert!(
+                    close(p, b.bbox),
+                    "object {} in {s} frame {}: projected {p:?}, box {:?}",
+                    b.id,
+                    c.index,
+                    b.bbox
+                );
                 checked += 1;
             }
         }

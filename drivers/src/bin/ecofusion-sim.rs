@@ -45,6 +45,9 @@ enum Cmd {
         /// `meta.json` set.
         #[arg(long, default_value = "test")]
         set: String,
+        /// Sensors to write, comma separated (default: all four).
+        #[arg(long, value_delimiter = ',')]
+        sensors: Option<Vec<ecofusion_types::Sensor>>,
     },
     /// Write a train/test split over all eight scene kinds: DIR/<kind>_<i>_0.
     Dataset {
@@ -89,8 +92,11 @@ fn main() -> ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.cmd {
-        Cmd::Generate { scene, seconds, seed, out, name, set } => {
+        Cmd::Generate { scene, seconds, seed, out, name, set, sensors } => {
             let mut cfg = SimConfig::new(scene, seconds, seed);
+            if let Some(s) = sensors {
+                cfg.sensors = s;
+            }
             cfg.threads = cli.threads;
             cfg.set = set;
             cfg.name = name.unwrap_or_else(|| {

@@ -4,7 +4,7 @@
 
 use super::rng::Rng64;
 use super::weather::CameraEffects;
-use super::world::{Ground, Part, Surface, World};
+use super::world::{Ground, Part, Surface, World, wrap};
 use ecofusion_types::ObjectClass;
 use ecofusion_types::calib::{self, CAMERA_HEIGHT, CAMERA_WIDTH, Camera, GROUND_Z_M};
 
@@ -216,7 +216,7 @@ pub fn render_camera(
                     // Windows: a grid of darker panes.
                     let along = if face < 2 { -hit[0] * ay + hit[1] * ax } else { hit[0] * ax + hit[1] * ay };
                     let up = hit[2] - part.z[0];
-                    if up > 1.0 && (along.rem_euclid(3.0) < 1.6) && (up.rem_euclid(3.0) < 1.7) {
+                    if up > 1.0 && (wrap(along, 3.0) < 1.6) && (wrap(up, 3.0) < 1.7) {
                         albedo = [0.12, 0.14, 0.18];
                     }
                 }

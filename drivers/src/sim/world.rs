@@ -231,6 +231,12 @@ pub struct Road {
     pub lamp_x: f64,
 }
 
+/// `x` modulo `m` in `[0, m)` (cheaper than `rem_euclid`'s fmod).
+#[inline]
+pub fn wrap(x: f64, m: f64) -> f64 {
+    x - (x / m).floor() * m
+}
+
 /// What the ground looks like at a world point.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Ground {
@@ -254,7 +260,7 @@ impl Road {
                 // Crossing-road centre line and the stop lines.
                 let [a, b] = self.crossing.unwrap_or([0.0, 0.0]);
                 let mid = 0.5 * (a + b);
-                if ax > self.half_width && (y - mid).abs() < 0.08 && (x.rem_euclid(9.0)) < 3.0 {
+                if ax > self.half_width && (y - mid).abs() < 0.08 && wrap(x, 9.0) < 3.0 {
                     return Ground::Paint;
                 }
                 return Ground::Asphalt;
@@ -265,7 +271,7 @@ impl Road {
                 }
             }
             for &s in &self.dashed {
-                if (x - s).abs() < 0.08 && y.rem_euclid(9.0) < 3.0 {
+                if (x - s).abs() < 0.08 && wrap(y, 9.0) < 3.0 {
                     return Ground::Paint;
                 }
             }
