@@ -15,9 +15,15 @@ validation (for the knowledge table), the rest train.
 
 from __future__ import annotations
 
+import os
+
+# Passive OpenMP waiting: with busy-waiting threads, a 2-core machine shared with other
+# jobs ran PyTorch 20x slower (measured: 7 s instead of 0.3 s for the seven branches).
+# Must be set before torch loads its OpenMP runtime.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 import argparse
 import logging
-import os
 import shlex
 import subprocess
 import sys
@@ -157,7 +163,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     fh = logging.FileHandler(work / "train.log")
     fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     logging.getLogger().addHandler(fh)
-    torch.set_num_threads(args.threads)
+    threads = args.threads
+    if threads is None:
+        # On a loaded 2-core machine one thread trained faster than two (2.0 vs 1.55 samples/s).
+        threads = 1 if os.getloadavg()[0] > 2.5 else 2
+    torch.set_num_threads(threads)
+    log.info("torch threads: %d (load average %.1f)", threads, os.getloadavg()[0])
     t0 = time.monotonic()
     log.info("train: profile %s, data %s, out %s, work %s", profile.name, args.data, args.out, work)
     if not find_sequences(args.data):
@@ -185,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--data", type=Path, required=True, help="RADIATE-layout data folder (generated if empty)")
     t.add_argument("--out", type=Path, required=True, help="pack folder to write")
     t.add_argument("--work", type=Path, help="checkpoints, cache and log (default models/runs/<profile>)")
-    t.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    t.add_argument("--threads", type=int, help="torch threads (default: 2, or 1 when the machine is busy)")
     t.add_argument("--budget-s", type=float, help="override the profile's detector training budget, seconds")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)

@@ -56,7 +56,7 @@ class Profile:
 PROFILES: dict[str, Profile] = {
     "smoke": Profile(
         name="smoke",
-        sim_args=("--sequences-per-kind", "1", "--frames", "4", "--seed", "7"),
+        sim_args=("--sequences-per-scene", "2", "--seconds", "1.0", "--seed", "7"),
         net=NetConfig(width=8, head_channels=8, representation=64),
         det_budget_s=35.0,
         det_min_steps=8,
@@ -68,7 +68,7 @@ PROFILES: dict[str, Profile] = {
     ),
     "full": Profile(
         name="full",
-        sim_args=("--sequences-per-kind", "4", "--frames", "40", "--seed", "1"),
+        sim_args=("--sequences-per-scene", "6", "--seconds", "6.0", "--seed", "1"),
         det_budget_s=40 * 60.0,
         batch=4,
         warmup_steps=100,

@@ -91,7 +91,7 @@ def normalised(kind: str, x: torch.Tensor) -> torch.Tensor:
 
 def batch_inputs(frames: list[Frame]) -> dict[str, torch.Tensor]:
     """Stacked, normalised inputs by feature key."""
-    return {k: normalised(FEATURES[k][0], torch.stack([f.inputs[k] for f in frames])) for k in FEATURES}
+    return {k: normalised(FEATURES[k][0], torch.stack([f.inputs[k] for f in frames]).float()) for k in FEATURES}
 
 
 def load_net(path: str | Path) -> EcoFusionNet:
