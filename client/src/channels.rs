@@ -12,7 +12,7 @@ use ecofusion_types::{ClockGatingAdvisory, DetectionFrame, DrivingContext, Frame
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2::prelude::{Alignment, ZeroCopySend};
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use std::fmt::Debug;
 
@@ -43,12 +43,17 @@ pub type MessageService<T> = publish_subscribe::PortFactory<Ipc, T, ()>;
 /// Port factory of an event service.
 pub type EventService = event::PortFactory<Ipc>;
 
+/// Alignment of every frame payload: a consumer may view a lidar payload as
+/// `[LidarPoint]` in place, and vector kernels get cache-line-aligned rows.
+pub const FRAME_PAYLOAD_ALIGNMENT: Alignment = Alignment::ALIGN_64;
+
 /// Opens (or creates) a `[u8]` frame service with a [`FrameHeader`] user
-/// header, safe overflow and the trimmed counts above.
+/// header, 64-byte payload alignment, safe overflow and the trimmed counts above.
 pub fn open_frames(node: &Node<Ipc>, name: &str) -> Result<FrameService, ClientError> {
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<[u8]>()
         .user_header::<FrameHeader>()
+        .payload_alignment(FRAME_PAYLOAD_ALIGNMENT)
         .enable_safe_overflow(true)
         .history_size(0)
         .subscriber_max_buffer_size(FRAME_BUFFER)

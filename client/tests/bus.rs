@@ -55,6 +55,7 @@ fn frame_round_trip_in_place() {
         assert_eq!(got.user_header().point_count, 7);
         assert_eq!(got.user_header().sequence, 1);
         assert_eq!(got.payload().len(), len);
+        assert_eq!(got.payload().as_ptr() as usize % 64, 0, "frame payload not 64-byte aligned");
         assert!(got.payload().iter().enumerate().all(|(i, b)| *b == (i % 251) as u8));
         assert_eq!(p.next_sequence(), 2);
         // The static allocation refuses anything larger.

@@ -70,6 +70,9 @@ impl Pipeline for Probe {
                 seen.failures.push(format!("{s}: {e}"));
                 continue;
             }
+            if start % 64 != 0 {
+                seen.failures.push(format!("{s}: payload at {start:#x} not 64-byte aligned"));
+            }
             let idx = v.header.source_index;
             let ok = match s {
                 Sensor::Radar => {
