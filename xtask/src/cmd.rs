@@ -34,7 +34,23 @@ pub fn say(step: &str, msg: impl std::fmt::Display) {
 pub fn run(step: &str, cmd: &mut Command) -> Result<()> {
     let line = display(cmd);
     say(step, format_args!("$ {line}"));
-    let status = cmd.status().map_err(|source| Error::Spawn { step: step.into(), command: line.clone(), source })?;
+    let mut child = cmd.spawn().map_err(|source| Error::Spawn { step: step.into(), command: line.clone(), source })?;
+    // Wait, passing an interrupt on: a Ctrl-C in a terminal reaches the child
+    // too, but a SIGINT or SIGTERM sent to xtask alone would not.
+    let mut forwarded = false;
+    let status = loop {
+        match child.try_wait() {
+            Ok(Some(status)) => break status,
+            Ok(None) => {}
+            Err(source) => return Err(Error::Spawn { step: step.into(), command: line, source }),
+        }
+        if crate::interrupted() && !forwarded {
+            // SAFETY: plain syscall on our own, not yet reaped child.
+            unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+            forwarded = true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
     if crate::interrupted() {
         return Err(Error::Interrupted);
     }

@@ -31,11 +31,18 @@ pub fn file_fingerprint(path: &Path) -> Result<u64> {
     Ok(h.finish())
 }
 
-/// The simulator command that writes `scene`'s sequence into `dir`.
+/// The simulator command that writes `scene`'s sequence into `dir`
+/// (`ecofusion-sim generate`, held-out `test` set as RADIATE files it).
+///
+/// ```
+/// use ecofusion_types::SceneKind;
+/// let c = xtask::demo::drive::sim_command("ecofusion-sim".as_ref(), SceneKind::Fog, 4.0, 3, "d/01_fog".as_ref());
+/// assert_eq!(xtask::cmd::display(&c), "ecofusion-sim generate --scene fog --seconds 4 --seed 3 --set test --out d/01_fog");
+/// ```
 pub fn sim_command(sim: &Path, scene: SceneKind, seconds: f64, seed: u64, dir: &Path) -> Command {
     let mut c = Command::new(sim);
-    c.args(["--scene", scene.name(), "--seconds", &format!("{seconds}"), "--seed", &seed.to_string(), "--out"]);
-    c.arg(dir);
+    c.args(["generate", "--scene", scene.name(), "--seconds", &format!("{seconds}"), "--seed", &seed.to_string()]);
+    c.args(["--set", "test", "--out"]).arg(dir);
     c
 }
 

@@ -179,6 +179,8 @@ impl Isolation {
     /// created, so 0 does not mean nothing was cleaned).
     pub fn clean_up(&self) -> usize {
         let mut cleaned = 0;
+        // Its "no config file" warning is noise here ($IOX2_LOG_LEVEL overrides).
+        iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
         match self.transport().node("xtask-demo-cleanup") {
             Ok(node) => {
                 let c = node.try_cleanup_dead_nodes();
@@ -345,14 +347,17 @@ impl Run<'_> {
                 drivers.push(sup.spawn_logged(s.name(), d, &self.log(&format!("{}-{}", leg.scene, s.name())))?);
             }
             let leg_end = Instant::now() + Duration::from_secs_f64(leg.seconds / self.speed) + Duration::from_secs(5);
+            let mut last_leg = false;
             loop {
                 if crate::interrupted() {
                     say("demo", "Ctrl-C: stopping");
-                    break 'legs;
+                    last_leg = true;
+                    break;
                 }
                 if let Err(e) = self.check_alive(&mut sup, service) {
                     result = Err(e);
-                    break 'legs;
+                    last_leg = true;
+                    break;
                 }
                 live.drain();
                 if Instant::now() >= next_tick {
@@ -362,7 +367,8 @@ impl Run<'_> {
                         result = Err(Error::Demo(format!(
                             "the service published no detections in 10 s; its last output:\n{log}"
                         )));
-                        break 'legs;
+                        last_leg = true;
+                        break;
                     }
                     live.second = Window::default();
                     next_tick += Duration::from_secs(1);
@@ -387,6 +393,9 @@ impl Run<'_> {
                 }
             }
             live.sensors.end_leg();
+            if last_leg {
+                break;
+            }
             for &d in &drivers[1..] {
                 if let Some(s) = sup.exited(d).filter(|s| !s.success() && s.code().is_some()) {
                     let log = sup.log(d).map(|l| supervisor::tail(l, 10)).unwrap_or_default();
@@ -493,9 +502,10 @@ fn summary(total: &Window, sensors: &SensorLedger, late_j: Option<f64>) {
     }
     let (used, all) = sensors.energy_j();
     if all > 0.0 {
+        let saved = 100.0 * (all - used) / all;
+        let saved = if saved.abs() < 0.05 { 0.0 } else { saved }; // no "-0.0%"
         println!(
-            "  sensor energy {used:.1} J against {all:.1} J measuring every period: {:.1}% saved by clock gating",
-            100.0 * (all - used) / all
+            "  sensor energy {used:.1} J against {all:.1} J measuring every period: {saved:.1}% saved by clock gating"
         );
         for s in Sensor::ALL {
             let t = sensors.totals()[s.index()];
