@@ -61,7 +61,7 @@ fn main() -> ExitCode {
             },
             &stop,
         )
-        .map(|r| println!("{}", serde_json::json!({"sensor": sensor.name(), "periods": r.periods, "sent": r.sent, "suppressed": r.suppressed, "skipped": r.skipped, "energy_j": r.energy_j}))),
+        .map(|r| println!("{}", serde_json::json!({"sensor": sensor.name(), "periods": r.periods, "sent": r.sent, "suppressed": r.suppressed, "skipped": r.skipped, "resyncs": r.resyncs, "energy_j": r.energy_j}))),
         None => publish_context(
             &ContextConfig {
                 sequence: cli.sequence,

@@ -69,6 +69,8 @@ pub struct ReplayReport {
     pub skipped: u64,
     /// Sensor energy, joules.
     pub energy_j: f64,
+    /// Times the replay fell more than a period behind and shifted its schedule.
+    pub resyncs: u64,
 }
 
 /// The recorded time offsets of a sensor's frames from the first one,
@@ -110,7 +112,8 @@ pub fn replay_sensor(cfg: &ReplayConfig, stop: &AtomicBool) -> Result<ReplayRepo
     // straight into the sample.
     let mut scratch = if cfg.sensor == Sensor::Lidar { vec![0u8; max_len] } else { Vec::new() };
     let mut report = ReplayReport::default();
-    let start = Instant::now();
+    let mut start = Instant::now();
+    let period = Duration::from_nanos((cfg.sensor.period_ns() as f64 / cfg.speed) as u64);
     tracing::info!(frames = frames.len(), speed = cfg.speed, looping = cfg.looping, "replay started");
     let mut k = 0usize;
     let mut lap = 0u64;
@@ -125,7 +128,15 @@ pub fn replay_sensor(cfg: &ReplayConfig, stop: &AtomicBool) -> Result<ReplayRepo
             k = 0;
             lap += 1;
         }
-        let due = start + Duration::from_nanos(lap * loop_span + offsets[k]);
+        let mut due = start + Duration::from_nanos(lap * loop_span + offsets[k]);
+        // Fallen behind by more than a period (a slow decode, a stalled
+        // machine): shift the schedule instead of bursting frames to catch up.
+        let now = Instant::now();
+        if now > due + period {
+            start += now - due;
+            due = now;
+            report.resyncs += 1;
+        }
         // Sleep until the frame time, waking for advisories (and to check `stop`).
         while !stop.load(Ordering::Relaxed) {
             let left = due.saturating_duration_since(Instant::now());
