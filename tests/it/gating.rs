@@ -125,3 +125,40 @@ fn lapsed_lease_resumes_gated_driver() {
     }
     sys.finish();
 }
+
+#[test]
+fn late_driver_takes_the_current_advisory_from_history() {
+    let mut sys = System::new("late");
+    let driver = binary("ecofusion-drivers", "ecofusion-driver");
+    let seq = fixture_sequence(env!("CARGO_TARGET_TMPDIR"));
+    {
+        let node = sys.transport.node("fake-service").unwrap();
+        let names = sys.transport.names();
+        let adv = AdvisoryPublisher::new(&node, &names, None).unwrap();
+        let frames =
+            FrameSubscriber::new(&node, &names.frames(Sensor::Radar), &names.frame_events(Sensor::Radar)).unwrap();
+        let status = StatusSubscriber::new(&node, &names, Some(Sensor::Radar)).unwrap();
+        // The advice is out before the driver exists.
+        adv.publish(&gate(1, 10_000, SensorSet::EMPTY.with(Sensor::Radar))).unwrap();
+        sys.spawn("radar", &driver, &["--sensor", "radar", "--sequence", seq.to_str().unwrap(), "--loop"]);
+        // Like the service: connect newcomers once per 100 ms cycle, which
+        // hands them the history sample.
+        let mut sent = Vec::new();
+        let mut st = None;
+        let end = std::time::Instant::now() + Duration::from_millis(2000);
+        while std::time::Instant::now() < end {
+            adv.update_connections().unwrap();
+            while let Some(f) = frames.receive().unwrap() {
+                sent.push(f.user_header().capture_time_ns);
+            }
+            st = status.try_latest().unwrap().or(st);
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        // At most the frame measured before the history sample reached it.
+        assert!(sent.len() <= 1, "a late-started gated driver published {} frames", sent.len());
+        let st = st.expect("no status from the radar driver");
+        assert_eq!(st.measuring, 0);
+        assert!(st.frames_suppressed >= 5, "{st:?}");
+    }
+    sys.finish();
+}

@@ -189,6 +189,9 @@ pub fn serve<P: Pipeline>(cfg: &ServeConfig, pipeline: &mut P, stop: &AtomicBool
             }
             report.cycles += 1;
             run_cycle(cfg, pipeline, &mut state, &mut policy, scene, &detections, &advisory, &mut report)?;
+            // A driver that started since the last advisory gets it (history 1)
+            // within a cycle, not at the next change.
+            advisory.update_connections()?;
             state.release_stale(monotonic_ns(), max_age);
             if cfg.max_cycles.is_some_and(|m| report.cycles >= m) {
                 break;
@@ -197,7 +200,6 @@ pub fn serve<P: Pipeline>(cfg: &ServeConfig, pipeline: &mut P, stop: &AtomicBool
         if now.duration_since(last_cleanup) >= cfg.cleanup_every {
             last_cleanup = now;
             report.dead_nodes_cleaned += cleanup_dead_nodes(&node);
-            advisory.update_connections()?;
             detections.update_connections()?;
         }
         if now.duration_since(last_log) >= cfg.log_every {
