@@ -81,7 +81,7 @@ fn schedule(times: &[u64], sensor: Sensor, speed: f64) -> (Vec<u64>, u64) {
     let offs: Vec<u64> = times.iter().map(|t| (t.saturating_sub(t0) as f64 / speed) as u64).collect();
     // A frame period after the last frame before the first comes again.
     let gap = if times.len() >= 2 {
-        (times[times.len() - 1] - times[0]) / (times.len() as u64 - 1)
+        times[times.len() - 1].saturating_sub(times[0]) / (times.len() as u64 - 1)
     } else {
         sensor.period_ns()
     };
