@@ -194,7 +194,7 @@ fn interrupt_and_wait(c: &mut Child) -> bool {
     if let Ok(Some(st)) = c.try_wait() {
         return st.success();
     }
-    let _ = Command::new("kill").arg("-INT").arg(c.id().to_string()).status();
+    sigint(c.id());
     let end = Instant::now() + Duration::from_secs(10);
     while Instant::now() < end {
         if let Ok(Some(st)) = c.try_wait() {
@@ -205,6 +205,18 @@ fn interrupt_and_wait(c: &mut Child) -> bool {
     let _ = c.kill();
     let _ = c.wait();
     false
+}
+
+unsafe extern "C" {
+    fn kill(pid: i32, sig: i32) -> i32;
+}
+
+/// Sends SIGINT to `pid` (what Ctrl-C sends; the binaries' `ctrlc` handler
+/// turns it into a clean shutdown).
+pub fn sigint(pid: u32) {
+    const SIGINT: i32 = 2;
+    // SAFETY: kill(2) has no memory effects; a stale pid only yields ESRCH.
+    unsafe { kill(pid as i32, SIGINT) };
 }
 
 /// `/dev/shm` entries whose name starts with `prefix`.
