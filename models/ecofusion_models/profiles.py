@@ -72,7 +72,7 @@ PROFILES: dict[str, Profile] = {
         det_budget_s=40 * 60.0,
         batch=4,
         warmup_steps=100,
-        target_frames=None,
+        target_frames=240,
         gate_epochs=60,
     ),
 }
