@@ -119,6 +119,7 @@ pub fn test(ws: &Workspace, args: &TestArgs) -> Result<()> {
         ("rust tests", Box::new(|| rust_tests(ws))),
         ("python tests", Box::new(|| python_tests(ws))),
         ("training smoke", Box::new(move || training_smoke(ws, args))),
+        ("demo smoke", Box::new(move || demo_smoke(ws, args))),
     ];
     let summary = run_steps(steps);
     eprintln!("\nxtask test, {:.0}s in all:\n{}", started.elapsed().as_secs_f64(), summary.table());
@@ -176,6 +177,27 @@ fn training_smoke(ws: &Workspace, args: &TestArgs) -> Result<Option<String>> {
         return Ok(Some(format!("{} is not importable yet", train::CLI_MODULE)));
     }
     train::train(ws, &TrainArgs { profile: Profile::Smoke, data: None, out: None })?;
+    Ok(None)
+}
+
+/// A short demo drive (two scene kinds, 2 s each) on the smoke pack: the
+/// release binaries, the simulator, the service and the drivers as separate
+/// processes, and nothing left in `/dev/shm`.
+fn demo_smoke(ws: &Workspace, args: &TestArgs) -> Result<Option<String>> {
+    let pack = TrainArgs { profile: Profile::Smoke, data: None, out: None }.out_dir(ws);
+    if args.no_train && !pack.join("manifest.json").is_file() {
+        return Ok(Some(format!("--no-train and no pack in {}", ws.rel(&pack))));
+    }
+    if !pack.join("manifest.json").is_file() {
+        return Ok(Some(format!("no smoke pack in {} (training smoke skipped)", ws.rel(&pack))));
+    }
+    let demo = crate::demo::DemoArgs {
+        pack: Some(pack),
+        scenes: vec![ecofusion_types::SceneKind::Fog, ecofusion_types::SceneKind::Motorway],
+        seconds: 2.0,
+        ..Default::default()
+    };
+    crate::demo::demo(ws, &demo)?;
     Ok(None)
 }
 
