@@ -92,6 +92,9 @@ impl Light<'_> {
         const SUN: [f64; 3] = [0.35, -0.3, 0.89];
         let lambert = (n[0] * SUN[0] + n[1] * SUN[1] + n[2] * SUN[2]).max(0.0) as f32;
         let mut l = self.fx.daylight * (0.5 + 0.5 * lambert);
+        if self.fx.ego_headlights <= 0.0 && self.fx.street_lamps <= 0.0 {
+            return l;
+        }
         if self.fx.ego_headlights > 0.0 {
             let dy = p[1] - 1.4;
             if dy > 0.3 {
@@ -175,16 +178,30 @@ pub fn render_camera(
     // Cuboids, with a z-buffer; silhouettes counted per actor.
     let mut pixels = vec![(0u32, 0u32); world.actors.len()];
     let mut stamp = vec![0u32; W * H];
-    for part in parts {
+    // Nearest first, so scenery hidden behind nearer surfaces can skip its ray
+    // tests (actors always test: their silhouettes are counted).
+    let reach = |p: &Part| {
+        let dz = (p.z[0] - o[2]).max(o[2] - p.z[1]).max(0.0);
+        let dxy = ((p.centre[0] - o[0]).hypot(p.centre[1] - o[1]) - p.half[0].hypot(p.half[1])).max(0.0);
+        dxy.hypot(dz) as f32
+    };
+    let mut order: Vec<(f32, usize)> = parts.iter().enumerate().map(|(i, p)| (reach(p), i)).collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    for &(near, pi) in &order {
+        let part = &parts[pi];
         let Some(b) = calib::cuboid_to_camera(&part.cuboid(), rig.camera) else { continue };
         let (u0, v0) = ((b[0].floor() as usize).min(W), (b[1].floor() as usize).min(H));
         let (u1, v1) = ((b[2].ceil() as usize).min(W), (b[3].ceil() as usize).min(H));
         let owner_tag = part.owner.map_or(u32::MAX, |i| i + 1);
+        let scenery = part.owner.is_none();
         let class = part.owner.map(|i| world.actors[i as usize].class);
         let lamps = fx.vehicle_lamps && class.is_some_and(is_vehicle) && part.surface == Surface::Body;
         for v in v0..v1 {
             for u in u0..u1 {
                 let p = v * W + u;
+                if scenery && depth[p] * rig.norms[p] < near {
+                    continue;
+                }
                 let d = rig.dirs[p];
                 let Some((tt, face)) = part.intersect(o, [d[0] as f64, d[1] as f64, d[2] as f64]) else { continue };
                 if let Some(i) = part.owner
@@ -302,9 +319,11 @@ pub fn render_camera(
             let keep = (-beta * dist).exp();
             col[p] = mix3(fx.airlight, col[p], keep);
             // Lamps are attenuated too, but glow through fog.
-            let k2 = (-beta * dist * 0.6).exp();
-            for k in 0..3 {
-                col[p][k] += emit[p][k] * k2;
+            if emit[p] != [0.0; 3] {
+                let k2 = (-beta * dist * 0.6).exp();
+                for k in 0..3 {
+                    col[p][k] += emit[p][k] * k2;
+                }
             }
         } else {
             for k in 0..3 {

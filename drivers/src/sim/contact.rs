@@ -8,7 +8,7 @@ use super::radar;
 use super::rng::Rng64;
 use super::weather::Degradation;
 use super::world::{Layout, World};
-use super::{SimError, bev_box, write_png};
+use super::{SimError, bev_box, write_png_with};
 use crate::radiate::{FrameShape, Sequence};
 use ecofusion_types::calib::{self, Camera, GROUND_Z_M, RADAR_CENTRE_PX, RADAR_M_PER_PX};
 use ecofusion_types::{LidarPoint, SceneKind, Sensor};
@@ -243,7 +243,7 @@ fn compose(out: &Path, tiles: &[Tiles]) -> Result<(), SimError> {
         }
         text(&mut sheet, cols[0] + 4, oy + 4, t.kind.name(), [255, 255, 255]);
     }
-    write_png(out, SHEET_W as u32, height as u32, 3, &sheet)
+    write_png_with(out, SHEET_W as u32, height as u32, 3, &sheet, png::Compression::High)
 }
 
 /// A 5x7 font for the labels.

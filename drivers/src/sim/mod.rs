@@ -191,14 +191,26 @@ struct Rigs {
     lidar: LidarRig,
 }
 
-/// Writes a PNG (8-bit gray or RGB).
+/// Writes a PNG (8-bit gray or RGB) with fast compression (sensor frames).
 pub fn write_png(path: &Path, width: u32, height: u32, channels: usize, data: &[u8]) -> Result<(), SimError> {
+    write_png_with(path, width, height, channels, data, png::Compression::Fast)
+}
+
+/// Writes a PNG (8-bit gray or RGB) with the given compression.
+pub fn write_png_with(
+    path: &Path,
+    width: u32,
+    height: u32,
+    channels: usize,
+    data: &[u8],
+    compression: png::Compression,
+) -> Result<(), SimError> {
     let file = std::fs::File::create(path).map_err(io_err(path))?;
     let png_err = |e: png::EncodingError| SimError::Png { path: path.to_owned(), msg: e.to_string() };
     let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width, height);
     enc.set_color(if channels == 1 { png::ColorType::Grayscale } else { png::ColorType::Rgb });
     enc.set_depth(png::BitDepth::Eight);
-    enc.set_compression(png::Compression::Fast);
+    enc.set_compression(compression);
     let mut w = enc.write_header().map_err(png_err)?;
     w.write_image_data(data).map_err(png_err)?;
     w.finish().map_err(png_err)

@@ -41,9 +41,9 @@ struct Sample {
 fn radar_facing_samples(p: &Part, amp_of: impl Fn(f64) -> f32, out: &mut Vec<Sample>) {
     let c = p.corners();
     let solid = !matches!(p.surface, Surface::Person | Surface::Glass);
-    // Scatterers inside small footprints (vehicles, people) fill the blob;
-    // large scenery only returns from its faces.
-    if p.half[0] * p.half[1] < 40.0 {
+    // Scatterers inside actors (vehicles, people) fill the blob; scenery only
+    // returns from its faces.
+    if p.owner.is_some() {
         let (nu, nv) = ((p.half[0] / 0.35).ceil() as usize, (p.half[1] / 0.35).ceil() as usize);
         for i in 0..nu {
             for j in 0..nv {
