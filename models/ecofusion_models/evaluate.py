@@ -111,3 +111,88 @@ def voc_map(
         ap[c] = average_precision(rec, prec)
     value = float(np.mean(list(ap.values()))) if ap else float("nan")
     return {"map": value, "ap": ap, "n_gt": n_gt_by}
+
+
+def onnx_latency(pack, inputs: dict, runs: int = 20, threads: int = 2) -> dict:
+    """Median ONNX Runtime latency (ms) of every model of a pack on fixture ``inputs``.
+
+    One session per model, ``threads`` intra-op threads, spinning off (PITFALLS: spinning
+    pools on 2 cores were 2.5x slower). Also the late-fusion pass: the camera stem twice, the
+    radar and lidar BEV stems, and the four single-sensor branches, run back to back.
+    """
+    import json
+    import time
+    from pathlib import Path
+
+    import onnxruntime as ort
+
+    from .nets import BRANCH_INPUTS, FEATURES
+
+    pack = Path(pack)
+    m = json.loads((pack / "manifest.json").read_text())
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    sess = {}
+    for s in m["stems"]:
+        sess["stem_" + s["kind"]] = ort.InferenceSession(str(pack / s["file"]), so, providers=["CPUExecutionProvider"])
+    for b in m["branches"]:
+        sess[b["branch"]] = ort.InferenceSession(str(pack / b["file"]), so, providers=["CPUExecutionProvider"])
+    for g in ("deep", "attention"):
+        sess["gate_" + g] = ort.InferenceSession(str(pack / m["gates"][g]["file"]), so, providers=["CPUExecutionProvider"])
+    feats = {k: sess["stem_" + FEATURES[k][0]].run(None, {"image": inputs[k]})[0] for k in FEATURES}
+    calls = {f"stem_{FEATURES[k][0]}": (lambda k=k: sess["stem_" + FEATURES[k][0]].run(None, {"image": inputs[k]})) for k in FEATURES}
+    calls.update({b: (lambda b=b: sess[b].run(None, {k: feats[k] for k in BRANCH_INPUTS[b]})) for b in BRANCH_INPUTS})
+    calls.update({f"gate_{g}": (lambda g=g: sess["gate_" + g].run(None, feats)) for g in ("deep", "attention")})
+
+    def late():
+        for k in ("camera_left", "camera_right", "radar", "lidar_bev"):
+            sess["stem_" + FEATURES[k][0]].run(None, {"image": inputs[k]})
+        for b in ("radar", "camera_left", "camera_right", "lidar"):
+            calls[b]()
+
+    calls["late_fusion_pass"] = late
+    out = {}
+    for name, fn in calls.items():
+        fn()
+        ts = []
+        for _ in range(runs):
+            t = time.perf_counter()
+            fn()
+            ts.append((time.perf_counter() - t) * 1000)
+        out[name] = round(float(np.median(ts)), 2)
+    return out
+
+
+def _main(argv=None) -> int:
+    """``python -m ecofusion_models.evaluate --pack DIR [--record]``: ORT latencies of a pack."""
+    import argparse
+    import json
+    import os
+    from pathlib import Path
+
+    ap = argparse.ArgumentParser(prog="python -m ecofusion_models.evaluate", description="ONNX Runtime latency of a model pack")
+    ap.add_argument("--pack", type=Path, required=True)
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--record", action="store_true", help="store the figures in manifest.json provenance.metrics.host_ort_latency_ms")
+    args = ap.parse_args(argv)
+    from . import manifest as mf
+    from .parity import load_inputs
+
+    lat = onnx_latency(args.pack, load_inputs(args.pack), args.runs, args.threads)
+    lat["conditions"] = (
+        f"python onnxruntime CPU, {args.threads} intra-op threads, spinning off, median of {args.runs}, "
+        f"fixture frame, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
+    print(json.dumps(lat, indent=1))
+    if args.record:
+        m = mf.load(args.pack / "manifest.json")
+        m["provenance"]["metrics"]["host_ort_latency_ms"] = lat
+        mf.write(m, args.pack / "manifest.json")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())
