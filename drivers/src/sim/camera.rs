@@ -98,7 +98,12 @@ impl Light<'_> {
         if self.fx.ego_headlights > 0.0 {
             let dy = p[1] - 1.4;
             if dy > 0.3 {
-                let ang = (p[0].abs() / dy).atan();
+                // atan(q) ≈ q / (1 + 0.28 q²) (within 0.005 rad): a smooth cone edge needs no more.
+                let q = p[0].abs() / dy;
+                let ang = q / (1.0 + 0.28 * q * q);
+                if ang >= 0.5 {
+                    return self.lamps(p, l);
+                }
                 let cone = ((0.5 - ang) / 0.25).clamp(0.0, 1.0) as f32;
                 let dist2 = (p[0] * p[0] + dy * dy + (p[2] + 1.0).powi(2)) as f32;
                 // Surfaces facing the ego (normal towards -y) catch more.
@@ -106,6 +111,11 @@ impl Light<'_> {
                 l += self.fx.ego_headlights * cone * (120.0 / dist2.max(1.0)).min(1.0) * facing;
             }
         }
+        self.lamps(p, l)
+    }
+
+    /// Adds the street-lamp pools (negligible beyond 20 m from a lamp).
+    fn lamps(&self, p: [f64; 3], mut l: f32) -> f32 {
         if self.fx.street_lamps > 0.0 && self.world.road.lamp_spacing > 0.0 {
             let wy = p[1] + self.ego[1];
             let s = self.world.road.lamp_spacing;
@@ -113,7 +123,9 @@ impl Light<'_> {
             let wx = p[0] + self.ego[0];
             let lx = if wx >= 0.0 { self.world.road.lamp_x } else { -self.world.road.lamp_x };
             let d2 = ((wx - lx).powi(2) + (wy - ly).powi(2)) as f32;
-            l += self.fx.street_lamps * (-d2 / (2.0 * 30.0)).exp();
+            if d2 < 400.0 {
+                l += self.fx.street_lamps * (-d2 / (2.0 * 30.0)).exp();
+            }
         }
         l
     }
@@ -289,22 +301,32 @@ pub fn render_camera(
                 }
                 let strength = fx.glare * if front { 1.0 } else { 0.25 };
                 let tint = if front { [1.0, 0.95, 0.8] } else { [1.0, 0.1, 0.05] };
-                let radius = (260.0 / dist.max(1.0)).clamp(3.0, 70.0);
-                let r = (radius * 2.5) as i64;
-                for dv in -r..=r {
-                    for du in -3 * r..=3 * r {
-                        let (x, y) = (u as i64 + du, v as i64 + dv);
-                        if x < 0 || y < 0 || x >= W as i64 || y >= H as i64 {
-                            continue;
-                        }
-                        let dd = ((du * du + dv * dv) as f32).sqrt() / radius;
-                        // A round halo plus a horizontal streak.
-                        let g = (-dd * dd).exp()
-                            + 0.25 * (-(dv as f32 / 2.0).powi(2)).exp() * (-(du as f32 / (3.0 * radius)).abs()).exp();
+                let radius = (260.0 / dist.max(1.0)).clamp(3.0, 40.0);
+                let mut add = |x: i64, y: i64, g: f32| {
+                    if x >= 0 && y >= 0 && x < W as i64 && y < H as i64 {
                         let q = y as usize * W + x as usize;
                         for k in 0..3 {
                             emit[q][k] += strength * g * tint[k] * 0.5;
                         }
+                    }
+                };
+                // A round halo (negligible beyond 2.5 radii) ...
+                let r = (radius * 2.5) as i64;
+                let inv_r2 = 1.0 / (radius * radius);
+                for dv in -r..=r {
+                    for du in -r..=r {
+                        let dd2 = (du * du + dv * dv) as f32 * inv_r2;
+                        if dd2 < 6.25 {
+                            add(u as i64 + du, v as i64 + dv, (-dd2).exp());
+                        }
+                    }
+                }
+                // ... plus a thin horizontal streak.
+                let reach = (9.0 * radius) as i64;
+                for dv in -4..=4i64 {
+                    let gv = 0.25 * (-(dv as f32 / 2.0).powi(2)).exp();
+                    for du in -reach..=reach {
+                        add(u as i64 + du, v as i64 + dv, gv * (-(du as f32 / (3.0 * radius)).abs()).exp());
                     }
                 }
             }
