@@ -406,17 +406,17 @@ def build_cache(
 ) -> list[Path]:
     """Caches every sequence (see :func:`cache_sequence`); returns the per-sequence cache folders.
 
-    ``workers`` > 1 caches that many sequences at once in worker processes
-    (each sequence is still written by one process).
+    ``workers`` > 1 caches that many sequences at once on threads (decoding,
+    rasterising and resizing release the GIL for most of their time; worker
+    processes would pay a fresh torch import each).
     """
     dirs = [Path(p) for p in sequence_dirs]
     if workers <= 1 or len(dirs) <= 1:
         return [cache_sequence(p, Path(cache_dir), raster_params, force) for p in dirs]
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ThreadPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futs = [pool.submit(cache_sequence, p, Path(cache_dir), raster_params, force) for p in dirs]
-        return [f.result() for f in futs]
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(lambda p: cache_sequence(p, Path(cache_dir), raster_params, force), dirs))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,8 +1,10 @@
 """dataset.py: samples per radar frame, targets per branch frame, and the cache.
 
-The reader is replaced by an in-memory sequence with the reader's API, so these
-tests pin dataset.py's own rules; test_dataset_sim below runs on real files
-when the reader and simulator are available.
+The first tests replace the reader by an in-memory sequence with the reader's
+API, to pin dataset.py's own rules; the last ones run on files through the
+project's reader: the hand-made RADIATE fixture in drivers/testdata, and two
+short simulated sequences when an ecofusion-sim binary is built (skipped
+otherwise).
 """
 
 import doctest
@@ -232,3 +234,105 @@ def test_incomplete_cache_is_not_listed(fake, tmp_path):
     assert len(ds.CachedDataset(tmp_path)) == 2
     with pytest.raises(ds.DatasetError, match="not a complete cache"):
         ds.CachedDataset(tmp_path, sequences=["half"])
+
+
+# ---------------------------------------------------------------------------
+# On disk, through the project's reader (ecofusion_models.radiate)
+# ---------------------------------------------------------------------------
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+FIXTURE = REPO / "drivers" / "testdata" / "radiate" / "fog_6_0"
+
+
+def test_fixture_sequence_through_the_reader():
+    from ecofusion_models import radiate
+
+    if not FIXTURE.is_dir():
+        pytest.skip("drivers/testdata fixture not in this checkout")
+    seq = radiate.Sequence(FIXTURE)
+    samples = list(ds.iter_samples(FIXTURE))
+    assert [s.radar_index for s in samples] == [f.index for f in seq.frames("radar")]
+    for s in samples:
+        assert (s.sequence, s.scene) == (seq.meta.name, seq.meta.scene)
+        synced = seq.sync(s.radar_index)
+        assert s.frame_index == {k: synced.get(k).index for k in ds.SENSORS}
+        pts = seq.load(synced.get("lidar"))
+        assert np.array_equal(s.lidar_bev[:, :, 0], raster.lidar_bev(pts))
+        assert np.array_equal(s.lidar_forward[:, :, 0], raster.lidar_forward(pts))
+        assert np.array_equal(s.camera_left, seq.load(synced.get("camera_left")))
+        objs = seq.radar_objects(s.radar_index)
+        bev = s.targets["bev"]
+        assert bev.labels.tolist() == [o.label for o in objs]
+        for box, o in zip(bev.boxes, objs):
+            np.testing.assert_allclose(box, np.clip(g.bev_aabb(o.position, o.rotation_deg), 0, 1152), rtol=1e-6)
+        assert bev.difficult.tolist() == [o.difficult for o in objs]
+        # Real-RADIATE-like: no camera truth, so camera targets are the projections.
+        cam = s.targets["camera_right"]
+        ref = ds.project_bev_objects(objs)
+        np.testing.assert_array_equal(cam.boxes, ref.boxes)
+        assert cam.labels.tolist() == ref.labels.tolist()
+
+
+def _simulator() -> list[str] | None:
+    if os.environ.get("ECOFUSION_SIM"):
+        return os.environ["ECOFUSION_SIM"].split()
+    for p in (REPO / "target" / "release" / "ecofusion-sim", REPO / "target" / "debug" / "ecofusion-sim"):
+        if p.is_file() and os.access(p, os.X_OK):
+            return [str(p)]
+    return None
+
+
+@pytest.fixture(scope="module")
+def sim_data(tmp_path_factory):
+    sim = _simulator()
+    if sim is None:
+        pytest.skip("no ecofusion-sim binary (cargo build --release -p ecofusion-drivers, or set ECOFUSION_SIM)")
+    root = tmp_path_factory.mktemp("sim")
+    for scene, seed in (("fog", 1), ("city", 2)):
+        out = root / f"{scene}_{seed}_0"
+        r = subprocess.run([*sim, "generate", "--scene", scene, "--seconds", "1", "--seed", str(seed), "--out", str(out), "--threads", "1"], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+    return root
+
+
+def test_simulated_sequence_uses_camera_truth(sim_data):
+    from ecofusion_models import radiate
+
+    d = sim_data / "fog_1_0"
+    seq = radiate.Sequence(d)
+    n_boxes = 0
+    for s in ds.iter_samples(d):
+        right = seq.sync(s.radar_index).get("camera_right")
+        truth = seq.camera_boxes("camera_right", right.index)
+        assert truth is not None
+        cam = s.targets["camera_right"]
+        assert cam.labels.tolist() == [b.label for b in truth]
+        np.testing.assert_array_equal(cam.boxes, np.array([b.bbox for b in truth], np.float32).reshape(-1, 4))
+        assert cam.difficult.tolist() == [b.difficult for b in truth]
+        n_boxes += len(truth)
+        assert all(s.present.values())
+    assert n_boxes > 0
+
+
+def test_simulated_cache_round_trip_with_workers(sim_data, tmp_path):
+    seqs = sorted(sim_data.iterdir())
+    dirs = ds.build_cache(seqs, tmp_path / "cache", workers=2)
+    assert [p.name for p in dirs] == [p.name for p in seqs]
+    data = ds.CachedDataset(tmp_path / "cache")
+    samples = [s for p in seqs for s in ds.iter_samples(p)]
+    assert len(data) == len(samples)
+    by_key = {(s.sequence, s.radar_index): s for s in samples}
+    for i in range(len(data)):
+        it = data[i]
+        s = by_key[(it.sequence, it.radar_index)]
+        for key, kind in ds.INPUTS.items():
+            assert torch.equal(it.inputs[key], pp.resize_for_stem(kind, torch.from_numpy(s.images[key].copy())[None])[0]), key
+        for f in ds.FRAMES:
+            np.testing.assert_array_equal(it.targets[f].boxes, s.targets[f].boxes)
+    metas = [json.loads((p / "meta.json").read_text()) for p in dirs]
+    assert {m["scene"] for m in metas} == {"fog", "city"} and all(m["set"] == "test" for m in metas)
