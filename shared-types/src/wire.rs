@@ -111,14 +111,15 @@ impl FrameHeader {
 }
 
 /// One lidar return on the wire (RADIATE's `x,y,z,intensity,ring` CSV row).
-/// Coordinates in metres in the lidar frame.
+/// Coordinates in metres in the lidar frame, RADIATE's convention (the
+/// same as the radar frame in `calib`): `x` right, `y` forward, `z` up.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable, ZeroCopySend)]
 #[repr(C)]
 #[type_name("ecofusion::LidarPoint")]
 pub struct LidarPoint {
-    /// Forward, metres.
+    /// Right, metres.
     pub x: f32,
-    /// Left, metres.
+    /// Forward, metres.
     pub y: f32,
     /// Up, metres.
     pub z: f32,
