@@ -107,8 +107,8 @@ def load_net(path: str | Path) -> EcoFusionNet:
 class Progress:
     """Logs progress with an ETA at most every ``every_s`` seconds."""
 
-    def __init__(self, what: str, total: int, every_s: float = 10.0) -> None:
-        self.what, self.total, self.every_s = what, max(1, total), every_s
+    def __init__(self, what: str, total: int, every_s: float = 10.0, start: int = 0) -> None:
+        self.what, self.total, self.every_s, self.start = what, max(1, total), every_s, start
         self.t0 = time.monotonic()
         self.last = 0.0
 
@@ -118,7 +118,7 @@ class Progress:
             return
         self.last = now
         el = now - self.t0
-        eta = el / max(done, 1) * (self.total - done)
+        eta = el / max(done - self.start, 1) * (self.total - done)
         log.info("%s %d/%d (%.0f%%) elapsed %s eta %s %s", self.what, done, self.total, 100 * done / self.total, _fmt_s(el), _fmt_s(eta), extra)
 
 
@@ -148,7 +148,7 @@ def train_detectors(net: EcoFusionNet, frames: list[Frame], profile: Profile, wo
     last_ck = time.monotonic()
     calib_steps = 10
     running: dict[str, float] = {}
-    prog = Progress("det", total or profile.det_max_steps)
+    prog = Progress("det", total or profile.det_max_steps, start=step)
     while total is None or step < total:
         if total is None and step >= calib_steps:
             rate = step / (time.monotonic() - t_start)
@@ -361,6 +361,51 @@ def spearman(pred: np.ndarray, true: np.ndarray) -> dict:
     return {"pooled": pooled, "per_frame_mean": float(np.nanmean(per)) if per else float("nan")}
 
 
+def configuration_energy(config: list[int], profile: dict | None = None) -> float:
+    """E(φ) on the px2 profile: the stems φ's branches need (each feature once) plus its branches."""
+    from .nets import BRANCH_INPUTS
+
+    p = profile or mf.px2_energy()
+    keys = {k for b in config for k in BRANCH_INPUTS[BRANCHES[b]]}
+    return float(sum(p["stems"][FEATURES[k][0]]["energy_j"] for k in keys) + sum(p["branches"][BRANCHES[b]]["energy_j"] for b in config))
+
+
+def select(pred: np.ndarray, energy: np.ndarray, gamma: float = 0.5, lambda_e: float = 0.01) -> np.ndarray:
+    """Per frame, φ* (DESIGN.md §5 steps 4-5): among configurations whose predicted loss is
+    within ``gamma`` of the lowest, the one minimising (1 - λ_E)·L + λ_E·E."""
+    out = np.empty(len(pred), dtype=np.int64)
+    for i, row in enumerate(pred):
+        cand = np.where(row - row.min() <= gamma)[0]
+        out[i] = cand[np.argmin((1 - lambda_e) * row[cand] + lambda_e * energy[cand])]
+    return out
+
+
+def selection_metrics(net: EcoFusionNet, t: Targets, phi: list[list[int]], gamma: float = 0.5, lambda_e: float = 0.01) -> dict:
+    """What EcoFusion would run on the test frames with each gate: mAP, true loss, energy."""
+    energy = np.array([configuration_energy(c) for c in phi])
+    preds = {
+        "attention": predict_losses(net, t, "attention"),
+        "deep": predict_losses(net, t, "deep"),
+        "loss_based": t.losses,
+    }
+    out = {"gamma": gamma, "lambda_e": lambda_e, "energy_note": "px2 J per frame: stems the chosen branches need + the branches"}
+    for name, pred in preds.items():
+        chosen = select(pred, energy, gamma, lambda_e)
+        dets = []
+        for d, c in zip(t.dets, chosen):
+            f = tg.fuse(d, phi[c]) if len(phi[c]) > 1 else d[BRANCHES[phi[c][0]]]
+            dets.append((f.boxes, f.scores, f.labels))
+        out[name] = {
+            "map": evaluate.voc_map(dets, t.gt)["map"],
+            "mean_loss": float(t.losses[np.arange(len(chosen)), chosen].mean()),
+            "mean_energy_j": float(energy[chosen].mean()),
+            "most_chosen": [phi[int(c)] for c in np.bincount(chosen, minlength=len(phi)).argsort()[::-1][:3]],
+        }
+    li = mf.configuration_index(mf.LATE_FUSION)
+    out["late_fusion"] = {"mean_loss": float(t.losses[:, li].mean()), "mean_energy_j": float(energy[li])}
+    return out
+
+
 def evaluate_split(net: EcoFusionNet, t: Targets, phi: list[list[int]]) -> dict:
     """Test-split metrics: mAP per branch and late fusion, per scene, gate correlation."""
     late = mf.LATE_FUSION
@@ -383,6 +428,8 @@ def evaluate_split(net: EcoFusionNet, t: Targets, phi: list[list[int]]) -> dict:
     metrics["per_scene"] = per_scene
     for kind in ("deep", "attention"):
         metrics[f"gate_{kind}_spearman"] = spearman(predict_losses(net, t, kind), t.losses)
+    if len(t.losses):
+        metrics["ecofusion_selection"] = selection_metrics(net, t, phi)
     metrics["loss_late_fusion_mean"] = float(t.losses[:, li].mean()) if len(t.losses) else float("nan")
     metrics["loss_oracle_mean"] = float(t.losses.min(axis=1).mean()) if len(t.losses) else float("nan")
     return metrics
@@ -416,6 +463,20 @@ def per_scene_markdown(metrics: dict) -> str:
     for kind in ("deep", "attention"):
         r = metrics[f"gate_{kind}_spearman"]
         lines.append(f"Gate `{kind}` Spearman rho vs true loss: pooled {_f(r['pooled'])}, mean per frame {_f(r['per_frame_mean'])}.")
+    sel = metrics.get("ecofusion_selection")
+    if sel:
+        lines += [
+            "",
+            f"EcoFusion selection on the same frames (gamma {sel['gamma']}, lambda_E {sel['lambda_e']}; {sel['energy_note']}):",
+            "",
+            "| gate | mAP | mean fusion loss | mean energy (J) |",
+            "|---|---|---|---|",
+        ]
+        for g in ("attention", "deep", "loss_based"):
+            r = sel[g]
+            lines.append(f"| {g} | {_f(r['map'])} | {_f(r['mean_loss'])} | {_f(r['mean_energy_j'])} |")
+        lf = sel["late_fusion"]
+        lines.append(f"| late fusion (no gate) | {_f(metrics['map_late_fusion'])} | {_f(lf['mean_loss'])} | {_f(lf['mean_energy_j'])} |")
     return "\n".join(lines) + "\n"
 
 

@@ -86,3 +86,21 @@ def test_sensor_dropout_zeroes_features_and_masks_configurations():
         cam_only = ~(masks["radar"] | masks["lidar"])
         assert bool(vd[i][cam_only].all())
     assert torch.all(x == 1), "input not modified in place"
+
+
+def test_configuration_energy_matches_the_paper_rows():
+    from ecofusion_models.train import configuration_energy
+
+    assert configuration_energy([0]) == pytest.approx(0.954)  # radar: stem 0.226 + branch 0.728
+    assert configuration_energy([2]) == pytest.approx(0.945)  # camera_right
+    assert configuration_energy(mf.LATE_FUSION) == pytest.approx(3.798)
+    assert configuration_energy([4]) == pytest.approx(0.217 * 2 + 0.728)  # camera_both: two camera stems
+
+
+def test_select_applies_gamma_then_energy():
+    from ecofusion_models.train import select
+
+    pred = np.array([[1.0, 1.3, 2.0], [1.0, 1.3, 2.0]])
+    energy = np.array([3.8, 0.9, 0.2])
+    assert select(pred, energy, gamma=0.5, lambda_e=0.5).tolist() == [1, 1]  # 2.0 is outside gamma
+    assert select(pred, energy, gamma=0.0, lambda_e=1.0).tolist() == [0, 0]  # gamma 0 leaves only the best
