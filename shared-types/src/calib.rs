@@ -255,7 +255,7 @@ pub fn distortion_factor(intr: &Intrinsics, r2: f64) -> f64 {
 /// the point is nearer than [`NEAR_PLANE_M`] (behind the camera). The result may
 /// lie outside the image.
 pub fn project(intr: &Intrinsics, p_cam: [f64; 3]) -> Option<[f64; 2]> {
-    if !(p_cam[2] >= NEAR_PLANE_M) {
+    if p_cam[2].is_nan() || p_cam[2] < NEAR_PLANE_M {
         return None;
     }
     let (x, y) = (p_cam[0] / p_cam[2], p_cam[1] / p_cam[2]);

@@ -277,9 +277,7 @@ fn text(sheet: &mut [u8], x: usize, y: usize, s: &str, c: [u8; 3]) {
                 for (col, b) in bits.bytes().enumerate() {
                     if b == b'#' {
                         // Dark outline for legibility on bright images.
-                        for (dx, dy) in [(1usize, 1usize)] {
-                            put(sheet, cx + col * 2 + dx, y + row * 2 + dy, [0, 0, 0]);
-                        }
+                        put(sheet, cx + col * 2 + 2, y + row * 2 + 2, [0, 0, 0]);
                         for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
                             put(sheet, cx + col * 2 + dx, y + row * 2 + dy, c);
                         }

@@ -39,7 +39,7 @@ impl Rng64 {
 
     /// Uniform integer in `0..n` (`n > 0`).
     pub fn below(&mut self, n: usize) -> usize {
-        ((self.0.next_u64() >> 11) as u128 * n as u128 >> 53) as usize
+        (((self.0.next_u64() >> 11) as u128 * n as u128) >> 53) as usize
     }
 
     /// Exponential with mean 1.
