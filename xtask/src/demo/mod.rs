@@ -153,7 +153,16 @@ pub struct Isolation {
 impl Isolation {
     /// A fresh one for this process.
     pub fn for_this_process() -> Self {
-        let pid = std::process::id();
+        Self::for_pid(std::process::id())
+    }
+
+    /// The one a demo run by process `pid` uses (tests look for its leftovers).
+    ///
+    /// ```
+    /// let iso = xtask::demo::Isolation::for_pid(42);
+    /// assert_eq!((iso.namespace.as_str(), iso.prefix.as_str()), ("demo42", "efdemo42_"));
+    /// ```
+    pub fn for_pid(pid: u32) -> Self {
         Self {
             namespace: format!("demo{pid}"),
             prefix: format!("efdemo{pid}_"),
