@@ -152,6 +152,25 @@ fn run_u8(
     Ok(f)
 }
 
+/// Runs a stem on an already built `uint8 [1, H, W, C]` image (parity
+/// checks, tools): `bytes` must hold exactly the stem's input.
+pub fn run_image(
+    session: &mut Session,
+    spec: &ecofusion_types::manifest::StemSpec,
+    bytes: &[u8],
+) -> Result<Feature, StageError> {
+    let stage = format!("stem {:?}", spec.kind);
+    let dims = image_dims(&spec.input, &stage)?;
+    if bytes.len() != dims.iter().product::<usize>() {
+        return Err(StageError::Input {
+            stage,
+            message: format!("{} bytes for input shape {:?}", bytes.len(), spec.input.shape),
+        });
+    }
+    let ro = RunOptions::new().map_err(|e| StageError::Ort { stage: stage.clone(), message: e.to_string() })?;
+    run_u8(&stage, session, dims, bytes, &ro, || false)
+}
+
 impl StemRunner {
     /// A runner for `manifest`'s stems.
     pub fn new(manifest: &Manifest) -> Result<Self, crate::raster::RasterError> {
