@@ -14,6 +14,7 @@ pub mod ecofusion;
 pub mod advisory;
 pub mod echo;
 pub mod energy;
+pub mod eval;
 pub mod fuse;
 pub mod gate;
 pub mod ingest;

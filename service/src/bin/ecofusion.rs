@@ -28,6 +28,8 @@ enum Command {
     Echo(EchoArgs),
     /// Measure every stem and branch of a pack on this host; writes a `host` energy profile.
     Profile(ecofusion_service::ecofusion::cli::ProfileArgs),
+    /// Evaluate a pack on a dataset: the paper's tables and figures (report.json, report.md, PNG/SVG).
+    Eval(ecofusion_service::eval::EvalArgs),
 }
 
 #[derive(Args, Debug)]
@@ -154,6 +156,22 @@ fn run_profile(a: ecofusion_service::ecofusion::cli::ProfileArgs) -> ExitCode {
     }
 }
 
+fn run_eval(a: ecofusion_service::eval::EvalArgs) -> ExitCode {
+    match ecofusion_service::eval::run(&a) {
+        Ok(r) => {
+            println!("{}", a.out.join("report.md").display());
+            if !(r.bar.map_met && r.bar.energy_met && r.bar.gating_met) {
+                eprintln!("note: the issue's bar is not met in full (see the report's verdict)");
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
 fn run_echo(a: EchoArgs) -> ExitCode {
     let stop = stop_flag();
     let transport = Transport::from_env(a.namespace.as_deref());
@@ -180,5 +198,6 @@ fn main() -> ExitCode {
         Command::Serve(a) => run_serve(a),
         Command::Echo(a) => run_echo(a),
         Command::Profile(a) => run_profile(a),
+        Command::Eval(a) => run_eval(a),
     }
 }

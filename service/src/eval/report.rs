@@ -1,0 +1,564 @@
+//! The evaluation run and its outputs: `report.json` (stable keys, every
+//! figure of the tables) and `report.md`.
+
+use super::cache::FrameCache;
+use super::tables::{self, EvalSetup, FrameRecord, GatingRow, Metrics, Setting};
+use super::{EvalArgs, EvalError, plot};
+use crate::advisory::AdvisoryConfig;
+use crate::ecofusion::{PipelineError, late_fusion};
+use crate::energy::CostModel;
+use crate::fuse::wbf::WbfParams;
+use crate::gate::GateKind;
+use crate::optimize::OptimizeParams;
+use crate::pack::ModelPack;
+use crate::runtime::{ExecutionProvider, Runtime, RuntimeConfig};
+use ecofusion_drivers::radiate::Sequence;
+use ecofusion_types::{Branch, BranchSet, Sensor};
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Format name in `report.json`.
+pub const REPORT_FORMAT: &str = "ecofusion-eval";
+/// Version of `report.json`'s layout.
+pub const REPORT_VERSION: u32 = 1;
+/// λ_E of Table 2's EcoFusion rows.
+pub const TABLE2_LAMBDAS: [f64; 3] = [0.0, 0.01, 0.05];
+/// λ_E of Table 3.
+pub const TABLE3_LAMBDAS: [f64; 3] = [0.0, 0.01, 0.1];
+/// λ_E of Figure 4's sweep.
+pub const SWEEP_LAMBDAS: [f64; 12] = [0.0, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0];
+/// The gates of Table 3 and Figure 4.
+pub const GATES: [GateKind; 4] = [GateKind::Knowledge, GateKind::Deep, GateKind::Attention, GateKind::LossBased];
+/// Cycle deadline, ms (DESIGN.md §5).
+pub const DEADLINE_MS: f64 = 100.0;
+
+/// One row of Table 2 or 3.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Row {
+    /// Row label (`radar`, `early fusion`, `EcoFusion λ_E=0.01`, ...).
+    pub name: String,
+    /// The paper's sensor label (`R`, `C_L+C_R+L`, ...).
+    pub sensors: String,
+    /// The branches (fixed rows) or `gate` (EcoFusion rows).
+    pub configuration: String,
+    /// Gate name, `null` for fixed rows.
+    pub gate: Option<String>,
+    /// λ_E, `null` for fixed rows.
+    pub lambda_e: Option<f64>,
+    /// γ, `null` for fixed rows.
+    pub gamma: Option<f64>,
+    /// The metrics.
+    #[serde(flatten)]
+    pub metrics: Metrics,
+}
+
+/// One point of Figure 4 or 5.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Point {
+    /// Gate (Fig. 4) or method (Fig. 5).
+    pub series: String,
+    /// Scene kind (Fig. 5) or `all`.
+    pub scene: String,
+    /// λ_E (Fig. 4), `null` in Fig. 5.
+    pub lambda_e: Option<f64>,
+    /// Mean fusion loss.
+    pub avg_loss: f64,
+    /// Mean compute energy, px2, J.
+    pub energy_j: f64,
+}
+
+/// Whether the issue's bar is met.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Bar {
+    /// EcoFusion attention λ_E 0.01 mAP.
+    pub ecofusion_map: Option<f64>,
+    /// Early fusion mAP.
+    pub early_map: Option<f64>,
+    /// Late fusion mAP.
+    pub late_map: Option<f64>,
+    /// EcoFusion energy / late-fusion energy (px2).
+    pub energy_ratio: f64,
+    /// mAP at least early's and late's.
+    pub map_met: bool,
+    /// Energy ratio at most 0.45.
+    pub energy_met: bool,
+    /// Overall combined-energy savings with clock gating, %.
+    pub gating_savings_pct: f64,
+    /// Savings at least 40 %.
+    pub gating_met: bool,
+}
+
+/// `report.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    /// [`REPORT_FORMAT`].
+    pub format: String,
+    /// [`REPORT_VERSION`].
+    pub version: u32,
+    /// The command line that reproduces it.
+    pub command: String,
+    /// Dataset, split, sequences and frame count.
+    pub data: serde_json::Value,
+    /// Pack name and provenance.
+    pub pack: serde_json::Value,
+    /// The machine the latencies were measured on.
+    pub machine: serde_json::Value,
+    /// How the metrics are computed.
+    pub method: serde_json::Value,
+    /// Host latencies measured in this run (median per model, ms).
+    pub measured_latency: tables::MeasuredLatency,
+    /// Table 2.
+    pub table2: Vec<Row>,
+    /// Table 3.
+    pub table3: Vec<Row>,
+    /// Table 4, per scene kind and `overall`.
+    pub table4: Vec<GatingRow>,
+    /// Figure 4's points.
+    pub fig4: Vec<Point>,
+    /// Figure 5's points.
+    pub fig5: Vec<Point>,
+    /// The issue's bar.
+    pub bar: Bar,
+    /// The figure files written (relative to the report).
+    pub figures: Vec<String>,
+}
+
+fn sensors_label(set: BranchSet) -> String {
+    let s = set.sensors();
+    let mut v = Vec::new();
+    for (sensor, l) in
+        [(Sensor::CameraLeft, "C_L"), (Sensor::CameraRight, "C_R"), (Sensor::Lidar, "L"), (Sensor::Radar, "R")]
+    {
+        if s.contains(sensor) {
+            v.push(l);
+        }
+    }
+    v.join("+")
+}
+
+/// The configuration the tables call early fusion (C_L+C_R+L): the pack's
+/// early-fusion branches that together take both cameras and the lidar,
+/// `camera_both` (C_L+C_R) and `camera_lidar` (C_R+L), fused by WBF. The
+/// HydraFusion topology the pack follows has no single C_L+C_R+L branch.
+pub fn early_fusion() -> BranchSet {
+    BranchSet::from_iter([Branch::CameraBoth, Branch::CameraLidar])
+}
+
+/// Builds every table and figure from cached frames.
+pub fn build_tables(
+    setup: &EvalSetup,
+    frames: &[FrameRecord],
+    gamma: f64,
+) -> Result<(Vec<Row>, Vec<Row>, Vec<GatingRow>, Vec<Point>, Vec<Point>, Bar), EvalError> {
+    let all: Vec<&FrameRecord> = frames.iter().collect();
+    let index = |set: BranchSet| {
+        setup
+            .configurations
+            .iter()
+            .position(|&c| c == set)
+            .ok_or_else(|| EvalError::Data(format!("configuration {set} is not in the pack's Φ")))
+    };
+    let fixed_row = |name: &str, set: BranchSet| -> Result<Row, EvalError> {
+        let c = index(set)?;
+        Ok(Row {
+            name: name.into(),
+            sensors: sensors_label(set),
+            configuration: set.to_string(),
+            gate: None,
+            lambda_e: None,
+            gamma: None,
+            metrics: tables::evaluate(setup, &all, Setting::Fixed(c)),
+        })
+    };
+    let gate_row = |name: String, g: GateKind, lambda_e: f64| Row {
+        name,
+        sensors: "gated".into(),
+        configuration: "gate".into(),
+        gate: Some(g.name().into()),
+        lambda_e: Some(lambda_e),
+        gamma: Some(gamma),
+        metrics: tables::evaluate(setup, &all, Setting::Gate(g, OptimizeParams { gamma, lambda_e })),
+    };
+    let mut t2 = Vec::new();
+    for b in [Branch::CameraLeft, Branch::CameraRight, Branch::Lidar, Branch::Radar] {
+        t2.push(fixed_row(b.name(), BranchSet::EMPTY.with(b))?);
+    }
+    t2.push(fixed_row("early fusion", early_fusion())?);
+    t2.push(fixed_row("late fusion", late_fusion())?);
+    for l in TABLE2_LAMBDAS {
+        t2.push(gate_row(format!("EcoFusion (attention) λ_E={l}"), GateKind::Attention, l));
+    }
+    let mut t3 = Vec::new();
+    for g in GATES {
+        for l in TABLE3_LAMBDAS {
+            t3.push(gate_row(format!("{g} λ_E={l}"), g, l));
+        }
+    }
+    let late = index(late_fusion())?;
+    let eco = Setting::Gate(GateKind::Attention, OptimizeParams { gamma, lambda_e: 0.01 });
+    let t4 = tables::clock_gating(setup, frames, eco, late, AdvisoryConfig::default());
+    let mut fig4 = Vec::new();
+    for g in GATES {
+        for l in SWEEP_LAMBDAS {
+            let m = tables::evaluate(setup, &all, Setting::Gate(g, OptimizeParams { gamma, lambda_e: l }));
+            fig4.push(Point {
+                series: g.name().into(),
+                scene: "all".into(),
+                lambda_e: Some(l),
+                avg_loss: m.avg_loss,
+                energy_j: m.energy_px2_j,
+            });
+        }
+    }
+    // "none": the single-sensor branch of lowest mean loss over the split.
+    let none = t2[..4]
+        .iter()
+        .min_by(|a, b| a.metrics.avg_loss.total_cmp(&b.metrics.avg_loss))
+        .map(|r| r.configuration.clone())
+        .unwrap_or_default();
+    let none_set = setup.configurations.iter().copied().find(|c| c.to_string() == none).unwrap_or(late_fusion());
+    let mut scenes: Vec<_> = frames.iter().map(|f| f.scene).collect();
+    scenes.sort();
+    scenes.dedup();
+    let mut fig5 = Vec::new();
+    for s in scenes {
+        let fs: Vec<&FrameRecord> = frames.iter().filter(|f| f.scene == s).collect();
+        for (name, setting) in [
+            (format!("none ({none})"), Setting::Fixed(index(none_set)?)),
+            ("early".to_string(), Setting::Fixed(index(early_fusion())?)),
+            ("late".to_string(), Setting::Fixed(late)),
+            ("EcoFusion".to_string(), eco),
+        ] {
+            let m = tables::evaluate(setup, &fs, setting);
+            fig5.push(Point {
+                series: name,
+                scene: s.name().into(),
+                lambda_e: None,
+                avg_loss: m.avg_loss,
+                energy_j: m.energy_px2_j,
+            });
+        }
+    }
+    let e = &t2[8].metrics;
+    let (early, late_r) = (&t2[4].metrics, &t2[5].metrics);
+    let overall = t4.iter().find(|r| r.scene == "overall").map(|r| r.savings_pct).unwrap_or(0.0);
+    let ge = |a: Option<f64>, b: Option<f64>| matches!((a, b), (Some(a), Some(b)) if a >= b);
+    let ratio = if late_r.energy_px2_j > 0.0 { e.energy_px2_j / late_r.energy_px2_j } else { f64::NAN };
+    let bar = Bar {
+        ecofusion_map: e.map,
+        early_map: early.map,
+        late_map: late_r.map,
+        energy_ratio: ratio,
+        map_met: ge(e.map, early.map) && ge(e.map, late_r.map),
+        energy_met: ratio <= 0.45,
+        gating_savings_pct: overall,
+        gating_met: overall >= 40.0,
+    };
+    Ok((t2, t3, t4, fig4, fig5, bar))
+}
+
+fn machine() -> serde_json::Value {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|s| s.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into());
+    let os = std::fs::read_to_string("/etc/os-release")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("PRETTY_NAME=")).map(|l| l[12..].trim_matches('"').to_string()))
+        .unwrap_or_else(|| std::env::consts::OS.into());
+    let mem_gib = std::fs::read_to_string("/proc/meminfo").ok().and_then(|s| {
+        s.lines().find(|l| l.starts_with("MemTotal:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+    });
+    serde_json::json!({
+        "cpu": cpu,
+        "cores": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        "memory_gib": mem_gib.map(|k| (k / 1048576.0 * 10.0).round() / 10.0),
+        "os": os,
+        "execution_provider": "cpu",
+    })
+}
+
+fn write(path: &Path, bytes: &[u8]) -> Result<(), EvalError> {
+    std::fs::write(path, bytes).map_err(|e| EvalError::Output { path: path.into(), message: e.to_string() })
+}
+
+/// Runs the evaluation of `args` and writes its outputs; returns the report.
+#[tracing::instrument(name = "eval", skip_all, fields(data = %args.data.display(), pack = %args.pack.display(), split = %args.split))]
+pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
+    let pack = ModelPack::load(&args.pack).map_err(PipelineError::from)?;
+    let m = pack.manifest();
+    let px2 = CostModel::new(m, "px2", pack.energy_profile("px2").map_err(PipelineError::from)?)
+        .map_err(PipelineError::from)?;
+    let host = match pack.energy_profile("host") {
+        Ok(p) => Some(CostModel::new(m, "host", p).map_err(PipelineError::from)?),
+        Err(_) => None,
+    };
+    let rt =
+        Runtime::get_or_init(RuntimeConfig { execution_provider: ExecutionProvider::Cpu, intra_threads: args.threads })
+            .map_err(PipelineError::from)?;
+    let sessions = pack.open(rt).map_err(PipelineError::from)?;
+    // Sequences of the split.
+    let mut dirs: Vec<_> = std::fs::read_dir(&args.data)
+        .map_err(|e| EvalError::Data(format!("{}: {e}", args.data.display())))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("meta.json").is_file())
+        .collect();
+    dirs.sort();
+    let mut seqs = Vec::new();
+    for d in dirs {
+        let s = Sequence::open(&d).map_err(|e| EvalError::Data(e.to_string()))?;
+        if s.meta().set == args.split {
+            seqs.push(s);
+        }
+    }
+    if seqs.is_empty() {
+        return Err(EvalError::Data(format!(
+            "{}: no sequence whose meta.json set is `{}`",
+            args.data.display(),
+            args.split
+        )));
+    }
+    let mut cache = FrameCache::new(&pack, sessions, px2.clone(), WbfParams::default())?;
+    let mut frames = Vec::new();
+    for s in &seqs {
+        let radar: Vec<u32> = s.frames(Sensor::Radar).iter().map(|f| f.index).collect();
+        let take = if args.max_frames == 0 { radar.len() } else { args.max_frames.min(radar.len()) };
+        let before = frames.len();
+        for &i in &radar[..take] {
+            if let Some(r) = cache.frame(s, i)? {
+                frames.push(r);
+            }
+        }
+        tracing::info!(sequence = %s.meta().name, scene = %s.meta().scene.name(), frames = frames.len() - before, "cached");
+    }
+    if frames.is_empty() {
+        return Err(EvalError::Data(
+            "no frame has right-camera ground truth (the simulator's sensor truth file)".into(),
+        ));
+    }
+    let gate_stems = [&m.gates.deep, &m.gates.attention].map(|g| {
+        let mut v = Vec::new();
+        for i in &g.inputs {
+            if !v.contains(&(i.stem, i.sensor)) {
+                v.push((i.stem, i.sensor));
+            }
+        }
+        v
+    });
+    let setup = EvalSetup {
+        configurations: m.configuration_sets(),
+        px2,
+        host,
+        measured: cache.timings.medians(),
+        deadline_ms: DEADLINE_MS,
+        gate_stems,
+    };
+    let (table2, table3, table4, fig4, fig5, bar) = build_tables(&setup, &frames, args.gamma)?;
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| EvalError::Output { path: args.out.clone(), message: e.to_string() })?;
+    let figures = plot::draw_all(&args.out, &fig4, &fig5);
+    let mut command = format!(
+        "ecofusion eval --data {} --pack {} --out {} --split {}",
+        args.data.display(),
+        args.pack.display(),
+        args.out.display(),
+        args.split
+    );
+    if args.gamma != 0.5 {
+        let _ = write!(command, " --gamma {}", args.gamma);
+    }
+    if args.max_frames != 0 {
+        let _ = write!(command, " --max-frames {}", args.max_frames);
+    }
+    let n_gt: usize = frames.iter().map(|f| f.ground_truth.iter().filter(|g| !g.difficult).count()).sum();
+    let n_diff: usize = frames.iter().map(|f| f.ground_truth.iter().filter(|g| g.difficult).count()).sum();
+    let report = Report {
+        format: REPORT_FORMAT.into(),
+        version: REPORT_VERSION,
+        command,
+        data: serde_json::json!({
+            "dir": args.data.display().to_string(),
+            "split": args.split,
+            "sequences": seqs.iter().map(|s| serde_json::json!({"name": s.meta().name, "scene": s.meta().scene.name()})).collect::<Vec<_>>(),
+            "frames": frames.len(),
+            "ground_truth_boxes": n_gt,
+            "difficult_boxes": n_diff,
+        }),
+        pack: serde_json::json!({
+            "dir": args.pack.display().to_string(),
+            "name": m.name,
+            "configurations": setup.configurations.len(),
+            "energy_profiles": m.energy.keys().collect::<Vec<_>>(),
+            "provenance": serde_json::to_value(&m.provenance).unwrap_or(serde_json::Value::Null),
+        }),
+        machine: machine(),
+        method: serde_json::json!({
+            "map": "mAP@0.5, right-camera frame, PASCAL VOC all-point interpolation (VOC2010+), difficult ground truth ignored, mean over classes with ground truth",
+            "difficult": "camera boxes lower than 10 px (5 px at the models' input) or less than the simulator's visible-fraction threshold",
+            "loss": "DESIGN.md §5 fusion loss of the fused detections, mean per frame",
+            "energy": "compute energy per frame from the pack's px2 profile (stems that ran + chosen branches; a learned gate first runs every available stem)",
+            "latency_px2_ms": "profiled (px2) latency of the stems and branches run, sequential",
+            "latency_host_ms": "sum of the medians measured on this machine during this run, per stem/branch/gate",
+            "decision": "optimize::optimize as the service: γ window, λ_E objective, deadline 100 ms against the px2 profile",
+            "early_fusion": "camera_both + camera_lidar (the pack's early-fusion branches covering C_L, C_R and L), fused by WBF",
+            "clock_gating": "AdvisoryPolicy (hold 1 s, probe 2 s/300 ms, lease 1 s) replayed per sequence at radar timestamps; sensor energy per 0.25 s cycle from the sensors' measuring and motor power",
+            "gamma": args.gamma,
+        }),
+        measured_latency: setup.measured.clone(),
+        table2,
+        table3,
+        table4,
+        fig4,
+        fig5,
+        bar,
+        figures,
+    };
+    let json = serde_json::to_string_pretty(&report)
+        .map_err(|e| EvalError::Output { path: args.out.join("report.json"), message: e.to_string() })?;
+    write(&args.out.join("report.json"), json.as_bytes())?;
+    write(&args.out.join("report.md"), markdown(&report).as_bytes())?;
+    tracing::info!(out = %args.out.display(), frames = frames.len(), "report written");
+    Ok(report)
+}
+
+fn f(v: Option<f64>, d: usize) -> String {
+    v.map(|v| format!("{v:.d$}")).unwrap_or_else(|| "n/a".into())
+}
+
+fn rows_md(s: &mut String, rows: &[Row]) {
+    let _ = writeln!(
+        s,
+        "| row | sensors | gate | λ_E | mAP@0.5 | avg loss | energy px2 (J) | latency px2 (ms) | latency host (ms) | energy host (J) |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        let m = &r.metrics;
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.1} | {:.1} | {} |",
+            r.name,
+            r.sensors,
+            r.gate.as_deref().unwrap_or("—"),
+            r.lambda_e.map(|l| l.to_string()).unwrap_or_else(|| "—".into()),
+            f(m.map, 4),
+            m.avg_loss,
+            m.energy_px2_j,
+            m.latency_px2_ms,
+            m.latency_host_ms,
+            f(m.energy_host_j, 3),
+        );
+    }
+}
+
+/// The markdown report of `r`.
+pub fn markdown(r: &Report) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# EcoFusion evaluation\n");
+    let _ = writeln!(s, "Command: `{}`\n", r.command);
+    let _ = writeln!(
+        s,
+        "Data: `{}`, split `{}`: {} sequences, {} frames (one per radar frame), {} ground-truth boxes (+{} difficult, ignored).\n",
+        r.data["dir"].as_str().unwrap_or(""),
+        r.data["split"].as_str().unwrap_or(""),
+        r.data["sequences"].as_array().map(|a| a.len()).unwrap_or(0),
+        r.data["frames"],
+        r.data["ground_truth_boxes"],
+        r.data["difficult_boxes"],
+    );
+    let _ = writeln!(
+        s,
+        "Pack: `{}` (`{}`, |Φ| = {}, energy profiles {}).\n",
+        r.pack["dir"].as_str().unwrap_or(""),
+        r.pack["name"].as_str().unwrap_or(""),
+        r.pack["configurations"],
+        r.pack["energy_profiles"]
+    );
+    let _ = writeln!(
+        s,
+        "Machine: {} ({} cores, {} GiB, {}), ONNX Runtime CPU. Host latencies are medians measured on this machine during this run, with the other jobs of the machine running.\n",
+        r.machine["cpu"].as_str().unwrap_or(""),
+        r.machine["cores"],
+        r.machine["memory_gib"],
+        r.machine["os"].as_str().unwrap_or("")
+    );
+    let _ = writeln!(s, "## Method\n");
+    if let Some(o) = r.method.as_object() {
+        for (k, v) in o {
+            let _ = writeln!(s, "- **{k}**: {}", v.as_str().map(String::from).unwrap_or_else(|| v.to_string()));
+        }
+    }
+    let _ = writeln!(s, "\n## Verdict against the issue's bar\n");
+    let b = &r.bar;
+    let _ = writeln!(
+        s,
+        "- EcoFusion (attention, λ_E 0.01) mAP {} vs early {} and late {}: **{}**.",
+        f(b.ecofusion_map, 4),
+        f(b.early_map, 4),
+        f(b.late_map, 4),
+        if b.map_met { "met" } else { "NOT met" }
+    );
+    let _ = writeln!(
+        s,
+        "- Its energy is {:.1}% of late fusion's (bar: at most 45%): **{}**.",
+        100.0 * b.energy_ratio,
+        if b.energy_met { "met" } else { "NOT met" }
+    );
+    let _ = writeln!(
+        s,
+        "- Clock gating saves {:.1}% of late fusion's combined sensor + platform energy overall (bar: at least 40%): **{}**.\n",
+        b.gating_savings_pct,
+        if b.gating_met { "met" } else { "NOT met" }
+    );
+    let _ = writeln!(s, "## Table 2: sensor configurations\n");
+    rows_md(&mut s, &r.table2);
+    let _ = writeln!(s, "\n## Table 3: gates (γ = {})\n", r.method["gamma"]);
+    rows_md(&mut s, &r.table3);
+    let _ = writeln!(s, "\n## Table 4: clock gating, energy per scene kind (J, summed over the cycles)\n");
+    let _ = writeln!(
+        s,
+        "| scene | cycles | late sensor | late platform | late combined | EcoFusion sensor | EcoFusion platform | EcoFusion combined | savings % | radar gated | lidar gated | EcoFusion avg loss |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for g in &r.table4 {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0}% | {:.0}% | {:.3} |",
+            g.scene,
+            g.cycles,
+            g.late.sensor_j,
+            g.late.platform_j,
+            g.late.combined_j,
+            g.ecofusion.sensor_j,
+            g.ecofusion.platform_j,
+            g.ecofusion.combined_j,
+            g.savings_pct,
+            100.0 * g.radar_gated_fraction,
+            100.0 * g.lidar_gated_fraction,
+            g.avg_loss
+        );
+    }
+    let _ = writeln!(s, "\n## Figures\n");
+    for fig in &r.figures {
+        if fig.ends_with(".png") {
+            let _ = writeln!(s, "![{fig}]({fig})\n");
+        }
+    }
+    let _ = writeln!(s, "## Measured host latency (median, ms)\n");
+    let ml = &r.measured_latency;
+    for (k, v) in ml
+        .stems_ms
+        .iter()
+        .map(|(k, v)| (format!("stem {k}"), v))
+        .chain(ml.branches_ms.iter().map(|(k, v)| (format!("branch {k}"), v)))
+        .chain(ml.gates_ms.iter().map(|(k, v)| (format!("gate {k}"), v)))
+    {
+        let _ = writeln!(s, "- {k}: {v:.2}");
+    }
+    s
+}
