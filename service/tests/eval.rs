@@ -362,3 +362,77 @@ fn missing_split_is_a_clear_error() {
     assert!(err.contains("no sequence whose meta.json set is `test`"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The evaluation's decision and fused detections on a cached frame equal
+/// what the service's `EcoFusionPipeline::process` publishes for the same
+/// frame (deadline far away in both, so the budget does not bind).
+#[test]
+fn decisions_and_detections_are_the_services() {
+    use ecofusion_drivers::radiate::Sequence;
+    use ecofusion_drivers::sim::{SimConfig, generate};
+    use ecofusion_service::ecofusion::{EcoFusionConfig, EcoFusionPipeline};
+    use ecofusion_service::eval::cache::{FrameBuffers, FrameCache};
+    use ecofusion_service::fuse::wbf::WbfParams;
+    use ecofusion_service::pipeline::{CycleInput, Pipeline};
+    use ecofusion_service::runtime::{ExecutionProvider, Runtime, RuntimeConfig};
+    use std::time::{Duration, Instant};
+
+    let dir = std::env::temp_dir().join(format!("ecofusion-eval-same-{}", std::process::id()));
+    let cfg = SimConfig::new(SceneKind::City, 0.5, 5);
+    generate(&cfg, &dir.join(&cfg.name)).unwrap();
+    let seq = Sequence::open(&dir.join(&cfg.name)).unwrap();
+    let pack = ModelPack::load(tiny_pack()).unwrap();
+    let rt = Runtime::get_or_init(RuntimeConfig { execution_provider: ExecutionProvider::Cpu, intra_threads: None })
+        .unwrap();
+    let mut s = setup();
+    s.deadline_ms = 1e9;
+    let mut cache = FrameCache::new(&pack, pack.open(rt).unwrap(), s.px2.clone(), WbfParams::default()).unwrap();
+    let radar = seq.frames(Sensor::Radar)[0].index;
+    let rec = cache.frame(&seq, radar).unwrap().expect("the simulator writes camera truth");
+    let mut buffers = FrameBuffers::default();
+    let headers = buffers.load(&seq, &seq.sync(radar)).unwrap();
+    let (mut compared, mut boxes) = (0, 0);
+    for gate in [GateKind::Knowledge, GateKind::Deep, GateKind::Attention] {
+        for lambda_e in [0.0, 0.01, 0.5] {
+            let params = OptimizeParams { gamma: 0.5, lambda_e };
+            let mut c = EcoFusionConfig::new(tiny_pack());
+            c.gate = gate;
+            c.optimize = params;
+            let mut p = EcoFusionPipeline::new(c).unwrap();
+            let now = Instant::now();
+            let input = CycleInput {
+                cycle: 1,
+                started: now,
+                deadline: now + Duration::from_secs(600),
+                frames: buffers.views(&headers),
+                gated: SensorSet::EMPTY,
+                scene: Some(SceneKind::City),
+            };
+            let out = p.process(&input).unwrap();
+            let r = tables::decide(&s, &rec, Setting::Gate(gate, params), SensorSet::EMPTY);
+            assert_eq!(out.configuration.map(|c| c as usize), r.chosen, "{gate} λ_E {lambda_e}");
+            assert!(
+                (out.energy_j as f64 - r.energy_px2_j).abs() < 1e-5,
+                "{gate}: {} vs {}",
+                out.energy_j,
+                r.energy_px2_j
+            );
+            assert_eq!(out.sensors_wanted, r.wanted, "{gate}");
+            let fused = &rec.fused[r.chosen.unwrap()];
+            assert_eq!(out.detections.len(), fused.len(), "{gate}");
+            for (a, b) in out.detections.iter().zip(fused) {
+                let got = [a.x1, a.y1, a.x2, a.y2].map(|v| v as f64);
+                for k in 0..4 {
+                    assert!((got[k] - b.bbox[k]).abs() < 1e-3, "{gate}: {got:?} vs {:?}", b.bbox);
+                }
+                assert!((a.score as f64 - b.score).abs() < 1e-5);
+                assert_eq!(a.label, b.label);
+            }
+            compared += 1;
+            boxes += fused.len();
+        }
+    }
+    assert_eq!(compared, 9);
+    assert!(boxes > 0, "the fixture branches detect something");
+    let _ = std::fs::remove_dir_all(&dir);
+}

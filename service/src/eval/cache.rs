@@ -15,7 +15,7 @@ use crate::gate;
 use crate::pack::{ModelPack, PackSessions};
 use crate::pipeline::SensorView;
 use crate::stems::{FeatureMap, StemRunner};
-use ecofusion_drivers::radiate::{FrameShape, Sequence};
+use ecofusion_drivers::radiate::{FrameShape, Sequence, SyncedFrames};
 use ecofusion_types::{Branch, BranchSet, FrameHeader, MAX_DETECTIONS, Sensor};
 use ort::session::RunOptions;
 use std::collections::BTreeMap;
@@ -51,6 +51,55 @@ impl Timings {
     }
 }
 
+/// One buffer per sensor, each the sensor's largest payload, that frames
+/// are decoded into with the header the service would see.
+#[derive(Debug)]
+pub struct FrameBuffers {
+    buffers: [Vec<u8>; 4],
+}
+
+impl Default for FrameBuffers {
+    fn default() -> Self {
+        FrameBuffers { buffers: std::array::from_fn(|i| vec![0u8; Sensor::ALL[i].geometry().max_payload_bytes()]) }
+    }
+}
+
+/// A decoded frame's header and payload length, by [`Sensor::index`].
+pub type LoadedHeaders = [Option<(FrameHeader, usize)>; 4];
+
+impl FrameBuffers {
+    /// Decodes the frames of `synced` (from `seq`) and returns their headers
+    /// (sequence number the RADIATE index, capture time its timestamp).
+    pub fn load(&mut self, seq: &Sequence, synced: &SyncedFrames) -> Result<LoadedHeaders, EvalError> {
+        let read = |e: ecofusion_drivers::radiate::ReadError| EvalError::Data(e.to_string());
+        let mut headers: LoadedHeaders = [None; 4];
+        for s in Sensor::ALL {
+            if let Some(f) = synced.get(s) {
+                let shape = seq.load_into(f, &mut self.buffers[s.index()]).map_err(read)?;
+                let mut h = match shape {
+                    FrameShape::Image { width, height, stride } => {
+                        let mut h = FrameHeader::image(s, f.index as u64, f.timestamp_ns, width, height);
+                        h.stride = stride;
+                        h
+                    }
+                    FrameShape::Points { count } => FrameHeader::points(s, f.index as u64, f.timestamp_ns, count),
+                };
+                h.source_time_ns = f.timestamp_ns;
+                h.source_index = f.index;
+                headers[s.index()] = Some((h, shape.payload_len()));
+            }
+        }
+        Ok(headers)
+    }
+
+    /// The sensor views over `headers` (what ingest hands the pipeline).
+    pub fn views<'a>(&'a self, headers: &'a LoadedHeaders) -> [Option<SensorView<'a>>; 4] {
+        std::array::from_fn(|i| {
+            headers[i].as_ref().map(|(h, len)| SensorView { header: h, payload: &self.buffers[i][..*len] })
+        })
+    }
+}
+
 /// The opened pack and scratch state for caching frames.
 pub struct FrameCache<'p> {
     pack: &'p ModelPack,
@@ -59,7 +108,7 @@ pub struct FrameCache<'p> {
     configs: Vec<BranchSet>,
     costs: CostModel,
     wbf: WbfParams,
-    buffers: [Vec<u8>; 4],
+    frames: FrameBuffers,
     zeros: Vec<Vec<f32>>,
     /// Latency samples so far.
     pub timings: Timings,
@@ -84,7 +133,7 @@ impl<'p> FrameCache<'p> {
             configs: pack.manifest().configuration_sets(),
             costs,
             wbf,
-            buffers: std::array::from_fn(|i| vec![0u8; Sensor::ALL[i].geometry().max_payload_bytes()]),
+            frames: FrameBuffers::default(),
             zeros: Vec::new(),
             timings: Timings::default(),
         })
@@ -102,25 +151,9 @@ impl<'p> FrameCache<'p> {
             .iter()
             .map(|b| GroundTruth { bbox: b.bbox.map(|v| v as f64), label: b.class.label(), difficult: b.difficult })
             .collect();
-        let read = |e: ecofusion_drivers::radiate::ReadError| EvalError::Data(e.to_string());
-        let mut headers: [Option<(FrameHeader, usize)>; 4] = [None; 4];
-        for s in Sensor::ALL {
-            if let Some(f) = synced.get(s) {
-                let shape = seq.load_into(f, &mut self.buffers[s.index()]).map_err(read)?;
-                let mut h = match shape {
-                    FrameShape::Image { width, height, stride } => {
-                        let mut h = FrameHeader::image(s, f.index as u64, f.timestamp_ns, width, height);
-                        h.stride = stride;
-                        h
-                    }
-                    FrameShape::Points { count } => FrameHeader::points(s, f.index as u64, f.timestamp_ns, count),
-                };
-                h.source_time_ns = f.timestamp_ns;
-                h.source_index = f.index;
-                headers[s.index()] = Some((h, shape.payload_len()));
-            }
-        }
+        let headers = self.frames.load(seq, &synced)?;
         let available = Sensor::ALL.into_iter().filter(|s| headers[s.index()].is_some()).collect();
+        let buffers = &self.frames.buffers;
         let ro = RunOptions::new().map_err(|e| EvalError::Data(format!("ONNX Runtime run options: {e}")))?;
         let mut features = FeatureMap::default();
         let mut runs: Vec<StemRun> = self.costs.stem_runs(Branch::ALL.into_iter().collect());
@@ -133,7 +166,7 @@ impl<'p> FrameCache<'p> {
         }
         for run in runs {
             let Some((h, len)) = &headers[run.1.index()] else { continue };
-            let view = SensorView { header: h, payload: &self.buffers[run.1.index()][..*len] };
+            let view = SensorView { header: h, payload: &buffers[run.1.index()][..*len] };
             let t = Instant::now();
             self.stems
                 .run(&mut self.sessions, m, run, &view, &ro, || false, &mut features)
@@ -157,14 +190,14 @@ impl<'p> FrameCache<'p> {
         let n = self.configs.len();
         let mut learned: [[Vec<f32>; 4]; 2] = Default::default();
         for (g, name) in [(0usize, "deep"), (1, "attention")] {
-            for v in 0..4 {
+            for (v, slot) in learned[g].iter_mut().enumerate() {
                 let gated = variant_gated(v);
                 let mut fm = FeatureMap::default();
                 for r in features.runs() {
-                    if !gated.contains(r.1) {
-                        if let Some(f) = features.get(r) {
-                            fm.insert(r, f.clone());
-                        }
+                    if !gated.contains(r.1)
+                        && let Some(f) = features.get(r)
+                    {
+                        fm.insert(r, f.clone());
                     }
                 }
                 let (session, spec) = if g == 0 {
@@ -173,7 +206,7 @@ impl<'p> FrameCache<'p> {
                     (&mut self.sessions.attention, &m.gates.attention)
                 };
                 let t = Instant::now();
-                learned[g][v] = gate::run_learned(session, spec, &fm, n, &ro, || false, &mut self.zeros)
+                *slot = gate::run_learned(session, spec, &fm, n, &ro, || false, &mut self.zeros)
                     .map_err(|e| EvalError::Pipeline(e.into()))?;
                 if v == 0 {
                     self.timings.gates.entry(name.to_string()).or_default().push(ms(t));

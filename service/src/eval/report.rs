@@ -145,12 +145,11 @@ pub fn early_fusion() -> BranchSet {
     BranchSet::from_iter([Branch::CameraBoth, Branch::CameraLidar])
 }
 
+/// Tables 2, 3 and 4, Figures 4 and 5 and the bar, in that order.
+pub type Tables = (Vec<Row>, Vec<Row>, Vec<GatingRow>, Vec<Point>, Vec<Point>, Bar);
+
 /// Builds every table and figure from cached frames.
-pub fn build_tables(
-    setup: &EvalSetup,
-    frames: &[FrameRecord],
-    gamma: f64,
-) -> Result<(Vec<Row>, Vec<Row>, Vec<GatingRow>, Vec<Point>, Vec<Point>, Bar), EvalError> {
+pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Result<Tables, EvalError> {
     let all: Vec<&FrameRecord> = frames.iter().collect();
     let index = |set: BranchSet| {
         setup
