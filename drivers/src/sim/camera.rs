@@ -4,7 +4,7 @@
 
 use super::rng::Rng64;
 use super::weather::CameraEffects;
-use super::world::{Ground, Part, Surface, World, exp_neg, floor_i64, wrap};
+use super::world::{Ground, Part, Surface, World, floor_i64, wrap};
 use ecofusion_types::ObjectClass;
 use ecofusion_types::calib::{self, CAMERA_HEIGHT, CAMERA_WIDTH, Camera, GROUND_Z_M};
 
@@ -124,7 +124,7 @@ impl Light<'_> {
             let lx = if wx >= 0.0 { self.world.road.lamp_x } else { -self.world.road.lamp_x };
             let d2 = ((wx - lx).powi(2) + (wy - ly).powi(2)) as f32;
             if d2 < 400.0 {
-                l += self.fx.street_lamps * exp_neg(-d2 / (2.0 * 30.0));
+                l += self.fx.street_lamps * (-d2 / (2.0 * 30.0)).exp();
             }
         }
         l
@@ -317,7 +317,7 @@ pub fn render_camera(
                     for du in -r..=r {
                         let dd2 = (du * du + dv * dv) as f32 * inv_r2;
                         if dd2 < 6.25 {
-                            add(u as i64 + du, v as i64 + dv, exp_neg(-dd2));
+                            add(u as i64 + du, v as i64 + dv, (-dd2).exp());
                         }
                     }
                 }
@@ -338,11 +338,11 @@ pub fn render_camera(
     for p in 0..W * H {
         if depth[p].is_finite() {
             let dist = depth[p] * rig.norms[p];
-            let keep = exp_neg(-beta * dist);
+            let keep = (-beta * dist).exp();
             col[p] = mix3(fx.airlight, col[p], keep);
             // Lamps are attenuated too, but glow through fog.
             if emit[p] != [0.0; 3] {
-                let k2 = exp_neg(-beta * dist * 0.6);
+                let k2 = (-beta * dist * 0.6).exp();
                 for k in 0..3 {
                     col[p][k] += emit[p][k] * k2;
                 }

@@ -245,25 +245,6 @@ pub fn floor_i64(x: f64) -> i64 {
     if (i as f64) > x { i - 1 } else { i }
 }
 
-/// `exp(x)` for `x <= 0` to about 1e-5 relative, without a libm call
-/// (`2^(x·log2 e)`: nearest integer into the exponent, a degree-5 polynomial for
-/// the fraction). Used for per-pixel attenuation and glare; 0 below -87.
-#[inline]
-pub fn exp_neg(x: f32) -> f32 {
-    let t = x * std::f32::consts::LOG2_E;
-    if t <= -126.0 {
-        return 0.0;
-    }
-    // Nearest integer, so the fraction is in [-0.5, 0.5] where the Taylor
-    // polynomial of 2^f is accurate to ~3e-6.
-    let r = t + 0.5;
-    let ti = r as i32;
-    let i = if (ti as f32) > r { ti - 1 } else { ti };
-    let f = t - i as f32;
-    let p = 1.0 + f * (0.693_147_2 + f * (0.240_226_5 + f * (0.055_504_1 + f * (0.009_618_1 + f * 0.001_333_6))));
-    f32::from_bits(((i + 127) as u32) << 23) * p
-}
-
 /// What the ground looks like at a world point.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Ground {
@@ -936,12 +917,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn fast_math_matches_libm() {
-        for k in 0..2000 {
-            let x = -(k as f32) * 0.0437;
-            let (a, b) = (exp_neg(x), x.exp());
-            assert!((a - b).abs() <= 2e-5 * b + 1e-30, "exp({x}) = {b}, got {a}");
-        }
+    fn floor_and_wrap_match_libm() {
         for x in [-3.5, -3.0, -0.2, 0.0, 0.2, 7.9, 8.0, -1e-12] {
             assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
         }
