@@ -63,6 +63,9 @@ enum Cmd {
         /// Simulator seed of the first scene.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Use the release binaries as they are instead of building them.
+        #[arg(long)]
+        no_build: bool,
     },
 }
 
@@ -78,8 +81,8 @@ fn main() -> ExitCode {
             let profile = if full { Profile::Full } else { Profile::Smoke };
             xtask::train::train(&ws, &TrainArgs { profile, data, out }).map(|_| ())
         }
-        Cmd::Demo { pack, scenes, seconds, speed, seed } => {
-            let mut args = DemoArgs { pack, seconds, speed, seed, ..DemoArgs::default() };
+        Cmd::Demo { pack, scenes, seconds, speed, seed, no_build } => {
+            let mut args = DemoArgs { pack, seconds, speed, seed, build: !no_build, ..DemoArgs::default() };
             if !scenes.is_empty() {
                 args.scenes = scenes;
             }

@@ -18,17 +18,19 @@ struct Demo {
 }
 
 impl Demo {
-    fn start() -> Demo {
+    /// Starts the demo; `build: false` reuses the release binaries the first
+    /// run built (others may be editing the tree: a rebuild per run would be
+    /// slow and could fail on their half-written code).
+    fn start(build: bool) -> Demo {
         let ws = Workspace::locate();
         let pack = ws.root().join("service/tests/fixtures/tiny-pack");
-        let mut child = Command::new(env!("CARGO_BIN_EXE_xtask"))
-            .args(["demo", "--scenes", "fog,night", "--seconds", "2", "--pack"])
-            .arg(pack)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("start xtask demo");
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_xtask"));
+        cmd.args(["demo", "--scenes", "fog,night", "--seconds", "2", "--pack"]).arg(pack);
+        if !build {
+            cmd.arg("--no-build");
+        }
+        let mut child =
+            cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("start xtask demo");
         let lines = Arc::new(Mutex::new(Vec::new()));
         for stream in [
             Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
@@ -65,7 +67,7 @@ impl Demo {
         unsafe { libc::kill(self.child.id() as libc::pid_t, libc::SIGINT) };
     }
 
-    fn wait(mut self, timeout: Duration) -> (ExitStatus, Isolation, String) {
+    fn wait(&mut self, timeout: Duration) -> (ExitStatus, Isolation, String) {
         let t = Instant::now();
         let status = loop {
             if let Some(s) = self.child.try_wait().unwrap() {
@@ -79,6 +81,18 @@ impl Demo {
         };
         std::thread::sleep(Duration::from_millis(100)); // let the reader threads finish
         (status, Isolation::for_pid(self.child.id()), self.output())
+    }
+}
+
+impl Drop for Demo {
+    /// A failed assertion must not leave the demo running.
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            self.interrupt();
+            std::thread::sleep(Duration::from_secs(5));
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
     }
 }
 
@@ -111,7 +125,7 @@ fn assert_nothing_left(iso: &Isolation, out: &str) {
 #[test]
 fn demo_ends_by_itself_and_any_interrupt_leaves_nothing() {
     // Left alone (this also builds the release binaries and the drive once).
-    let demo = Demo::start();
+    let mut demo = Demo::start(true);
     let (status, iso, out) = demo.wait(Duration::from_secs(1800));
     assert!(status.success(), "demo failed ({status}):\n{out}");
     assert!(out.contains("summary:") && out.contains("nothing left in /dev/shm"), "{out}");
@@ -122,8 +136,8 @@ fn demo_ends_by_itself_and_any_interrupt_leaves_nothing() {
     let moments: [(&str, u64); 5] =
         [("[demo build]", 0), ("start service", 0), ("] scene fog", 0), ("] scene fog", 900), ("] scene night", 400)];
     for (marker, after_ms) in moments {
-        let mut demo = Demo::start();
-        demo.wait_for(marker, Duration::from_secs(600));
+        let mut demo = Demo::start(false);
+        demo.wait_for(marker, Duration::from_secs(120));
         std::thread::sleep(Duration::from_millis(after_ms));
         demo.interrupt();
         let (status, iso, out) = demo.wait(Duration::from_secs(60));

@@ -36,11 +36,13 @@ pub struct DemoArgs {
     pub speed: f64,
     /// Simulator seed of the first leg.
     pub seed: u64,
+    /// Build the release binaries first (default); `false` uses them as they are.
+    pub build: bool,
 }
 
 impl Default for DemoArgs {
     fn default() -> Self {
-        Self { pack: None, scenes: SceneKind::ALL.to_vec(), seconds: 4.0, speed: 1.0, seed: 1 }
+        Self { pack: None, scenes: SceneKind::ALL.to_vec(), seconds: 4.0, speed: 1.0, seed: 1, build: true }
     }
 }
 
@@ -117,6 +119,11 @@ pub fn build(ws: &Workspace) -> Result<Binaries> {
             "--bins",
         ]),
     )?;
+    find_binaries(ws)
+}
+
+/// The release binaries as last built, each checked to exist.
+pub fn find_binaries(ws: &Workspace) -> Result<Binaries> {
     let dir = ws.target().join("release");
     let find = |name: &str, pkg: &str| {
         let p = dir.join(name);
@@ -126,7 +133,7 @@ pub fn build(ws: &Workspace) -> Result<Binaries> {
             Err(Error::Missing {
                 what: format!("the `{name}` binary"),
                 path: p,
-                hint: format!("package {pkg} built but has no `{name}` binary yet"),
+                hint: format!("build it with `cargo build --release -p {pkg}` (or run the demo without --no-build)"),
             })
         }
     };
@@ -230,7 +237,7 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
     let manifest = load_pack(ws, &pack)?;
     say("demo", format_args!("pack {} ({})", ws.rel(&pack), manifest.name));
     let ort = setup::onnxruntime(ws)?;
-    let bins = build(ws)?;
+    let bins = if args.build { build(ws)? } else { find_binaries(ws)? };
     let legs = drive::ensure(ws, &bins.sim, &args.scenes, args.seconds, args.seed)?;
     let late_j = late_fusion_energy_j(&manifest, "px2");
     let iso = Isolation::for_this_process();
