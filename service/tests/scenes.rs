@@ -1,0 +1,215 @@
+//! Multi-process scene test (issue 5): real driver processes replay a clear
+//! motorway sequence, then a fog sequence, into a running `ecofusion serve`
+//! with the reference pack and the knowledge gate; the test reads the
+//! published detections and advisories with `ecofusion echo`.
+//!
+//! * In fog, configurations relying only on cameras are chosen far less
+//!   often than on the motorway (at most half as often, and the motorway
+//!   must choose them at all).
+//! * Clock gating engages on the motorway (an advisory gates some sensor),
+//!   and after the switch to fog every sensor a fog configuration needs is
+//!   measuring again within the hold window plus one probe period.
+//!
+//! Needs the reference pack `models/pack` (or `$ECOFUSION_SCENE_PACK`): skipped
+//! with a message when absent. Builds the drivers' binaries on demand.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const HOLD_MS: u64 = 1000;
+const PROBE_MS: u64 = 2000;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn pack() -> Option<PathBuf> {
+    std::env::var_os("ECOFUSION_SCENE_PACK")
+        .map(PathBuf::from)
+        .map(|p| if p.is_relative() { root().join(p) } else { p })
+        .or_else(|| Some(root().join("models/pack")))
+        .filter(|p| p.join("manifest.json").is_file())
+}
+
+/// The drivers' binaries beside the service's, built if missing.
+fn driver_bin(name: &str) -> PathBuf {
+    let service = PathBuf::from(env!("CARGO_BIN_EXE_ecofusion"));
+    let dir = service.parent().unwrap().to_path_buf();
+    let bin = dir.join(name);
+    if !bin.is_file() {
+        let mut cmd = Command::new(env!("CARGO"));
+        cmd.args(["build", "-p", "ecofusion-drivers", "--bins"]).current_dir(root());
+        if dir.ends_with("release") {
+            cmd.arg("--release");
+        }
+        let st = cmd.status().expect("cargo build -p ecofusion-drivers");
+        assert!(st.success(), "cargo build -p ecofusion-drivers failed");
+    }
+    assert!(bin.is_file(), "{} missing after building ecofusion-drivers", bin.display());
+    bin
+}
+
+struct Children(Vec<Child>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn spawn(env: &[(String, String)], log: &Path, bin: &Path, args: &[&str]) -> Child {
+    let out = std::fs::File::create(log.with_extension("out")).unwrap();
+    let err = std::fs::File::create(log.with_extension("err")).unwrap();
+    let mut cmd = Command::new(bin);
+    cmd.args(args).stdin(Stdio::null()).stdout(out).stderr(err);
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    cmd.spawn().unwrap_or_else(|e| panic!("spawn {}: {e}", bin.display()))
+}
+
+fn lines(path: &Path) -> Vec<Value> {
+    std::fs::read_to_string(path).unwrap_or_default().lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+}
+
+fn camera_only(branches: &str) -> bool {
+    !branches.is_empty()
+        && branches != "none"
+        && branches.split('+').all(|b| matches!(b, "camera_left" | "camera_right" | "camera_both"))
+}
+
+#[test]
+fn fog_avoids_cameras_and_gating_follows_the_scene() {
+    let Some(pack) = pack() else {
+        eprintln!("scenes: SKIPPED: no reference pack (models/pack or $ECOFUSION_SCENE_PACK)");
+        return;
+    };
+    let sim = driver_bin("ecofusion-sim");
+    let driver = driver_bin("ecofusion-driver");
+    let service = PathBuf::from(env!("CARGO_BIN_EXE_ecofusion"));
+    let pid = std::process::id();
+    let work = std::env::temp_dir().join(format!("ecofusion-scenes-{pid}"));
+    let _ = std::fs::remove_dir_all(&work);
+    std::fs::create_dir_all(&work).unwrap();
+    for scene in ["motorway", "fog"] {
+        let st = Command::new(&sim)
+            .args(["generate", "--scene", scene, "--seconds", "8", "--seed", "7", "--out"])
+            .arg(work.join(scene))
+            .status()
+            .unwrap();
+        assert!(st.success(), "ecofusion-sim generate {scene}");
+    }
+    let transport = ecofusion_client::Transport::new(format!("tsc{pid}"))
+        .with_prefix(format!("efsc{pid}_"))
+        .with_root(work.join("iox"));
+    let env = transport.child_env();
+    let mut kids = Children(Vec::new());
+    let phase_s = 10u64;
+    let total_s = 2 * phase_s + 4;
+    let (hold, probe) = (HOLD_MS.to_string(), PROBE_MS.to_string());
+    kids.0.push(spawn(
+        &env,
+        &work.join("serve"),
+        Path::new("timeout"),
+        &[
+            "-s",
+            "INT",
+            &total_s.to_string(),
+            service.to_str().unwrap(),
+            "serve",
+            "--pack",
+            pack.to_str().unwrap(),
+            "--hold-ms",
+            &hold,
+            "--probe-ms",
+            &probe,
+        ],
+    ));
+    std::thread::sleep(Duration::from_millis(1500));
+    let dur = (total_s - 2).to_string();
+    kids.0.push(spawn(&env, &work.join("det"), &service, &["echo", "detections", "--duration-s", &dur]));
+    kids.0.push(spawn(&env, &work.join("adv"), &service, &["echo", "advisory", "--duration-s", &dur]));
+    let start = Instant::now();
+    let mut switch_ns = 0u64;
+    for (i, scene) in ["motorway", "fog"].into_iter().enumerate() {
+        let seq = work.join(scene);
+        // Each phase lasts phase_s of wall-clock time: drivers are stopped by SIGINT (graceful).
+        let secs = phase_s.to_string();
+        let d = driver.to_str().unwrap();
+        let q = seq.to_str().unwrap();
+        let mut phase = Children(Vec::new());
+        for sensor in ["camera_left", "camera_right", "lidar", "radar"] {
+            phase.0.push(spawn(
+                &env,
+                &work.join(format!("{scene}-{sensor}")),
+                Path::new("timeout"),
+                &["-s", "INT", &secs, d, "--sensor", sensor, "--sequence", q, "--loop"],
+            ));
+        }
+        phase.0.push(spawn(
+            &env,
+            &work.join(format!("{scene}-ctx")),
+            Path::new("timeout"),
+            &["-s", "INT", &secs, d, "--context", "--sequence", q, "--loop"],
+        ));
+        if i == 1 {
+            switch_ns = ecofusion_types::monotonic_ns();
+        }
+        for c in &mut phase.0 {
+            let _ = c.wait();
+        }
+        phase.0.clear();
+    }
+    for c in &mut kids.0 {
+        let _ = c.wait();
+    }
+    kids.0.clear();
+    eprintln!("scenes: ran {:.1} s, logs in {}", start.elapsed().as_secs_f64(), work.display());
+    let dets = lines(&work.join("det.out"));
+    let advs = lines(&work.join("adv.out"));
+    assert!(dets.len() > 50, "only {} detection frames published", dets.len());
+    let share = |scene: &str| {
+        let f: Vec<&Value> = dets.iter().filter(|d| d["scene"] == scene && !d["configuration"].is_null()).collect();
+        let cam = f.iter().filter(|d| camera_only(d["branches"].as_str().unwrap_or(""))).count();
+        (cam as f64 / f.len().max(1) as f64, f.len())
+    };
+    let (clear, n_clear) = share("motorway");
+    let (fog, n_fog) = share("fog");
+    eprintln!("scenes: camera-only share motorway {clear:.2} ({n_clear} frames), fog {fog:.2} ({n_fog} frames)");
+    assert!(n_clear > 20 && n_fog > 20, "too few decided frames: motorway {n_clear}, fog {n_fog}");
+    assert!(clear > 0.0, "the motorway never chose a camera-only configuration: nothing to compare");
+    assert!(
+        fog <= 0.5 * clear,
+        "fog chose camera-only configurations {fog:.2} of the time vs {clear:.2} on the motorway"
+    );
+
+    let gated = |a: &Value| a["gated"].as_array().map(|g| !g.is_empty()).unwrap_or(false);
+    let engaged = advs.iter().any(|a| gated(a) && a["issued_ns"].as_u64().unwrap_or(0) < switch_ns);
+    assert!(engaged, "clock gating never engaged on the motorway ({} advisories)", advs.len());
+    // Sensors fog configurations need: those of the frames decided in fog.
+    let fog_needs: Vec<String> = dets
+        .iter()
+        .filter(|d| d["scene"] == "fog")
+        .flat_map(|d| d["sensors_used"].as_array().cloned().unwrap_or_default())
+        .filter_map(|s| s.as_str().map(String::from))
+        .collect();
+    let released = advs.iter().find(|a| {
+        let t = a["issued_ns"].as_u64().unwrap_or(0);
+        t >= switch_ns
+            && !a["gated"].as_array().unwrap().iter().any(|g| fog_needs.iter().any(|n| Some(n.as_str()) == g.as_str()))
+    });
+    let released = released.expect("no advisory after the switch released the sensors fog needs");
+    let after_ms = (released["issued_ns"].as_u64().unwrap() - switch_ns) as f64 / 1e6;
+    eprintln!("scenes: sensors fog needs measuring again {after_ms:.0} ms after the switch");
+    assert!(
+        after_ms <= (HOLD_MS + PROBE_MS) as f64,
+        "released {after_ms:.0} ms after the switch (hold + probe = {} ms)",
+        HOLD_MS + PROBE_MS
+    );
+    let _ = std::fs::remove_dir_all(&work);
+}
