@@ -51,6 +51,22 @@ fn driver_bin(name: &str) -> PathBuf {
     bin
 }
 
+/// Removes the 16-byte `global_mgmt` file iceoryx2 leaves per prefix (by design).
+struct ShmCleanup(String);
+
+impl Drop for ShmCleanup {
+    fn drop(&mut self) {
+        if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+            for e in rd.flatten() {
+                let n = e.file_name().to_string_lossy().into_owned();
+                if n.starts_with(&self.0) && n.ends_with("global_mgmt") {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+}
+
 struct Children(Vec<Child>);
 
 impl Drop for Children {
@@ -104,9 +120,10 @@ fn fog_avoids_cameras_and_gating_follows_the_scene() {
             .unwrap();
         assert!(st.success(), "ecofusion-sim generate {scene}");
     }
-    let transport = ecofusion_client::Transport::new(format!("tsc{pid}"))
-        .with_prefix(format!("efsc{pid}_"))
-        .with_root(work.join("iox"));
+    let prefix = format!("efsc{pid}_");
+    let _shm = ShmCleanup(prefix.clone());
+    let transport =
+        ecofusion_client::Transport::new(format!("tsc{pid}")).with_prefix(&prefix).with_root(work.join("iox"));
     let env = transport.child_env();
     let mut kids = Children(Vec::new());
     let phase_s = 10u64;
