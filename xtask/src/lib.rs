@@ -14,6 +14,7 @@
 //! Every command prints what it runs (`xtask: [step] $ command`) and fails
 //! with an [`Error`] naming the step and the command.
 
+pub mod bench_check;
 pub mod cmd;
 pub mod demo;
 pub mod setup;
@@ -78,6 +79,9 @@ pub enum Error {
     /// A supervised demo process misbehaved.
     #[error("demo: {0}")]
     Demo(String),
+    /// `cargo xtask bench-check`: a limit was exceeded or a run gave no figures.
+    #[error("bench-check: {0}")]
+    BenchCheck(String),
     /// Ctrl-C (or SIGTERM) arrived.
     #[error("interrupted")]
     Interrupted,

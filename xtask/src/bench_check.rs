@@ -1,0 +1,335 @@
+//! `cargo xtask bench-check`: the deadline, idle-CPU and memory checks, on
+//! real processes (service, four replay drivers at RADIATE rates, a
+//! consumer), through `ecofusion-bench-e2e` (crate `ecofusion-benches`).
+//!
+//! It fails when, for any Table 2 baseline (each single sensor, early fusion,
+//! late fusion, EcoFusion at λ_E 0 / 0.01 / 0.05), the end-to-end p99 (cycle
+//! start to the consumer's receive) exceeds 100 ms; when the idle service (no
+//! frames) uses more than 1 % of a core over 10 s; or when its resident
+//! memory after 10 000 cycles is more than 5 % above that after 1 000. The
+//! memory run uses a 5 ms cycle period and a single cheap branch
+//! (`camera_right`) so 10 000 cycles take minutes, not 17 of them.
+//!
+//! Prints its table, and writes it with the raw JSON of every run to
+//! `target/bench-check/`. Timings are noisy: this is not part of
+//! `cargo xtask test`.
+
+use crate::cmd::{self, say};
+use crate::{Error, Result, Workspace, io_err};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const STEP: &str = "bench-check";
+
+/// The limits the check enforces.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// End-to-end p99, ms.
+    pub p99_ms: f64,
+    /// Idle CPU, fraction of one core.
+    pub idle_cpu: f64,
+    /// RSS growth between the memory marks, fraction.
+    pub rss_growth: f64,
+}
+
+impl Default for Limits {
+    /// 100 ms, 1 % of a core, 5 %.
+    fn default() -> Self {
+        Limits { p99_ms: 100.0, idle_cpu: 0.01, rss_growth: 0.05 }
+    }
+}
+
+/// Options of `cargo xtask bench-check`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchCheckArgs {
+    /// Model pack (default `models/pack`, else `target/pack-smoke`).
+    pub pack: Option<PathBuf>,
+    /// Measured cycles per baseline.
+    pub cycles: u64,
+    /// Idle measurement, seconds.
+    pub idle_seconds: f64,
+    /// Memory marks (cycles).
+    pub memory_marks: [u64; 2],
+    /// Only these baselines (labels); empty: all.
+    pub only: Vec<String>,
+    /// The limits.
+    pub limits: Limits,
+}
+
+impl Default for BenchCheckArgs {
+    fn default() -> Self {
+        BenchCheckArgs {
+            pack: None,
+            cycles: 200,
+            idle_seconds: 10.0,
+            memory_marks: [1000, 10_000],
+            only: Vec::new(),
+            limits: Limits::default(),
+        }
+    }
+}
+
+fn pack(ws: &Workspace, a: &BenchCheckArgs) -> Result<PathBuf> {
+    let candidates = match &a.pack {
+        Some(p) => vec![if p.is_relative() { ws.root().join(p) } else { p.clone() }],
+        None => vec![ws.pack(), ws.target().join("pack-smoke")],
+    };
+    candidates.iter().find(|p| p.join("manifest.json").is_file()).cloned().ok_or_else(|| Error::Missing {
+        what: "a model pack".into(),
+        path: candidates[0].join("manifest.json"),
+        hint: "train one with `cargo xtask train` (smoke: target/pack-smoke) or pass --pack DIR".into(),
+    })
+}
+
+fn json(step: &str, out: &str) -> Result<serde_json::Value> {
+    out.lines()
+        .rev()
+        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .ok_or_else(|| Error::BenchCheck(format!("{step}: no JSON line in the output: {}", out.trim())))
+}
+
+fn e2e(ws: &Workspace, sub: &str, args: &[String], service_args: &[String]) -> Result<serde_json::Value> {
+    let bin = ws.target().join("release").join("ecofusion-bench-e2e");
+    let mut c = Command::new(&bin);
+    c.arg(sub).args(args);
+    if !service_args.is_empty() {
+        c.arg("--").args(service_args);
+    }
+    say(STEP, format_args!("$ {}", cmd::display(&c)));
+    let out = cmd::output(STEP, &mut c)?;
+    if crate::interrupted() {
+        return Err(Error::Interrupted);
+    }
+    json(sub, &out)
+}
+
+fn strings(v: &serde_json::Value) -> Vec<String> {
+    v.as_array().map(|a| a.iter().filter_map(|s| s.as_str().map(str::to_owned)).collect()).unwrap_or_default()
+}
+
+fn stat(v: &serde_json::Value, key: &str, s: &str) -> f64 {
+    v[key][s].as_f64().unwrap_or(f64::NAN)
+}
+
+/// One baseline's verdict line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// Label.
+    pub label: String,
+    /// The run's JSON (`ecofusion-bench-e2e latency`).
+    pub result: serde_json::Value,
+}
+
+impl Row {
+    /// End-to-end p99, ms.
+    pub fn p99(&self) -> f64 {
+        stat(&self.result, "end_to_end_ms", "p99")
+    }
+    /// Whether it meets `limits`.
+    pub fn passes(&self, limits: &Limits) -> bool {
+        self.p99() <= limits.p99_ms
+    }
+}
+
+/// The markdown table of the latency rows.
+///
+/// ```
+/// use xtask::bench_check::{Limits, Row, table};
+/// let r = Row { label: "late".into(), result: serde_json::json!({
+///     "frames": 200, "deadline_misses": 1, "service_args": ["--configuration", "radar"],
+///     "end_to_end_ms": {"median": 40.0, "p99": 90.0, "max": 120.0},
+///     "capture_to_detection_ms": {"median": 80.0, "p99": 150.0, "max": 160.0},
+///     "service_ms": {"median": 39.0, "p99": 89.0, "max": 119.0}})};
+/// let t = table(&[r], &Limits::default());
+/// assert!(t.contains("| late | 200 | 1 | 40.0 | 90.0 | 120.0 | 80.0 | 150.0 | 160.0 | pass |"), "{t}");
+/// ```
+pub fn table(rows: &[Row], limits: &Limits) -> String {
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "| baseline | frames | deadline misses | e2e p50 (ms) | e2e p99 (ms) | e2e max (ms) | capture→det p50 (ms) | capture→det p99 (ms) | capture→det max (ms) | p99 ≤ {:.0} ms |",
+        limits.p99_ms
+    );
+    let _ = writeln!(t, "|---|---|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        let v = &r.result;
+        let _ = writeln!(
+            t,
+            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {} |",
+            r.label,
+            v["frames"].as_u64().unwrap_or(0),
+            v["deadline_misses"].as_u64().unwrap_or(0),
+            stat(v, "end_to_end_ms", "median"),
+            r.p99(),
+            stat(v, "end_to_end_ms", "max"),
+            stat(v, "capture_to_detection_ms", "median"),
+            stat(v, "capture_to_detection_ms", "p99"),
+            stat(v, "capture_to_detection_ms", "max"),
+            if r.passes(limits) { "pass" } else { "FAIL" }
+        );
+    }
+    t
+}
+
+fn write(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).map_err(io_err(path))
+}
+
+/// Runs the check: build, every baseline, idle, memory; prints the table;
+/// fails naming every limit exceeded.
+pub fn bench_check(ws: &Workspace, a: &BenchCheckArgs) -> Result<()> {
+    let pack = pack(ws, a)?;
+    cmd::run(
+        STEP,
+        cmd::cargo().current_dir(ws.root()).args([
+            "build",
+            "--release",
+            "-p",
+            "ecofusion-service",
+            "--bin",
+            "ecofusion",
+            "-p",
+            "ecofusion-drivers",
+            "--bin",
+            "ecofusion-driver",
+            "--bin",
+            "ecofusion-sim",
+            "-p",
+            "ecofusion-benches",
+            "--bin",
+            "ecofusion-bench-e2e",
+        ]),
+    )?;
+    let out_dir = ws.target().join("bench-check");
+    std::fs::create_dir_all(&out_dir).map_err(io_err(&out_dir))?;
+    let seq = ws.target().join("bench-data").join("city_s11_6s");
+    e2e(ws, "sequence", &["--out".into(), seq.display().to_string(), "--seconds".into(), "6".into()], &[])?;
+    let baselines = e2e(ws, "baselines", &[], &[])?;
+    let mut raw = String::new();
+    let mut rows = Vec::new();
+    for b in baselines.as_array().into_iter().flatten() {
+        let label = b["label"].as_str().unwrap_or("?").to_owned();
+        if !a.only.is_empty() && !a.only.contains(&label) {
+            continue;
+        }
+        let args = vec![
+            "--pack".into(),
+            pack.display().to_string(),
+            "--sequence".into(),
+            seq.display().to_string(),
+            "--label".into(),
+            label.clone(),
+            "--cycles".into(),
+            a.cycles.to_string(),
+        ];
+        let r = e2e(ws, "latency", &args, &strings(&b["service_args"]))?;
+        let _ = writeln!(raw, "{r}");
+        let row = Row { label, result: r };
+        say(STEP, format_args!("{}: end-to-end p99 {:.1} ms", row.label, row.p99()));
+        rows.push(row);
+    }
+    let eco = vec!["--gate".to_owned(), "attention".to_owned()];
+    let idle = e2e(
+        ws,
+        "idle",
+        &["--pack".into(), pack.display().to_string(), "--seconds".into(), a.idle_seconds.to_string()],
+        &eco,
+    )?;
+    let _ = writeln!(raw, "{idle}");
+    let marks = format!("{},{}", a.memory_marks[0], a.memory_marks[1]);
+    let mem_service: Vec<String> = ["--configuration", "camera_right", "--cycle-ms", "5"].map(String::from).to_vec();
+    let mem = e2e(
+        ws,
+        "memory",
+        &[
+            "--pack".into(),
+            pack.display().to_string(),
+            "--sequence".into(),
+            seq.display().to_string(),
+            "--marks".into(),
+            marks,
+        ],
+        &mem_service,
+    )?;
+    let _ = writeln!(raw, "{mem}");
+
+    let l = &a.limits;
+    let cpu = idle["cpu_fraction"].as_f64().unwrap_or(f64::NAN);
+    let growth = mem["growth"].as_f64().unwrap_or(f64::NAN);
+    let rss: Vec<u64> = mem["rss_kib"].as_array().into_iter().flatten().filter_map(|v| v.as_u64()).collect();
+    let mut report = format!("EcoFusion bench-check, pack {}\n\n", ws.rel(&pack));
+    report.push_str(&table(&rows, l));
+    let _ = writeln!(
+        report,
+        "\nIdle service (`--gate attention`, no frames): {:.2} % of a core over {:.1} s (limit {:.0} %): {}",
+        cpu * 100.0,
+        idle["seconds"].as_f64().unwrap_or(f64::NAN),
+        l.idle_cpu * 100.0,
+        if cpu <= l.idle_cpu { "pass" } else { "FAIL" }
+    );
+    let _ = writeln!(
+        report,
+        "Service RSS (`{}`): {} KiB after {} cycles, {} KiB after {} ({:+.2} %, limit {:.0} %; {:.0} s): {}",
+        mem_service.join(" "),
+        rss.first().copied().unwrap_or(0),
+        a.memory_marks[0],
+        rss.last().copied().unwrap_or(0),
+        a.memory_marks[1],
+        growth * 100.0,
+        l.rss_growth * 100.0,
+        mem["seconds"].as_f64().unwrap_or(f64::NAN),
+        if growth <= l.rss_growth { "pass" } else { "FAIL" }
+    );
+    println!("{report}");
+    write(&out_dir.join("report.md"), &report)?;
+    write(&out_dir.join("results.jsonl"), &raw)?;
+    say(STEP, format_args!("table and raw results in {}", ws.rel(&out_dir)));
+
+    let mut failed: Vec<String> = rows
+        .iter()
+        .filter(|r| !r.passes(l))
+        .map(|r| format!("{}: end-to-end p99 {:.1} ms > {:.0} ms", r.label, r.p99(), l.p99_ms))
+        .collect();
+    if !(cpu <= l.idle_cpu) {
+        failed.push(format!("idle CPU {:.2} % of a core > {:.0} %", cpu * 100.0, l.idle_cpu * 100.0));
+    }
+    if !(growth <= l.rss_growth) {
+        failed.push(format!("RSS growth {:+.2} % > {:.0} %", growth * 100.0, l.rss_growth * 100.0));
+    }
+    if failed.is_empty() { Ok(()) } else { Err(Error::BenchCheck(failed.join("; "))) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(p99: f64) -> Row {
+        Row { label: "x".into(), result: serde_json::json!({"end_to_end_ms": {"median": 1.0, "p99": p99, "max": p99}}) }
+    }
+
+    #[test]
+    fn verdicts() {
+        let l = Limits::default();
+        assert!(row(99.9).passes(&l));
+        assert!(row(100.0).passes(&l));
+        assert!(!row(100.1).passes(&l));
+        // A run without figures never passes.
+        assert!(!Row { label: "x".into(), result: serde_json::json!({}) }.passes(&l));
+        assert!(table(&[row(150.0)], &l).contains("FAIL"));
+    }
+
+    #[test]
+    fn json_takes_the_last_json_line() {
+        assert_eq!(json("t", "noise\n{\"a\":1}\n").unwrap()["a"], 1);
+        assert!(json("t", "no json here").is_err());
+    }
+
+    #[test]
+    fn missing_pack_names_the_fix() {
+        let dir = std::env::temp_dir().join(format!("xtask-bench-check-{}", std::process::id()));
+        let ws = Workspace::at(&dir);
+        let e = pack(&ws, &BenchCheckArgs::default()).unwrap_err().to_string();
+        assert!(e.contains("cargo xtask train"), "{e}");
+    }
+}
