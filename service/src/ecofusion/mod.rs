@@ -154,7 +154,7 @@ impl EcoFusionPipeline {
         if !(0.0..=1.0).contains(&cfg.optimize.lambda_e) {
             return Err(PipelineError::Config(format!("lambda_e {} must be in [0, 1]", cfg.optimize.lambda_e)));
         }
-        if !(cfg.optimize.gamma >= 0.0) {
+        if cfg.optimize.gamma.is_nan() || cfg.optimize.gamma < 0.0 {
             return Err(PipelineError::Config(format!("gamma {} must be >= 0", cfg.optimize.gamma)));
         }
         let pack = ModelPack::load(&cfg.pack)?;

@@ -77,13 +77,16 @@ pub fn median(v: &mut [f64]) -> f64 {
     if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
 }
 
+/// A feature tensor copied out of a run: shape and data.
+type OwnedFeature = (Vec<usize>, Vec<f32>);
+
 fn time_runs(
     model: &str,
     session: &mut Session,
     inputs: &[(String, Vec<usize>, Vec<f32>)],
     u8_input: Option<(&[usize], &[u8])>,
     opts: &ProfileOptions,
-) -> Result<(f64, Option<(Vec<usize>, Vec<f32>)>), ProfileError> {
+) -> Result<(f64, Option<OwnedFeature>), ProfileError> {
     let err = |e: ort::Error| ProfileError::Run { model: model.into(), message: e.to_string() };
     let mut times = Vec::with_capacity(opts.runs);
     let mut first_out = None;
@@ -126,7 +129,7 @@ pub fn profile_pack(
     sessions: &mut PackSessions,
     opts: &ProfileOptions,
 ) -> Result<EnergyProfile, ProfileError> {
-    if opts.runs == 0 || !(opts.platform_power_w > 0.0) {
+    if opts.runs == 0 || opts.platform_power_w.is_nan() || opts.platform_power_w <= 0.0 {
         return Err(ProfileError::Options(format!(
             "need runs >= 1 and a positive platform power, got runs {} and {} W",
             opts.runs, opts.platform_power_w

@@ -19,6 +19,9 @@
 //! assert!((l.total - 0.1054).abs() < 1e-4);
 //! ```
 
+// Index loops mirror the reference implementations line by line.
+#![allow(clippy::needless_range_loop)]
+
 use super::{BoxDet, FuseError, check_boxes, iou};
 
 /// A detection matches a ground-truth box at IoU at least this.

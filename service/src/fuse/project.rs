@@ -14,6 +14,9 @@
 //! assert_eq!(to_camera_right(&cam, BranchFrame::CameraRight, [672, 376]), cam.to_vec());
 //! ```
 
+// Index loops mirror the reference implementations line by line.
+#![allow(clippy::needless_range_loop)]
+
 use super::BoxDet;
 use ecofusion_types::calib::{self, Camera};
 use ecofusion_types::{BranchFrame, ObjectClass};

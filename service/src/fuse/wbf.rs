@@ -21,6 +21,9 @@
 //! assert_eq!(f[0].sources, 0b11);
 //! ```
 
+// Index loops mirror the reference implementations line by line.
+#![allow(clippy::needless_range_loop)]
+
 use super::{BoxDet, FuseError, check_boxes};
 
 /// WBF parameters.

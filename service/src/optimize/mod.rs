@@ -25,6 +25,9 @@
 //! assert_eq!(optimize(&p, &OptimizeParams { gamma: 0.5, lambda_e: 1.0 }).chosen, Some(1));
 //! ```
 
+// Index loops mirror the reference implementations line by line.
+#![allow(clippy::needless_range_loop)]
+
 use ecofusion_types::{BranchSet, SensorSet};
 
 /// γ and λ_E.

@@ -100,7 +100,7 @@ impl Rasterizer {
     /// Rasterises a payload of packed [`LidarPoint`]s into both images.
     #[tracing::instrument(name = "raster", level = "debug", skip_all, fields(points = payload.len() / POINT))]
     pub fn rasterize(&mut self, payload: &[u8]) -> Result<(), RasterError> {
-        if payload.len() % POINT != 0 {
+        if !payload.len().is_multiple_of(POINT) {
             return Err(RasterError::Payload { len: payload.len(), size: POINT });
         }
         self.bev.fill(0);

@@ -180,6 +180,7 @@ impl StemRunner {
     /// Runs stem run `run` on `view` and stores its features in `out`.
     /// `terminated` says whether the watchdog fired (to tell a termination
     /// from a failure).
+    #[allow(clippy::too_many_arguments)]
     #[tracing::instrument(name = "stem", level = "debug", skip_all, fields(stem = ?run.0, sensor = %run.1))]
     pub fn run(
         &mut self,
