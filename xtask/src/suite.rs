@@ -157,11 +157,18 @@ fn python_tests(ws: &Workspace) -> Result<Option<String>> {
     if !has_tests {
         return Ok(Some(format!("no test_*.py in {}", ws.rel(&dir))));
     }
+    // The training smoke test simulates its data; build the simulator first
+    // so its build time does not count against that test's time limit.
+    let sim = match std::env::var_os(train::SIM_ENV) {
+        Some(s) => s.into(),
+        None => train::build_simulator(ws)?,
+    };
     cmd::run(
         "python tests",
         std::process::Command::new(ws.venv_python())
             .current_dir(ws.root())
             .env("ORT_DYLIB_PATH", ws.ort_lib())
+            .env(train::SIM_ENV, sim)
             .args(["-m", "pytest", "-q"])
             .arg(&dir),
     )?;

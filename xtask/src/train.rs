@@ -63,6 +63,46 @@ impl TrainArgs {
     }
 }
 
+/// The environment variable the training CLI (and its tests) run the
+/// simulator from; without it they `cargo run --release` it themselves.
+pub const SIM_ENV: &str = "ECOFUSION_SIM";
+
+/// Builds the release `ecofusion-sim` and returns its path, for [`SIM_ENV`]:
+/// the build then happens here, as a step of its own, not inside a timed
+/// Python run.
+pub fn build_simulator(ws: &Workspace) -> Result<PathBuf> {
+    cmd::run(
+        "build simulator",
+        cmd::cargo().current_dir(ws.root()).args([
+            "build",
+            "--release",
+            "-p",
+            "ecofusion-drivers",
+            "--bin",
+            "ecofusion-sim",
+        ]),
+    )?;
+    let sim = ws.target().join("release").join("ecofusion-sim");
+    if sim.is_file() {
+        Ok(sim)
+    } else {
+        Err(crate::Error::Missing {
+            what: "the `ecofusion-sim` binary".into(),
+            path: sim,
+            hint: "cargo build reported success but left no binary there".into(),
+        })
+    }
+}
+
+/// Whether `data` holds a RADIATE-layout sequence (a `meta.json` in it or
+/// in a sub-folder), as the CLI looks for one before it generates data.
+pub fn has_sequences(data: &std::path::Path) -> bool {
+    data.join("meta.json").is_file()
+        || std::fs::read_dir(data)
+            .map(|rd| rd.filter_map(|e| e.ok()).any(|e| e.path().join("meta.json").is_file()))
+            .unwrap_or(false)
+}
+
 /// Whether the venv can import the training CLI.
 pub fn cli_available(ws: &Workspace) -> bool {
     let code = format!("import importlib.util, sys; sys.exit(0 if importlib.util.find_spec('{CLI_MODULE}') else 1)");
@@ -87,10 +127,13 @@ pub fn train(ws: &Workspace, args: &TrainArgs) -> Result<PathBuf> {
     }
     let data = args.data_dir(ws);
     let out = args.out_dir(ws);
+    let mut c = Command::new(py);
+    if std::env::var_os(SIM_ENV).is_none() && !has_sequences(&data) {
+        c.env(SIM_ENV, build_simulator(ws)?);
+    }
     cmd::run(
         step,
-        Command::new(py)
-            .current_dir(ws.root())
+        c.current_dir(ws.root())
             .env("ORT_DYLIB_PATH", ws.ort_lib())
             .args(["-m", CLI_MODULE, "train", "--profile", args.profile.name(), "--data"])
             .arg(&data)

@@ -38,11 +38,21 @@ pub struct DemoArgs {
     pub seed: u64,
     /// Build the release binaries first (default); `false` uses them as they are.
     pub build: bool,
+    /// After the drive, run `ecofusion eval` on the same sequences.
+    pub eval: bool,
 }
 
 impl Default for DemoArgs {
     fn default() -> Self {
-        Self { pack: None, scenes: SceneKind::ALL.to_vec(), seconds: 4.0, speed: 1.0, seed: 1, build: true }
+        Self {
+            pack: None,
+            scenes: SceneKind::ALL.to_vec(),
+            seconds: 4.0,
+            speed: 1.0,
+            seed: 1,
+            build: true,
+            eval: false,
+        }
     }
 }
 
@@ -269,6 +279,32 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
     if crate::interrupted() {
         return Err(Error::Interrupted);
     }
+    if args.eval {
+        evaluate(ws, &bins, &pack, &ort, &legs)?;
+    }
+    Ok(())
+}
+
+/// `ecofusion eval` over exactly this drive's sequences (linked into a
+/// folder of their own), for the figures that need ground truth (mAP) and
+/// the paper's tables on the same frames.
+fn evaluate(ws: &Workspace, bins: &Binaries, pack: &Path, ort: &Path, legs: &[Leg]) -> Result<()> {
+    let demo = ws.target().join("demo");
+    let data = demo.join("eval-data");
+    let out = demo.join("eval");
+    if data.exists() {
+        std::fs::remove_dir_all(&data).map_err(io_err(&data))?;
+    }
+    std::fs::create_dir_all(&data).map_err(io_err(&data))?;
+    for leg in legs {
+        let name = leg.dir.file_name().unwrap_or_default();
+        let link = data.join(name);
+        std::os::unix::fs::symlink(&leg.dir, &link).map_err(io_err(&link))?;
+    }
+    let mut c = Command::new(&bins.ecofusion);
+    c.env("ORT_DYLIB_PATH", ort).arg("eval").arg("--data").arg(&data).arg("--pack").arg(pack).arg("--out").arg(&out);
+    cmd::run("demo eval", &mut c)?;
+    say("demo", format_args!("evaluation of this drive: {}", ws.rel(&out.join("report.md"))));
     Ok(())
 }
 
