@@ -116,7 +116,8 @@ fn stage_name(s: &str) -> &'static str {
         "gate deep",
         "gate attention",
     ];
-    NAMES.into_iter().find(|n| s.starts_with(n)).unwrap_or(if s.starts_with("gate") { "gate" } else { "pipeline" })
+    let key = s.split('@').next().unwrap_or(s);
+    NAMES.into_iter().find(|n| *n == key).unwrap_or(if s.starts_with("gate") { "gate" } else { "pipeline" })
 }
 
 /// The EcoFusion pipeline over a loaded, checked model pack.

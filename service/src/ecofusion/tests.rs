@@ -159,3 +159,12 @@ fn bad_configuration_is_rejected() {
     let e = EcoFusionPipeline::new(cfg).unwrap_err().to_string();
     assert!(e.contains("ecofusion profile"), "{e}");
 }
+
+#[test]
+fn overrun_stage_names_are_exact() {
+    assert_eq!(stage_name("branch radar_lidar"), "branch radar_lidar");
+    assert_eq!(stage_name("branch radar"), "branch radar");
+    assert_eq!(stage_name("stem LidarBev@lidar"), "stem LidarBev");
+    assert_eq!(stage_name("gate attention"), "gate attention");
+    assert_eq!(stage_name("something else"), "pipeline");
+}
