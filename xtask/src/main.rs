@@ -46,6 +46,18 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Deadline (end-to-end p99 <= 100 ms per Table 2 baseline), idle CPU and memory checks on real processes.
+    BenchCheck {
+        /// Model pack (default models/pack, else target/pack-smoke).
+        #[arg(long)]
+        pack: Option<PathBuf>,
+        /// Measured cycles per baseline.
+        #[arg(long, default_value_t = 200)]
+        cycles: u64,
+        /// Only these baselines (labels, comma separated).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+    },
     /// A simulated drive through every scene kind, served live.
     Demo {
         /// Model pack to serve (default models/pack).
@@ -84,6 +96,10 @@ fn main() -> ExitCode {
             let profile = if full { Profile::Full } else { Profile::Smoke };
             xtask::train::train(&ws, &TrainArgs { profile, data, out }).map(|_| ())
         }
+        Cmd::BenchCheck { pack, cycles, only } => xtask::bench_check::bench_check(
+            &ws,
+            &xtask::bench_check::BenchCheckArgs { pack, cycles, only, ..Default::default() },
+        ),
         Cmd::Demo { pack, scenes, seconds, speed, seed, no_build, eval } => {
             let mut args = DemoArgs { pack, seconds, speed, seed, build: !no_build, eval, ..DemoArgs::default() };
             if !scenes.is_empty() {
