@@ -30,6 +30,10 @@ enum Cmd {
         /// Skip the training smoke run.
         #[arg(long)]
         no_train: bool,
+        /// Skip the steps before this one (setup always runs): "rust tests",
+        /// "python tests", "training smoke" or "demo smoke".
+        #[arg(long)]
+        from: Option<String>,
     },
     /// Train a model pack with the Python CLI.
     Train {
@@ -91,7 +95,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Cmd::Setup { python } => xtask::setup::onnxruntime(&ws)
             .and_then(|_| if python { xtask::setup::python_env(&ws).map(|_| ()) } else { Ok(()) }),
-        Cmd::Test { no_train } => xtask::suite::test(&ws, &TestArgs { no_train }),
+        Cmd::Test { no_train, from } => xtask::suite::test(&ws, &TestArgs { no_train, from }),
         Cmd::Train { smoke: _, full, data, out } => {
             let profile = if full { Profile::Full } else { Profile::Smoke };
             xtask::train::train(&ws, &TrainArgs { profile, data, out }).map(|_| ())

@@ -107,7 +107,14 @@ pub fn run_steps(steps: Vec<(&'static str, StepFn<'_>)>) -> Summary {
 pub struct TestArgs {
     /// Skip the training smoke run.
     pub no_train: bool,
+    /// Skip the steps before this one (the setup steps always run), to
+    /// resume after a failure that has been fixed.
+    pub from: Option<String>,
 }
+
+/// The step names of `cargo xtask test`, in order.
+pub const STEPS: [&str; 6] =
+    ["setup onnxruntime", "setup python", "rust tests", "python tests", "training smoke", "demo smoke"];
 
 /// Runs the whole suite and prints the summary; `Err` if any step failed
 /// (the first failure, already printed).
@@ -121,6 +128,23 @@ pub fn test(ws: &Workspace, args: &TestArgs) -> Result<()> {
         ("training smoke", Box::new(move || training_smoke(ws, args))),
         ("demo smoke", Box::new(move || demo_smoke(ws, args))),
     ];
+    if let Some(from) = &args.from
+        && !STEPS.contains(&from.as_str())
+    {
+        return Err(Error::Missing {
+            what: format!("a step named `{from}`"),
+            path: ws.root().join("xtask/src/suite.rs"),
+            hint: format!("the steps are: {}", STEPS.join(", ")),
+        });
+    }
+    let start = args.from.as_deref().and_then(|f| STEPS.iter().position(|s| *s == f)).unwrap_or(0);
+    let steps = steps
+        .into_iter()
+        .enumerate()
+        .map(|(i, (name, f))| -> (&'static str, StepFn<'_>) {
+            if i >= 2 && i < start { (name, Box::new(|| Ok(Some("before --from".to_owned())))) } else { (name, f) }
+        })
+        .collect();
     let summary = run_steps(steps);
     eprintln!("\nxtask test, {:.0}s in all:\n{}", started.elapsed().as_secs_f64(), summary.table());
     println!("{}", summary.line());
@@ -211,6 +235,15 @@ fn demo_smoke(ws: &Workspace, args: &TestArgs) -> Result<Option<String>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn step_names_match_the_suite() {
+        // `--from` validates against STEPS; the suite must use the same names.
+        let src = include_str!("suite.rs");
+        for name in STEPS {
+            assert!(src.contains(&format!("(\"{name}\", Box::new")), "step `{name}` not in the suite");
+        }
+    }
 
     #[test]
     fn stops_at_first_failure_and_counts() {
