@@ -251,7 +251,9 @@ fn tables_have_the_papers_rows_and_stable_keys() {
             "gating_met",
             "gating_savings_pct",
             "late_map",
-            "map_met"
+            "map_met",
+            "oracle_energy_ratio",
+            "oracle_map"
         ]
     );
 }

@@ -87,6 +87,10 @@ pub struct Bar {
     pub gating_savings_pct: f64,
     /// Savings at least 40 %.
     pub gating_met: bool,
+    /// The loss-based (oracle) gate at λ_E 0.01: what a perfect gate reaches with these branches.
+    pub oracle_map: Option<f64>,
+    /// The oracle's energy / late-fusion energy.
+    pub oracle_energy_ratio: f64,
 }
 
 /// `report.json`.
@@ -240,6 +244,11 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
         }
     }
     let e = &t2[8].metrics;
+    let oracle = t3
+        .iter()
+        .find(|r| r.gate.as_deref() == Some(GateKind::LossBased.name()) && r.lambda_e == Some(0.01))
+        .map(|r| r.metrics.clone())
+        .ok_or_else(|| EvalError::Data("no loss-based row at λ_E 0.01".into()))?;
     let (early, late_r) = (&t2[4].metrics, &t2[5].metrics);
     let overall = t4.iter().find(|r| r.scene == "overall").map(|r| r.savings_pct).unwrap_or(0.0);
     let ge = |a: Option<f64>, b: Option<f64>| matches!((a, b), (Some(a), Some(b)) if a >= b);
@@ -253,6 +262,12 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
         energy_met: ratio <= 0.45,
         gating_savings_pct: overall,
         gating_met: overall >= 40.0,
+        oracle_map: oracle.map,
+        oracle_energy_ratio: if late_r.energy_px2_j > 0.0 {
+            oracle.energy_px2_j / late_r.energy_px2_j
+        } else {
+            f64::NAN
+        },
     };
     Ok((t2, t3, t4, fig4, fig5, bar))
 }
@@ -455,6 +470,22 @@ fn rows_md(s: &mut String, rows: &[Row]) {
     }
 }
 
+fn ge_opt(a: Option<f64>, b: Option<f64>) -> bool {
+    matches!((a, b), (Some(a), Some(b)) if a >= b)
+}
+
+/// The most clock gating can save against late fusion (compute energy
+/// `late_j` per cycle): radar and lidar gated every cycle and one camera
+/// branch (compute energy `camera_j`) run.
+pub fn max_gating_savings(late_j: f64, camera_j: f64) -> f64 {
+    use super::tables::sensor_energy_j;
+    use ecofusion_types::SensorSet;
+    let dt = Sensor::Radar.period_ns() as f64 * 1e-9;
+    let late = sensor_energy_j(SensorSet::EMPTY, dt) + late_j;
+    let best = sensor_energy_j(SensorSet::EMPTY.with(Sensor::Radar).with(Sensor::Lidar), dt) + camera_j;
+    1.0 - best / late
+}
+
 /// The markdown report of `r`.
 pub fn markdown(r: &Report) -> String {
     let mut s = String::new();
@@ -514,6 +545,36 @@ pub fn markdown(r: &Report) -> String {
         b.gating_savings_pct,
         if b.gating_met { "met" } else { "NOT met" }
     );
+    let energy_of =
+        |name: &str| r.table2.iter().find(|x| x.name == name).map(|x| x.metrics.energy_px2_j).unwrap_or(f64::NAN);
+    if !(b.map_met && b.energy_met && b.gating_met) {
+        let _ = writeln!(s, "### Closing note: where the gap is\n");
+        let _ = writeln!(
+            s,
+            "- The loss-based gate (true losses, an oracle only evaluation can run) at λ_E 0.01 reaches mAP {} at {:.1}% of late fusion's energy. {}",
+            f(b.oracle_map, 4),
+            100.0 * b.oracle_energy_ratio,
+            if ge_opt(b.oracle_map, b.early_map) && ge_opt(b.oracle_map, b.late_map) && b.oracle_energy_ratio <= 0.45 {
+                "A perfect gate meets the accuracy and energy bar with these branches, so the gap is the learned gate's loss prediction: more training data or frames per scene for the gates, or a gate trained longer."
+            } else {
+                "Even a perfect gate misses the bar with these branches, so the gap is in the detectors themselves: longer training of the branches (more frames, more epochs) so that cheap configurations are accurate enough to be chosen."
+            }
+        );
+        if let Some(row) = r.table2.iter().find(|x| x.name == "EcoFusion (attention) λ_E=0.01") {
+            let mut top: Vec<(&String, &usize)> = row.metrics.chosen.iter().collect();
+            top.sort_by(|a, b| b.1.cmp(a.1));
+            let top: Vec<String> = top.iter().take(4).map(|(k, v)| format!("{k} ({v})")).collect();
+            let _ = writeln!(s, "- What the attention gate chose at λ_E 0.01 (frames): {}.", top.join(", "));
+        }
+        if !b.gating_met {
+            let _ = writeln!(
+                s,
+                "- Clock gating can only save what the chosen configurations leave unused: a radar or lidar is gated after 1 s unwanted. Gating both on every cycle would save {:.1}% of late fusion's combined energy at most (the cameras and the motors keep drawing); configurations that need the radar or lidar keep them measuring.",
+                100.0 * max_gating_savings(energy_of("late fusion"), energy_of("camera_right"))
+            );
+        }
+        let _ = writeln!(s);
+    }
     let _ = writeln!(s, "## Table 2: sensor configurations\n");
     rows_md(&mut s, &r.table2);
     let _ = writeln!(s, "\n## Table 3: gates (γ = {})\n", r.method["gamma"]);
