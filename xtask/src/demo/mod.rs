@@ -251,11 +251,7 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
     let legs = drive::ensure(ws, &bins.sim, &args.scenes, args.seconds, args.seed)?;
     let late_j = late_fusion_energy_j(&manifest, "px2");
     let iso = Isolation::for_this_process();
-    let logs = ws.target().join("demo").join("logs");
-    if logs.exists() {
-        std::fs::remove_dir_all(&logs).map_err(io_err(&logs))?;
-    }
-    std::fs::create_dir_all(&logs).map_err(io_err(&logs))?;
+    let logs = fresh_log_dir(ws)?;
     let run = Run { bins: &bins, iso: &iso, ort: &ort, pack: &pack, logs: &logs, speed: args.speed };
     let outcome = run.drive(&legs, late_j);
     let cleaned = iso.clean_up();
@@ -306,6 +302,28 @@ fn evaluate(ws: &Workspace, bins: &Binaries, pack: &Path, ort: &Path, legs: &[Le
     cmd::run("demo eval", &mut c)?;
     say("demo", format_args!("evaluation of this drive: {}", ws.rel(&out.join("report.md"))));
     Ok(())
+}
+
+/// `target/demo/logs/<pid>/` for this run; the folders of earlier runs whose
+/// process is gone are removed (a demo running beside this one keeps its own).
+fn fresh_log_dir(ws: &Workspace) -> Result<PathBuf> {
+    let all = ws.target().join("demo").join("logs");
+    if let Ok(rd) = std::fs::read_dir(&all) {
+        for e in rd.filter_map(|e| e.ok()) {
+            let running = e
+                .file_name()
+                .to_str()
+                .and_then(|n| n.parse::<u32>().ok())
+                .is_some_and(|pid| std::path::Path::new(&format!("/proc/{pid}")).exists());
+            if !running {
+                let p = e.path();
+                let _ = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
+            }
+        }
+    }
+    let logs = all.join(std::process::id().to_string());
+    std::fs::create_dir_all(&logs).map_err(io_err(&logs))?;
+    Ok(logs)
 }
 
 struct Run<'a> {
