@@ -131,10 +131,10 @@ fn demo_ends_by_itself_and_any_interrupt_leaves_nothing() {
     assert!(out.contains("summary:") && out.contains("nothing left in /dev/shm"), "{out}");
     assert_nothing_left(&iso, &out);
 
-    // Interrupted: while building, while the service loads, at the start
+    // Interrupted: during setup, while the service loads, at the start
     // of the first leg, mid-leg, and during the second leg.
     let moments: [(&str, u64); 5] =
-        [("[demo build]", 0), ("start service", 0), ("] scene fog", 0), ("] scene fog", 900), ("] scene night", 400)];
+        [("[demo] pack", 0), ("start service", 0), ("] scene fog", 0), ("] scene fog", 900), ("] scene night", 400)];
     for (marker, after_ms) in moments {
         let mut demo = Demo::start(false);
         demo.wait_for(marker, Duration::from_secs(120));
