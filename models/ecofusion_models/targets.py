@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from . import fusion, geometry
+from . import fusion
 from .fusion import Detections
 from .nets import BRANCH_FRAME, BRANCHES, EcoFusionNet
 
@@ -34,28 +34,16 @@ log = logging.getLogger(__name__)
 def to_camera(branch: str, boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray) -> Detections:
     """A branch's native-frame output -> :class:`Detections` in right-camera pixels.
 
-    Camera-frame branches pass through; a BEV box (axis-aligned, radar px) becomes the
-    camera box of its pseudo-3D cuboid (:func:`ecofusion_models.geometry.bev_box_to_camera`,
-    rotation 0, height by class); boxes out of view are dropped.
+    Camera-frame branches pass through; BEV boxes go through
+    :func:`ecofusion_models.fusion.branch_to_camera` (the pseudo-3D projection the
+    service uses), boxes out of view are dropped.
     """
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
-    labels = np.asarray(labels, dtype=np.int64).reshape(-1)
-    if BRANCH_FRAME[branch] == "camera_right":
-        return Detections(boxes, scores, labels)
-    out_b, out_s, out_l = [], [], []
-    for b, s, lab in zip(boxes, scores, labels):
-        h = geometry.CLASS_HEIGHT_M.get(int(lab))
-        if h is None:
-            continue
-        cam = geometry.bev_box_to_camera((b[0], b[1], b[2] - b[0], b[3] - b[1]), 0.0, h, geometry.Camera.RIGHT)
-        if cam is not None:
-            out_b.append(cam)
-            out_s.append(s)
-            out_l.append(lab)
-    if not out_b:
-        return Detections.empty()
-    return Detections(np.array(out_b), np.array(out_s), np.array(out_l))
+    dets = Detections(
+        np.asarray(boxes, dtype=np.float64).reshape(-1, 4),
+        np.asarray(scores, dtype=np.float64).reshape(-1),
+        np.asarray(labels, dtype=np.int64).reshape(-1),
+    )
+    return fusion.branch_to_camera(BRANCH_FRAME[branch], dets)
 
 
 @torch.no_grad()
