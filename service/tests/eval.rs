@@ -241,9 +241,12 @@ fn tables_have_the_papers_rows_and_stable_keys() {
             "scene"
         ]
     );
+    // Attention gate stems 2 x 0.217 + 3 x 0.226 J, plus one camera branch 0.728 J, of late's 3.798 J.
+    assert!((bar.attention_floor_energy_ratio - (1.112 + 0.728) / 3.798).abs() < 1e-9);
     assert_eq!(
         keys(&serde_json::to_value(&bar).unwrap()),
         [
+            "attention_floor_energy_ratio",
             "early_map",
             "ecofusion_map",
             "energy_met",
@@ -309,7 +312,16 @@ fn ecofusion_eval_end_to_end_on_simulated_sequences() {
     assert_eq!(report["format"], "ecofusion-eval");
     assert_eq!(report["data"]["sequences"].as_array().unwrap().len(), 2, "only the test split");
     assert!(report["data"]["frames"].as_u64().unwrap() >= 4);
-    assert_eq!(report["table2"].as_array().unwrap().len(), 9);
+    let t2 = report["table2"].as_array().unwrap();
+    assert_eq!(t2.len(), 9);
+    // The bar is read from the attention row at λ_E 0.01 and the early and late rows.
+    let row = |pred: &dyn Fn(&serde_json::Value) -> bool| t2.iter().find(|r| pred(r)).unwrap().clone();
+    let eco = row(&|r| r["gate"] == "attention" && r["lambda_e"].as_f64() == Some(0.01));
+    let late = row(&|r| r["name"] == "late fusion");
+    assert_eq!(report["bar"]["ecofusion_map"], eco["map"]);
+    assert_eq!(report["bar"]["early_map"], row(&|r| r["name"] == "early fusion")["map"]);
+    let ratio = eco["energy_px2_j"].as_f64().unwrap() / late["energy_px2_j"].as_f64().unwrap();
+    assert!((report["bar"]["energy_ratio"].as_f64().unwrap() - ratio).abs() < 1e-12);
     for k in ["Camera", "Radar", "LidarBev", "LidarForward"] {
         assert!(report["measured_latency"]["stems_ms"][k].as_f64().unwrap() > 0.0, "{k}");
     }

@@ -99,7 +99,13 @@ where
             _ => Circle::new((x, y), 6, BLACK.stroke_width(2)).into_dyn(),
         });
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(e)?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
     // Colour bar for λ_E.
     let (_, h) = bar.dim_in_pixel();
     let top = 60i32;

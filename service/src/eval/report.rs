@@ -91,6 +91,9 @@ pub struct Bar {
     pub oracle_map: Option<f64>,
     /// The oracle's energy / late-fusion energy.
     pub oracle_energy_ratio: f64,
+    /// The least the attention gate can spend / late-fusion energy: its
+    /// input stems (run before it decides) plus the cheapest configuration.
+    pub attention_floor_energy_ratio: f64,
 }
 
 /// `report.json`.
@@ -243,13 +246,19 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
             });
         }
     }
-    let e = &t2[8].metrics;
+    let by_name = |name: &str| {
+        t2.iter()
+            .find(|r| r.name == name)
+            .map(|r| r.metrics.clone())
+            .ok_or_else(|| EvalError::Data(format!("no Table 2 row `{name}`")))
+    };
+    let e = &by_name("EcoFusion (attention) λ_E=0.01")?;
     let oracle = t3
         .iter()
         .find(|r| r.gate.as_deref() == Some(GateKind::LossBased.name()) && r.lambda_e == Some(0.01))
         .map(|r| r.metrics.clone())
         .ok_or_else(|| EvalError::Data("no loss-based row at λ_E 0.01".into()))?;
-    let (early, late_r) = (&t2[4].metrics, &t2[5].metrics);
+    let (early, late_r) = (&by_name("early fusion")?, &by_name("late fusion")?);
     let overall = t4.iter().find(|r| r.scene == "overall").map(|r| r.savings_pct).unwrap_or(0.0);
     let ge = |a: Option<f64>, b: Option<f64>| matches!((a, b), (Some(a), Some(b)) if a >= b);
     let ratio = if late_r.energy_px2_j > 0.0 { e.energy_px2_j / late_r.energy_px2_j } else { f64::NAN };
@@ -268,6 +277,20 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
         } else {
             f64::NAN
         },
+        attention_floor_energy_ratio: setup
+            .configurations
+            .iter()
+            .map(|&c| {
+                let mut runs = setup.gate_stems[1].clone();
+                for r in setup.px2.stem_runs(c) {
+                    if !runs.contains(&r) {
+                        runs.push(r);
+                    }
+                }
+                setup.px2.energy_of_run(&runs, c)
+            })
+            .fold(f64::INFINITY, f64::min)
+            / late_r.energy_px2_j,
     };
     Ok((t2, t3, t4, fig4, fig5, bar))
 }
@@ -560,6 +583,13 @@ pub fn markdown(r: &Report) -> String {
                 "Even a perfect gate misses the bar with these branches, so the gap is in the detectors themselves: longer training of the branches (more frames, more epochs) so that cheap configurations are accurate enough to be chosen."
             }
         );
+        if !b.energy_met && b.attention_floor_energy_ratio > 0.45 {
+            let _ = writeln!(
+                s,
+                "- The energy bar is out of reach of the attention gate under this accounting: it first runs every stem it takes (both cameras, radar, lidar BEV and forward), so its cheapest cycle (those stems plus one branch) already costs {:.1}% of late fusion's energy. Closing it needs a cheaper gate input (fewer stems, e.g. no lidar-forward stem, or stems shared with the branches it then runs) or a gate that decides before the stems (knowledge).",
+                100.0 * b.attention_floor_energy_ratio
+            );
+        }
         if let Some(row) = r.table2.iter().find(|x| x.name == "EcoFusion (attention) λ_E=0.01") {
             let mut top: Vec<(&String, &usize)> = row.metrics.chosen.iter().collect();
             top.sort_by(|a, b| b.1.cmp(a.1));
