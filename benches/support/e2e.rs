@@ -305,9 +305,9 @@ fn spawn_drivers(sys: &mut System, bins: &Binaries, seq: &Path, speed: f64) {
     }
 }
 
-/// Stops drivers then the service; returns the service's report JSON.
-fn stop_all(mut sys: System) -> Option<serde_json::Value> {
-    for s in Sensor::ALL {
+/// Stops the drivers (if `drivers`) then the service; returns the service's report JSON.
+fn stop_all(mut sys: System, drivers: bool) -> Option<serde_json::Value> {
+    for s in Sensor::ALL.into_iter().filter(|_| drivers) {
         let _ = sys.stop(s.name());
     }
     let (_, out) = sys.stop("service");
@@ -363,7 +363,7 @@ pub fn measure_latency(bins: &Binaries, pack: &Path, seq: &Path, run: &LatencyRu
     let seconds = started.map(|s| s.elapsed().as_secs_f64()).unwrap_or(0.0);
     drop(det);
     drop(node);
-    let service_report = stop_all(sys);
+    let service_report = stop_all(sys, true);
     Ok(LatencyReport {
         label: run.label.clone(),
         service_args: run.service_args.clone(),
@@ -455,7 +455,7 @@ pub fn measure_idle(
     let secs = t0.elapsed().as_secs_f64();
     drop(det);
     drop(node);
-    stop_all(sys);
+    stop_all(sys, false);
     Ok(IdleReport { seconds: secs, cpu_fraction: (c1 - c0) as f64 / clock_ticks_per_s() / secs, frames })
 }
 
@@ -525,7 +525,7 @@ pub fn measure_memory(
     let seconds = t0.elapsed().as_secs_f64();
     drop(det);
     drop(node);
-    let service_report = stop_all(sys);
+    let service_report = stop_all(sys, true);
     Ok(MemoryReport {
         marks: marks.to_vec(),
         rss_kib: rss,
