@@ -18,7 +18,7 @@
 //! `models/pack` or `target/pack-smoke`. ONNX Runtime: `ORT_DYLIB_PATH` or
 //! the `cargo xtask setup` cache. Nothing here asserts a time.
 
-use criterion::{Criterion, criterion_group};
+use criterion::Criterion;
 use ecofusion_benches::baselines::{Baseline, most_chosen, table2};
 use ecofusion_benches::bench_pack;
 use ecofusion_benches::stages::{CycleStages, StageRecorder};
@@ -170,9 +170,9 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
-
 fn main() {
-    benches();
-    Criterion::default().configure_from_args().final_summary();
+    // No plots: the plotters backend needs a system font this machine lacks.
+    let mut c = Criterion::default().configure_from_args().without_plots();
+    bench(&mut c);
+    c.final_summary();
 }
