@@ -283,8 +283,21 @@ impl Pipeline for EcoFusionPipeline {
             gate = %self.cfg.gate,
         );
         let _enter = span.enter();
-        let guard = self.watchdog.arm(input.deadline)?;
         let available = input.available();
+        if available.is_empty() {
+            // No sensor has a fresh frame: no branch can run, so no gate is
+            // asked (an idle service then costs next to nothing). Nothing is
+            // known about the scene, so every sensor is wanted, as after a
+            // failed cycle: measuring is the safe side.
+            self.last_losses = vec![f32::NAN; self.configs.len()];
+            tracing::debug!("no fresh frame: nothing to decide");
+            return Ok(CycleOutput {
+                sensors_wanted: SensorSet::ALL,
+                gate: self.cfg.gate.code(),
+                ..CycleOutput::default()
+            });
+        }
+        let guard = self.watchdog.arm(input.deadline)?;
         let gated = input.gated;
         let n = self.configs.len();
         self.features.clear();

@@ -168,3 +168,18 @@ fn overrun_stage_names_are_exact() {
     assert_eq!(stage_name("gate attention"), "gate attention");
     assert_eq!(stage_name("something else"), "pipeline");
 }
+
+#[test]
+fn a_cycle_without_frames_runs_nothing_and_wants_every_sensor() {
+    for gate in [GateKind::Attention, GateKind::Deep, GateKind::Knowledge] {
+        let mut p = pipeline(gate);
+        let f = frames(9);
+        let out = p
+            .process(&f.input(SensorSet::EMPTY, SensorSet::EMPTY, Some(SceneKind::Fog), Duration::from_secs(5)))
+            .unwrap();
+        assert_eq!(out.configuration, None, "{gate}");
+        assert!(out.branches.is_empty() && out.detections.is_empty() && out.sensors_used.is_empty(), "{gate}");
+        assert_eq!(out.sensors_wanted, SensorSet::ALL, "{gate}");
+        assert!(p.features.runs().is_empty(), "{gate}: no stem ran");
+    }
+}
