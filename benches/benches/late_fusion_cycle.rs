@@ -19,17 +19,6 @@ use ecofusion_types::SensorSet;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-fn pack() -> Option<PathBuf> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    // cargo runs benches in the crate folder: a relative path is taken from the workspace root.
-    std::env::var_os("ECOFUSION_BENCH_PACK")
-        .map(PathBuf::from)
-        .map(|p| if p.is_relative() { root.join(p) } else { p })
-        .into_iter()
-        .chain([root.join("models/pack"), root.join("target/pack-smoke")])
-        .find(|p| p.join("manifest.json").is_file())
-}
-
 fn pipeline(pack: &PathBuf) -> EcoFusionPipeline {
     let probe = EcoFusionPipeline::new(EcoFusionConfig::new(pack)).expect("pack loads");
     let idx = probe.configuration_index(late_fusion()).expect("late fusion in Φ");
@@ -41,7 +30,7 @@ fn pipeline(pack: &PathBuf) -> EcoFusionPipeline {
 }
 
 fn bench(c: &mut Criterion) {
-    let Some(pack) = pack() else {
+    let Some(pack) = ecofusion_benches::bench_pack() else {
         eprintln!(
             "late_fusion_cycle: no model pack (set ECOFUSION_BENCH_PACK, or build models/pack or target/pack-smoke); nothing measured"
         );
