@@ -69,10 +69,10 @@ PROFILES: dict[str, Profile] = {
     "full": Profile(
         name="full",
         sim_args=("--sequences-per-scene", "6", "--seconds", "6.0", "--seed", "1"),
-        det_budget_s=40 * 60.0,
+        det_budget_s=55 * 60.0,
         batch=4,
         warmup_steps=100,
-        target_frames=240,
+        target_frames=384,
         gate_epochs=60,
     ),
 }
