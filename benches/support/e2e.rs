@@ -9,15 +9,14 @@
 //!
 //! Per received frame the consumer records, on the shared `CLOCK_MONOTONIC`:
 //!
-//! * **end to end** = receive time − cycle start (the moment the service took
-//!   its input frames: `publish_time_ns − latency_ms`). This is what the
-//!   100 ms deadline governs: input taken, every stage, publish, transport to
-//!   the consumer.
-//! * **capture to detection** = receive time − capture time of the newest
-//!   frame the cycle used. It adds the sampling wait between a frame's
-//!   capture and the next 10 Hz cycle, bounded by the cycle period (and, as
-//!   frames are reused while fresh, by the sensor period plus the freshness
-//!   slack) whatever the service's speed.
+//! * **capture to detection** (end to end, the figure `cargo xtask
+//!   bench-check` bounds by 100 ms at p99) = receive time − capture time of
+//!   the newest frame the cycle used: the sampling wait between that frame's
+//!   capture and the next 10 Hz cycle, every stage, publish, and transport.
+//! * **cycle start to receive** (JSON key `end_to_end_ms`) = receive time −
+//!   cycle start (the moment the service took its input frames:
+//!   `publish_time_ns − latency_ms`): the service's own share, which the
+//!   in-service deadline governs.
 //! * the service's own `latency_ms` and `deadline_met`.
 //!
 //! [`measure_idle`] reads the service's CPU time from `/proc/<pid>/stat`
