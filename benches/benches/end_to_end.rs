@@ -2,10 +2,8 @@
 //! publishing through iceoryx2 shared memory, the `ecofusion` service, and a
 //! consumer timing every detection frame (`ecofusion_benches::e2e`), for late
 //! fusion and for EcoFusion (attention gate, λ_E = 0.01), over a fixed number
-//! of cycles. Prints median, p99 and max of end-to-end latency (capture of
-//! the newest frame used to the consumer's receive, the figure
-//! `cargo xtask bench-check` bounds) and of its service share (cycle start
-//! to the consumer's receive).
+//! of cycles. Prints median, p99 and max of end-to-end (cycle start to
+//! consumer) and capture-to-detection latency.
 //!
 //! `cargo bench -p ecofusion-benches --bench end_to_end`. Cycles per run:
 //! `$ECOFUSION_BENCH_CYCLES` (default 100). The pack as for the other benches

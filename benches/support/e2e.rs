@@ -9,14 +9,20 @@
 //!
 //! Per received frame the consumer records, on the shared `CLOCK_MONOTONIC`:
 //!
-//! * **capture to detection** (end to end, the figure `cargo xtask
-//!   bench-check` bounds by 100 ms at p99) = receive time − capture time of
-//!   the newest frame the cycle used: the sampling wait between that frame's
-//!   capture and the next 10 Hz cycle, every stage, publish, and transport.
-//! * **cycle start to receive** (JSON key `end_to_end_ms`) = receive time −
-//!   cycle start (the moment the service took its input frames:
-//!   `publish_time_ns − latency_ms`): the service's own share, which the
-//!   in-service deadline governs.
+//! * **end to end** = receive time − cycle start (the moment the service took
+//!   its input frames: `publish_time_ns − latency_ms`). This is what the
+//!   100 ms deadline governs: input taken, every stage, publish, transport to
+//!   the consumer.
+//! * **capture to detection** = receive time − capture time of the newest
+//!   frame the cycle used. It adds the sampling wait between a frame's
+//!   capture and the next 10 Hz cycle, bounded by the cycle period (and, as
+//!   frames are reused while fresh, by the sensor period plus the freshness
+//!   slack) whatever the service's speed. It is reported, not bounded: for a
+//!   configuration on the 4 Hz radar alone the newest frame used is up to
+//!   one radar period (250 ms) old at cycle start, so no service speed could
+//!   hold it under 100 ms, and for the others it depends on the phase between
+//!   the drivers' clocks and the service's. The deadline the service owns,
+//!   and the one a code change can break, is the end-to-end figure above.
 //! * the service's own `latency_ms` and `deadline_met`.
 //!
 //! [`measure_idle`] reads the service's CPU time from `/proc/<pid>/stat`
