@@ -303,12 +303,39 @@ fn ecofusion_eval_end_to_end_on_simulated_sequences() {
             "measured_latency",
             "method",
             "pack",
+            "per_scene",
             "table2",
             "table3",
             "table4",
             "version"
         ]
     );
+    // per_scene: every Table 2/3 row per scene kind and overall; overall equals the
+    // table row, EcoFusion rows carry the clock-gated replay (overall = Table 4's).
+    let per_scene = report["per_scene"].as_array().unwrap();
+    let n_rows = report["table2"].as_array().unwrap().len() + report["table3"].as_array().unwrap().len();
+    assert_eq!(per_scene.len(), n_rows * 3, "two scene kinds and overall per row");
+    for r in report["table2"].as_array().unwrap().iter().chain(report["table3"].as_array().unwrap()) {
+        let s = per_scene.iter().find(|s| s["row"] == r["name"] && s["scene"] == "overall").unwrap();
+        for k in ["map", "avg_loss", "energy_px2_j", "frames", "chosen"] {
+            assert_eq!(s["metrics"][k], r[k], "{} {k}", r["name"]);
+        }
+        assert_eq!(s["clock_gating"].is_null(), r["gate"].is_null(), "{}", r["name"]);
+    }
+    let gated = &per_scene
+        .iter()
+        .find(|s| s["row"] == "EcoFusion (attention) λ_E=0.01" && s["scene"] == "overall")
+        .unwrap()["clock_gating"];
+    let t4 = report["table4"].as_array().unwrap().iter().find(|r| r["scene"] == "overall").unwrap();
+    assert_eq!(gated["sensor_j"], t4["ecofusion"]["sensor_j"]);
+    assert_eq!(gated["sensor_all_measuring_j"], t4["late"]["sensor_j"]);
+    let cycles = t4["cycles"].as_f64().unwrap();
+    assert!(
+        (gated["energy_px2_j"].as_f64().unwrap() * cycles - t4["ecofusion"]["platform_j"].as_f64().unwrap()).abs()
+            < 1e-9
+    );
+    let fog = per_scene.iter().filter(|s| s["scene"] == "fog").count();
+    assert_eq!(fog, n_rows);
     assert_eq!(report["format"], "ecofusion-eval");
     assert_eq!(report["data"]["sequences"].as_array().unwrap().len(), 2, "only the test split");
     assert!(report["data"]["frames"].as_u64().unwrap() >= 4);

@@ -51,6 +51,30 @@ impl Timings {
     }
 }
 
+/// The ground truth evaluation scores right-camera frame `camera_index` of
+/// `seq` against: the simulator's camera boxes with their VOC `difficult`
+/// flag, as [`crate::eval::map::voc_map`] takes them. `None` when the
+/// sequence has no camera truth for that frame (real RADIATE). The demo's
+/// running mAP reads ground truth through this function too.
+///
+/// ```no_run
+/// use ecofusion_drivers::radiate::Sequence;
+/// use ecofusion_types::Sensor;
+/// let seq = Sequence::open("target/demo/drive/00_city".as_ref()).unwrap();
+/// let first = seq.frames(Sensor::CameraRight)[0].index;
+/// let gt = ecofusion_service::eval::cache::camera_ground_truth(&seq, first);
+/// assert!(gt.is_some_and(|g| g.iter().all(|b| (1..=8).contains(&b.label))));
+/// ```
+pub fn camera_ground_truth(seq: &Sequence, camera_index: u32) -> Option<Vec<GroundTruth>> {
+    let boxes = seq.camera_boxes(Sensor::CameraRight, camera_index)?;
+    Some(
+        boxes
+            .iter()
+            .map(|b| GroundTruth { bbox: b.bbox.map(|v| v as f64), label: b.class.label(), difficult: b.difficult })
+            .collect(),
+    )
+}
+
 /// One buffer per sensor, each the sensor's largest payload, that frames
 /// are decoded into with the header the service would see.
 #[derive(Debug)]
@@ -146,11 +170,7 @@ impl<'p> FrameCache<'p> {
         let m = self.pack.manifest();
         let synced = seq.sync(radar_index);
         let Some(right) = synced.get(Sensor::CameraRight) else { return Ok(None) };
-        let Some(boxes) = seq.camera_boxes(Sensor::CameraRight, right.index) else { return Ok(None) };
-        let ground_truth: Vec<GroundTruth> = boxes
-            .iter()
-            .map(|b| GroundTruth { bbox: b.bbox.map(|v| v as f64), label: b.class.label(), difficult: b.difficult })
-            .collect();
+        let Some(ground_truth) = camera_ground_truth(seq, right.index) else { return Ok(None) };
         let headers = self.frames.load(seq, &synced)?;
         let available = Sensor::ALL.into_iter().filter(|s| headers[s.index()].is_some()).collect();
         let buffers = &self.frames.buffers;

@@ -129,6 +129,70 @@ pub struct Report {
     pub bar: Bar,
     /// The figure files written (relative to the report).
     pub figures: Vec<String>,
+    /// Every Table 2 and 3 row per scene kind and `overall`, the
+    /// EcoFusion rows also with clock gating replayed ([`SceneRow`]).
+    pub per_scene: Vec<SceneRow>,
+}
+
+/// One Table 2 or 3 row on one scene kind's frames (or `overall`): what
+/// `cargo xtask demo` compares its live figures with.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SceneRow {
+    /// The row's name in Table 2 or 3.
+    pub row: String,
+    /// Gate name, `null` for fixed rows.
+    pub gate: Option<String>,
+    /// λ_E, `null` for fixed rows.
+    pub lambda_e: Option<f64>,
+    /// Scene kind, or `overall`.
+    pub scene: String,
+    /// Every sensor measuring (as the tables).
+    pub metrics: Metrics,
+    /// EcoFusion rows: the decisions with the advisory replayed as in Table 4
+    /// ([`tables::gated_metrics`]); `null` for fixed rows.
+    pub clock_gating: Option<tables::GatedMetrics>,
+}
+
+/// [`SceneRow`]s of `rows` (Table 2 and 3 rows, as [`build_tables`] makes them).
+pub fn scene_rows(setup: &EvalSetup, frames: &[FrameRecord], rows: &[Row]) -> Result<Vec<SceneRow>, EvalError> {
+    let mut scenes: Vec<String> = frames.iter().map(|f| f.scene.name().to_string()).collect();
+    scenes.sort();
+    scenes.dedup();
+    scenes.push("overall".into());
+    let mut out = Vec::new();
+    for r in rows {
+        let setting = match (&r.gate, r.lambda_e) {
+            (Some(g), Some(lambda_e)) => {
+                let g: GateKind = g.parse().map_err(|e| EvalError::Data(format!("row `{}`: {e}", r.name)))?;
+                Setting::Gate(g, OptimizeParams { gamma: r.gamma.unwrap_or(0.5), lambda_e })
+            }
+            _ => {
+                let c = setup
+                    .configurations
+                    .iter()
+                    .position(|c| c.to_string() == r.configuration)
+                    .ok_or_else(|| EvalError::Data(format!("row `{}`: configuration not in Φ", r.name)))?;
+                Setting::Fixed(c)
+            }
+        };
+        let gated = match setting {
+            Setting::Gate(..) => Some(tables::gated_metrics(setup, frames, setting, AdvisoryConfig::default())),
+            Setting::Fixed(_) => None,
+        };
+        for scene in &scenes {
+            let fs: Vec<&FrameRecord> =
+                frames.iter().filter(|f| scene == "overall" || f.scene.name() == scene.as_str()).collect();
+            out.push(SceneRow {
+                row: r.name.clone(),
+                gate: r.gate.clone(),
+                lambda_e: r.lambda_e,
+                scene: scene.clone(),
+                metrics: tables::evaluate(setup, &fs, setting),
+                clock_gating: gated.as_ref().and_then(|g| g.get(scene).cloned()),
+            });
+        }
+    }
+    Ok(out)
 }
 
 fn sensors_label(set: BranchSet) -> String {
@@ -397,6 +461,8 @@ pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
         gate_stems,
     };
     let (table2, table3, table4, fig4, fig5, bar) = build_tables(&setup, &frames, args.gamma)?;
+    let rows: Vec<Row> = table2.iter().chain(&table3).cloned().collect();
+    let per_scene = scene_rows(&setup, &frames, &rows)?;
     std::fs::create_dir_all(&args.out)
         .map_err(|e| EvalError::Output { path: args.out.clone(), message: e.to_string() })?;
     let figures = plot::draw_all(&args.out, &fig4, &fig5);
@@ -455,6 +521,7 @@ pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
         fig5,
         bar,
         figures,
+        per_scene,
     };
     let json = serde_json::to_string_pretty(&report)
         .map_err(|e| EvalError::Output { path: args.out.join("report.json"), message: e.to_string() })?;

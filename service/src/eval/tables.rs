@@ -307,6 +307,89 @@ pub fn sensor_energy_j(gated: SensorSet, dt_s: f64) -> f64 {
         .sum()
 }
 
+/// The advisory policy of the service replayed over each sequence's cycles
+/// (one per radar frame, at the radar's timestamps, sequences in name
+/// order): each frame with the sensors gated at its cycle and the decision
+/// of `setting` under that gating.
+pub fn replay_gated<'f>(
+    setup: &EvalSetup,
+    frames: &'f [FrameRecord],
+    setting: Setting,
+    advisory: AdvisoryConfig,
+) -> Vec<(&'f FrameRecord, SensorSet, CycleResult)> {
+    let mut by_seq: BTreeMap<&str, Vec<&FrameRecord>> = BTreeMap::new();
+    for f in frames {
+        by_seq.entry(f.sequence.as_str()).or_default().push(f);
+    }
+    let mut out = Vec::with_capacity(frames.len());
+    for (_, mut seq) in by_seq {
+        seq.sort_by_key(|f| f.time_ns);
+        let t0 = seq[0].time_ns;
+        let mut policy = AdvisoryPolicy::new(advisory, 0);
+        for f in seq {
+            let now = f.time_ns - t0;
+            let gated = policy.gated_at(now);
+            let r = decide(setup, f, setting, gated);
+            policy.observe(now, r.wanted);
+            out.push((f, gated, r));
+        }
+    }
+    out
+}
+
+/// A setting's figures with clock gating replayed ([`replay_gated`]): what
+/// a live run of the service over the same frames comes closest to.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GatedMetrics {
+    /// mAP, energy and choices of the decisions made under gating.
+    #[serde(flatten)]
+    pub metrics: Metrics,
+    /// Sensor energy with the advisory honoured, J (summed over the cycles).
+    pub sensor_j: f64,
+    /// Sensor energy with every sensor measuring, J.
+    pub sensor_all_measuring_j: f64,
+    /// Fraction of cycles the radar was gated.
+    pub radar_gated_fraction: f64,
+    /// Fraction of cycles the lidar was gated.
+    pub lidar_gated_fraction: f64,
+}
+
+/// [`GatedMetrics`] of `setting` per scene kind and `overall`.
+pub fn gated_metrics(
+    setup: &EvalSetup,
+    frames: &[FrameRecord],
+    setting: Setting,
+    advisory: AdvisoryConfig,
+) -> BTreeMap<String, GatedMetrics> {
+    let dt = Sensor::Radar.period_ns() as f64 * 1e-9;
+    let mut by_key: BTreeMap<String, (Vec<&FrameRecord>, Vec<CycleResult>, [f64; 2], [usize; 2])> = BTreeMap::new();
+    for (f, gated, r) in replay_gated(setup, frames, setting, advisory) {
+        for key in [f.scene.name().to_string(), "overall".to_string()] {
+            let e = by_key.entry(key).or_default();
+            e.0.push(f);
+            e.1.push(r.clone());
+            e.2[0] += sensor_energy_j(gated, dt);
+            e.2[1] += sensor_energy_j(SensorSet::EMPTY, dt);
+            e.3[0] += gated.contains(Sensor::Radar) as usize;
+            e.3[1] += gated.contains(Sensor::Lidar) as usize;
+        }
+    }
+    by_key
+        .into_iter()
+        .map(|(k, (fs, rs, e, g))| {
+            let n = fs.len().max(1) as f64;
+            let m = GatedMetrics {
+                metrics: metrics(setup, &fs, &rs),
+                sensor_j: e[0],
+                sensor_all_measuring_j: e[1],
+                radar_gated_fraction: g[0] as f64 / n,
+                lidar_gated_fraction: g[1] as f64 / n,
+            };
+            (k, m)
+        })
+        .collect()
+}
+
 /// Table 4: per scene kind, replays the advisory policy of the service over
 /// each sequence's cycles (one cycle per radar frame, at the radar's
 /// timestamps) with `setting`, against late fusion with every sensor on.
@@ -319,34 +402,20 @@ pub fn clock_gating(
     advisory: AdvisoryConfig,
 ) -> Vec<GatingRow> {
     let dt = Sensor::Radar.period_ns() as f64 * 1e-9;
-    let mut by_seq: BTreeMap<&str, Vec<&FrameRecord>> = BTreeMap::new();
-    for f in frames {
-        by_seq.entry(f.sequence.as_str()).or_default().push(f);
-    }
     // scene -> (cycles, late, eco, radar gated, lidar gated, loss sum)
     let mut acc: BTreeMap<String, (usize, EnergySplit, EnergySplit, usize, usize, f64)> = BTreeMap::new();
-    for (_, mut seq) in by_seq {
-        seq.sort_by_key(|f| f.time_ns);
-        let t0 = seq[0].time_ns;
-        let mut policy = AdvisoryPolicy::new(advisory, 0);
-        for f in seq {
-            let now = f.time_ns - t0;
-            let gated = policy.gated_at(now);
-            let r = decide(setup, f, setting, gated);
-            policy.observe(now, r.wanted);
-            let l = decide(setup, f, Setting::Fixed(late), SensorSet::EMPTY);
-            for key in [f.scene.name().to_string(), "overall".to_string()] {
-                let e =
-                    acc.entry(key).or_insert_with(|| (0, EnergySplit::default(), EnergySplit::default(), 0, 0, 0.0));
-                e.0 += 1;
-                e.1.sensor_j += sensor_energy_j(SensorSet::EMPTY, dt);
-                e.1.platform_j += l.energy_px2_j;
-                e.2.sensor_j += sensor_energy_j(gated, dt);
-                e.2.platform_j += r.energy_px2_j;
-                e.3 += gated.contains(Sensor::Radar) as usize;
-                e.4 += gated.contains(Sensor::Lidar) as usize;
-                e.5 += r.chosen.map(|c| f.true_loss[c]).unwrap_or(f.empty_loss) as f64;
-            }
+    for (f, gated, r) in replay_gated(setup, frames, setting, advisory) {
+        let l = decide(setup, f, Setting::Fixed(late), SensorSet::EMPTY);
+        for key in [f.scene.name().to_string(), "overall".to_string()] {
+            let e = acc.entry(key).or_insert_with(|| (0, EnergySplit::default(), EnergySplit::default(), 0, 0, 0.0));
+            e.0 += 1;
+            e.1.sensor_j += sensor_energy_j(SensorSet::EMPTY, dt);
+            e.1.platform_j += l.energy_px2_j;
+            e.2.sensor_j += sensor_energy_j(gated, dt);
+            e.2.platform_j += r.energy_px2_j;
+            e.3 += gated.contains(Sensor::Radar) as usize;
+            e.4 += gated.contains(Sensor::Lidar) as usize;
+            e.5 += r.chosen.map(|c| f.true_loss[c]).unwrap_or(f.empty_loss) as f64;
         }
     }
     let mut rows: Vec<GatingRow> = acc
