@@ -1,25 +1,58 @@
-"""Parity between PyTorch and the exported ONNX files, and the reference file the Rust service checks.
+"""Parity of a model pack: PyTorch vs its ONNX export, and the Python pipeline the Rust service must match.
 
-``python -m ecofusion_models.parity --pack DIR`` runs every ONNX file of a pack in ONNX
-Runtime on the pack's fixture frame and compares with the PyTorch outputs recorded in
-``DIR/parity.json`` at export (and, with ``--checkpoint``, with a live PyTorch run of that
-checkpoint): stem features within 1e-4 (absolute), the same detections (labels equal,
-scores within 1e-4, boxes within 0.01 px), gate losses within 1e-4. Exit status 0 when
-everything matches, 1 otherwise (each mismatch is printed).
+``python -m ecofusion_models.parity --pack DIR`` runs every ONNX file of a pack in ONNX Runtime
+on the pack's fixture frame (``parity_inputs.npz``) with the session options of the Rust
+service, then
 
-``parity.json`` (for the Rust side, which runs the same frame through its own pipeline):
+1. **export parity** (issue 4): compares with the PyTorch outputs recorded in
+   ``DIR/parity.json`` at export (and, with ``--checkpoint``, with a live PyTorch run of that
+   checkpoint): stem features within 1e-4 (absolute), the same detections (labels equal,
+   scores within 1e-4, boxes within 0.01 px), gate losses within 1e-4, and records the
+   measured largest differences in ``parity.json["export_parity"]``;
+2. **pipeline reference** (issue 5): runs the Python pipeline (BEV->camera projection of
+   :func:`ecofusion_models.fusion.branch_to_camera`, weighted boxes fusion via
+   ``ensemble_boxes`` with DESIGN.md's parameters) on the *ONNX Runtime* branch outputs, for
+   every configuration of the manifest's Φ, and writes them to
+   ``parity.json["pipeline"]``: the reference the Rust service's own projection and fusion
+   must equal within 1e-4 px (boxes) and 1e-5 (scores), same labels, count and order. Both
+   sides fuse the same ONNX branch outputs, so the comparison is of the pipelines, not of
+   PyTorch's and ONNX Runtime's float32 kernels.
+
+The command rewrites ``parity.json`` with both (the PyTorch sections are kept as recorded).
+Exit status 0 when export parity holds, 1 otherwise (each mismatch is printed), 2 when the
+pack or fixture is missing or malformed. ``--check-only`` writes nothing and also fails when
+the recorded pipeline section no longer matches the pack (``check_pack``, as the trainer runs
+after export).
+
+``parity.json`` (for the Rust side, ``service/tests/parity.rs``):
 
 * ``fixture``: where the frame comes from (simulator command and seed, sequence, frame
   index) and the SHA-256 of every native input (cameras RGB8, radar Gray8, and the two lidar
   rasters), so a consumer can check it fed identical bytes; the inputs themselves are in
   ``parity_inputs.npz`` beside it (uint8 NHWC arrays, one per feature key);
 * ``features``: per feature key, shape, ``stride`` and ``samples`` = the flattened feature
-  tensor at indices ``0, stride, 2*stride, ...`` (256 samples), plus sum and mean;
-* ``branches``: per branch, its native-frame detections;
-* ``gates``: deep and attention predicted losses;
+  tensor at indices ``0, stride, 2*stride, ...`` (256 samples), plus sum and mean (PyTorch);
+* ``branches``: per branch, its native-frame detections (PyTorch);
+* ``gates``: deep and attention predicted losses (PyTorch);
 * ``configurations``: for a few configurations (each single branch, late fusion, all
-  seven), the branches' camera-frame detections fused with WBF;
-* ``tolerance``: the bounds above.
+  seven), the PyTorch branches' camera-frame detections fused with WBF;
+* ``tolerance``: the export-parity bounds above; ``rounding``: how the PyTorch detections
+  are rounded (``null``: exact float64 of the float32 outputs; files without the key rounded
+  boxes to 1e-4 px and scores to 1e-6);
+* ``export_parity``: what the ONNX files were compared with, the largest differences
+  measured, and whether they are within ``tolerance``;
+* ``pipeline``: ``session`` (the ONNX Runtime options used), ``wbf`` (the fusion
+  parameters), ``tolerance`` (``boxes_px`` 1e-4, ``scores`` 1e-5), ``features`` and ``gates``
+  (ONNX Runtime, same form as above), ``branches`` (ONNX Runtime native-frame detections,
+  exact float32 values), ``configurations`` (a list in Φ order of ``{index, branches, boxes,
+  scores, labels}``: the Python pipeline on those branch outputs; boxes rounded to 1e-6 px,
+  scores to 1e-9).
+
+>>> opts = session_options(2)
+>>> opts.intra_op_num_threads, opts.inter_op_num_threads
+(2, 1)
+>>> opts.get_session_config_entry("session.intra_op.allow_spinning")
+'0'
 """
 
 from __future__ import annotations
@@ -28,23 +61,32 @@ import argparse
 import hashlib
 import json
 import logging
+import os
 import sys
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import onnxruntime as ort
 import torch
 
-from .fusion import Detections
+from . import fusion
 from .manifest import LATE_FUSION, configuration_index
 from .nets import BRANCH_INPUTS, BRANCHES, FEATURES, EcoFusionNet, NativeStem
 from .targets import fuse, to_camera
 
 log = logging.getLogger(__name__)
 
+#: Export parity (ONNX Runtime vs PyTorch) bounds.
 TOLERANCE = {"features": 1e-4, "scores": 1e-4, "boxes_px": 0.01, "gate": 1e-4}
+#: Pipeline parity (Rust vs this module's pipeline, both on ONNX Runtime branch outputs) bounds.
+PIPELINE_TOLERANCE = {"boxes_px": 1e-4, "scores": 1e-5}
+#: How parity.json files written before the ``rounding`` key rounded their PyTorch detections.
+LEGACY_ROUNDING = {"boxes_px": 1e-4, "scores": 1e-6}
 N_SAMPLES = 256
-#: Configurations whose fused detections parity.json records.
+#: What ``export_parity`` compares the ONNX Runtime run with, unless ``--checkpoint`` names a live run.
+RECORDED = "the PyTorch outputs recorded in this file at export"
+#: Configurations whose PyTorch-fused detections parity.json records (the pipeline section has all of Φ).
 PARITY_CONFIGS: list[list[int]] = [[b] for b in range(7)] + [LATE_FUSION, list(range(7))]
 
 
@@ -57,24 +99,91 @@ def sha256(a: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
 
 
-def _dets_json(boxes, scores, labels) -> dict:
+def _dets_json(boxes, scores, labels, box_digits: int | None = None, score_digits: int | None = None) -> dict:
+    """Detections as plain lists; ``None`` digits keep the exact float64 value (float32 outputs stay exact)."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
     return {
-        "boxes": np.asarray(boxes, dtype=np.float64).reshape(-1, 4).round(4).tolist(),
-        "scores": np.asarray(scores, dtype=np.float64).reshape(-1).round(6).tolist(),
+        "boxes": (b if box_digits is None else b.round(box_digits)).tolist(),
+        "scores": (s if score_digits is None else s.round(score_digits)).tolist(),
         "labels": np.asarray(labels, dtype=np.int64).reshape(-1).tolist(),
     }
 
 
-def _outputs(stem_fn, branch_fn, gate_fn, inputs: dict[str, np.ndarray]) -> dict:
+def _features_json(feats: dict[str, np.ndarray]) -> dict:
+    out = {}
+    for k, f in feats.items():
+        flat = f.reshape(-1).astype(np.float64)
+        stride = max(1, flat.size // N_SAMPLES)
+        out[k] = {
+            "shape": list(f.shape),
+            "stride": stride,
+            "samples": flat[::stride][:N_SAMPLES].tolist(),
+            "sum": float(flat.sum()),
+            "mean": float(flat.mean()),
+        }
+    return out
+
+
+def _cores() -> int:
+    """The CPUs this process may run on (what Rust's ``available_parallelism`` sizes the service's pool to)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def session_options(threads: int | None = None) -> ort.SessionOptions:
+    """ONNX Runtime options equal to the Rust service's (``service/src/runtime``).
+
+    The service runs every session on one global pool: intra-op threads = the cores
+    (``threads`` overrides), one inter-op thread, spinning off, default (``ORT_ENABLE_ALL``)
+    graph optimisation, sequential execution, CPU provider. Python has no global pool; a
+    per-session pool of the same size computes the same kernels with the same partitioning.
+    """
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads or _cores()
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    so.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    so.log_severity_level = 2
+    return so
+
+
+def _session_json(so: ort.SessionOptions) -> dict:
+    return {
+        "runtime": f"onnxruntime {ort.__version__} (Python), CPUExecutionProvider",
+        "intra_op_threads": so.intra_op_num_threads,
+        "inter_op_threads": so.inter_op_num_threads,
+        "spinning": False,
+        "graph_optimization": "ORT_ENABLE_ALL",
+        "execution_mode": "sequential",
+    }
+
+
+def _raw_outputs(stem_fn, branch_fn, gate_fn, inputs: dict[str, np.ndarray]) -> dict:
     feats = {k: stem_fn(FEATURES[k][0], inputs[k]) for k in FEATURES}
     branches = {b: branch_fn(b, [feats[k] for k in BRANCH_INPUTS[b]]) for b in BRANCHES}
     gates = {g: gate_fn(g, [feats[k] for k in FEATURES]) for g in ("deep", "attention")}
+    return {"feats": feats, "branches": branches, "gates": gates}
+
+
+def _fused(branches: dict, configs: Sequence[Sequence[int]]) -> dict[int, fusion.Detections]:
+    """The Python pipeline: every branch into the camera frame, then WBF per configuration."""
     cam = {b: to_camera(b, *branches[b]) for b in BRANCHES}
-    configs = {}
-    for c in PARITY_CONFIGS:
-        f = fuse(cam, c)
-        configs[str(configuration_index(c))] = {"branches": c, **_dets_json(f.boxes, f.scores, f.labels)}
-    return {"feats": feats, "branches": branches, "gates": gates, "configurations": configs}
+    return {i: fuse(cam, c) for i, c in enumerate(configs)}
+
+
+def _outputs(stem_fn, branch_fn, gate_fn, inputs: dict[str, np.ndarray]) -> dict:
+    out = _raw_outputs(stem_fn, branch_fn, gate_fn, inputs)
+    fused = _fused(out["branches"], PARITY_CONFIGS)
+    out["configurations"] = {
+        str(configuration_index(c)): {"branches": c, **_dets_json(fused[i].boxes, fused[i].scores, fused[i].labels)}
+        for i, c in enumerate(PARITY_CONFIGS)
+    }
+    return out
 
 
 def torch_outputs(net: EcoFusionNet, inputs: dict[str, np.ndarray]) -> dict:
@@ -97,10 +206,9 @@ def torch_outputs(net: EcoFusionNet, inputs: dict[str, np.ndarray]) -> dict:
     return _outputs(stem, branch, gate, inputs)
 
 
-def onnx_outputs(pack: Path, manifest: dict, inputs: dict[str, np.ndarray], threads: int = 2) -> dict:
-    """The same outputs from the pack's ONNX files in ONNX Runtime (CPU)."""
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
+def onnx_outputs(pack: Path, manifest: dict, inputs: dict[str, np.ndarray], threads: int | None = None) -> dict:
+    """The same outputs from the pack's ONNX files in ONNX Runtime (CPU, :func:`session_options`)."""
+    so = session_options(threads)
 
     def session(file: str) -> ort.InferenceSession:
         path = pack / file
@@ -127,73 +235,139 @@ def onnx_outputs(pack: Path, manifest: dict, inputs: dict[str, np.ndarray], thre
         sess, names = gates[kind]
         return sess.run(None, dict(zip(names, fs)))[0]
 
-    return _outputs(stem, branch, gate, inputs)
+    out = _outputs(stem, branch, gate, inputs)
+    out["session"] = _session_json(so)
+    return out
 
 
 def reference_json(out: dict, fixture: dict, inputs: dict[str, np.ndarray]) -> dict:
-    """The ``parity.json`` document for outputs ``out`` of fixture ``inputs``."""
-    feats = {}
-    for k, f in out["feats"].items():
-        flat = f.reshape(-1).astype(np.float64)
-        stride = max(1, flat.size // N_SAMPLES)
-        feats[k] = {
-            "shape": list(f.shape),
-            "stride": stride,
-            "samples": flat[::stride][:N_SAMPLES].tolist(),
-            "sum": float(flat.sum()),
-            "mean": float(flat.mean()),
-        }
+    """The PyTorch-form sections of ``parity.json`` for outputs ``out`` of fixture ``inputs``."""
     return {
         "fixture": {**fixture, "inputs": {k: {"shape": list(v.shape), "sha256": sha256(v)} for k, v in inputs.items()}},
         "tolerance": TOLERANCE,
-        "features": feats,
+        "rounding": {"boxes_px": None, "scores": None},
+        "features": _features_json(out["feats"]),
         "branches": {b: _dets_json(*d) for b, d in out["branches"].items()},
         "gates": {g: np.asarray(v).reshape(-1).tolist() for g, v in out["gates"].items()},
         "configurations": out["configurations"],
     }
 
 
-def write_reference(pack: Path, net: EcoFusionNet, inputs: dict[str, np.ndarray], fixture: dict) -> dict:
-    """Writes ``parity.json`` and ``parity_inputs.npz`` into ``pack`` from a PyTorch run."""
-    ref = reference_json(torch_outputs(net, inputs), fixture, inputs)
-    (pack / "parity.json").write_text(json.dumps(ref, indent=1) + "\n")
-    np.savez_compressed(pack / "parity_inputs.npz", **inputs)
-    return ref
+def pipeline_json(out: dict, configurations: Sequence[Sequence[int]]) -> dict:
+    """``parity.json["pipeline"]``: the Python pipeline on ONNX Runtime outputs ``out``, every configuration.
+
+    >>> from ecofusion_models.nets import BRANCHES
+    >>> z = (np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int64))
+    >>> br = {b: z for b in BRANCHES}
+    >>> br["camera_right"] = (np.array([[10, 10, 50, 50]], np.float32), np.array([0.9], np.float32), np.array([1]))
+    >>> p = pipeline_json({"feats": {}, "gates": {}, "branches": br, "session": {}}, [[2], [0], [0, 2]])
+    >>> [(c["index"], len(c["scores"])) for c in p["configurations"]]
+    [(0, 1), (1, 0), (2, 1)]
+    >>> p["configurations"][2]["scores"]  # float32 0.9, avg confidence rescaled by min(T, n) / T
+    [0.449999988]
+    """
+    fused = _fused(out["branches"], configurations)
+    return {
+        "description": (
+            "the Python pipeline (fusion.branch_to_camera, then fusion.weighted_boxes_fusion = ensemble_boxes) "
+            "on the ONNX Runtime outputs of this pack's files on the fixture frame"
+        ),
+        "session": out["session"],
+        "wbf": {
+            "iou_thr": fusion.IOU_THR,
+            "skip_box_thr": fusion.SKIP_BOX_THR,
+            "conf_type": fusion.CONF_TYPE,
+            "image_size": list(fusion.CAMERA_SIZE),
+        },
+        "tolerance": PIPELINE_TOLERANCE,
+        "features": _features_json(out["feats"]),
+        "gates": {g: np.asarray(v).reshape(-1).tolist() for g, v in out["gates"].items()},
+        "branches": {b: _dets_json(*d) for b, d in out["branches"].items()},
+        "configurations": [
+            {"index": i, "branches": list(c), **_dets_json(fused[i].boxes, fused[i].scores, fused[i].labels, 6, 9)}
+            for i, c in enumerate(configurations)
+        ],
+    }
 
 
-def _cmp_dets(what: str, a: dict, b: dict, tol: dict, problems: list[str]) -> None:
+# -- comparison ------------------------------------------------------------------------------
+
+
+def _max_abs(a, b) -> float:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.size == 0 and b.size == 0:
+        return 0.0
+    return float(np.max(np.abs(a.reshape(b.shape) - b)))
+
+
+def _cmp_dets(what: str, a: dict, b: dict, score_tol: float, box_tol: float, problems: list[str], worst: dict, key: str) -> None:
     la, lb = np.asarray(a["labels"]), np.asarray(b["labels"])
     if la.shape != lb.shape or not np.array_equal(la, lb):
         problems.append(f"{what}: labels {la.tolist()[:10]}... vs {lb.tolist()[:10]}... ({la.size} vs {lb.size})")
+        worst["label_mismatches"] = worst.get("label_mismatches", 0) + 1
         return
-    ds = np.max(np.abs(np.asarray(a["scores"]) - np.asarray(b["scores"])), initial=0.0)
-    db = np.max(np.abs(np.asarray(a["boxes"]).reshape(-1, 4) - np.asarray(b["boxes"]).reshape(-1, 4)), initial=0.0)
-    if ds > tol["scores"]:
-        problems.append(f"{what}: scores differ by {ds:.3g} > {tol['scores']}")
-    if db > tol["boxes_px"]:
-        problems.append(f"{what}: boxes differ by {db:.3g} px > {tol['boxes_px']}")
+    ds = _max_abs(a["scores"], b["scores"])
+    db = _max_abs(np.asarray(a["boxes"]).reshape(-1, 4), np.asarray(b["boxes"]).reshape(-1, 4))
+    worst[f"{key}_scores"] = max(worst.get(f"{key}_scores", 0.0), ds)
+    worst[f"{key}_boxes_px"] = max(worst.get(f"{key}_boxes_px", 0.0), db)
+    if ds > score_tol:
+        problems.append(f"{what}: scores differ by {ds:.3g} > {score_tol}")
+    if db > box_tol:
+        problems.append(f"{what}: boxes differ by {db:.3g} px > {box_tol}")
 
 
-def compare(ref: dict, got: dict, tol: dict = TOLERANCE) -> list[str]:
-    """Mismatches between two ``parity.json``-form documents (empty: parity holds)."""
-    problems: list[str] = []
-    for k, r in ref["features"].items():
-        g = got["features"].get(k)
+def _cmp_features(ref: dict, got: dict, tol: float, problems: list[str], worst: dict, what: str = "features") -> None:
+    for k, r in ref.items():
+        g = got.get(k)
         if g is None or g["shape"] != r["shape"]:
-            problems.append(f"features {k}: shape {None if g is None else g['shape']} vs {r['shape']}")
+            problems.append(f"{what} {k}: shape {None if g is None else g['shape']} vs {r['shape']}")
             continue
-        d = np.max(np.abs(np.asarray(r["samples"]) - np.asarray(g["samples"])), initial=0.0)
-        if d > tol["features"]:
-            problems.append(f"features {k}: samples differ by {d:.3g} > {tol['features']}")
+        d = _max_abs(r["samples"], g["samples"])
+        worst["features"] = max(worst.get("features", 0.0), d)
+        if d > tol:
+            problems.append(f"{what} {k}: samples differ by {d:.3g} > {tol}")
+
+
+def compare(ref: dict, got: dict, tol: dict = TOLERANCE, worst: dict | None = None) -> list[str]:
+    """Mismatches between two ``parity.json``-form documents (empty: parity holds).
+
+    ``worst``, if given, receives the largest differences seen (``features``, ``gate``,
+    ``branch_scores``, ``branch_boxes_px``, ``configuration_scores``, ``configuration_boxes_px``).
+    """
+    worst = {} if worst is None else worst
+    problems: list[str] = []
+    _cmp_features(ref["features"], got["features"], tol["features"], problems, worst)
     for b, r in ref["branches"].items():
-        _cmp_dets(f"branch {b}", r, got["branches"][b], tol, problems)
+        _cmp_dets(f"branch {b}", r, got["branches"][b], tol["scores"], tol["boxes_px"], problems, worst, "branch")
     for g, r in ref["gates"].items():
-        d = np.max(np.abs(np.asarray(r) - np.asarray(got["gates"][g])), initial=0.0)
+        d = _max_abs(r, got["gates"][g])
+        worst["gate"] = max(worst.get("gate", 0.0), d)
         if d > tol["gate"]:
             problems.append(f"gate {g}: losses differ by {d:.3g} > {tol['gate']}")
     for c, r in ref["configurations"].items():
-        _cmp_dets(f"configuration {c} {r['branches']}", r, got["configurations"][c], tol, problems)
+        what = f"configuration {c} {r['branches']}"
+        _cmp_dets(what, r, got["configurations"][c], tol["scores"], tol["boxes_px"], problems, worst, "configuration")
     return problems
+
+
+def compare_pipeline(ref: dict, got: dict) -> list[str]:
+    """Mismatches between two ``pipeline`` sections (the recorded one and a fresh run)."""
+    tol = ref.get("tolerance", PIPELINE_TOLERANCE)
+    worst: dict = {}
+    problems: list[str] = []
+    _cmp_features(ref["features"], got["features"], TOLERANCE["features"], problems, worst, "pipeline features")
+    for b, r in ref["branches"].items():
+        _cmp_dets(f"pipeline branch {b}", r, got["branches"][b], tol["scores"], tol["boxes_px"], problems, worst, "branch")
+    rc, gc = ref["configurations"], got["configurations"]
+    if [c["branches"] for c in rc] != [c["branches"] for c in gc]:
+        return problems + [f"pipeline configurations: {len(rc)} recorded, {len(gc)} in the manifest's Φ (or another order)"]
+    for r, g in zip(rc, gc):
+        what = f"pipeline configuration {r['index']} {r['branches']}"
+        _cmp_dets(what, r, g, tol["scores"], tol["boxes_px"], problems, worst, "configuration")
+    return problems
+
+
+# -- pack I/O --------------------------------------------------------------------------------
 
 
 def load_inputs(pack: Path) -> dict[str, np.ndarray]:
@@ -209,8 +383,62 @@ def load_inputs(pack: Path) -> dict[str, np.ndarray]:
     return inputs
 
 
-def check_pack(pack: Path, checkpoint: Path | None = None) -> list[str]:
-    """Runs the pack in ONNX Runtime and compares with ``parity.json`` (and a checkpoint's PyTorch run)."""
+def _dump(obj, indent: int = 0) -> str:
+    """JSON with one key per line but number lists (and lists of them) on one line: readable, and a
+    fraction of ``indent=1``'s size for the pipeline's thousands of boxes."""
+    pad = " " * (indent + 1)
+    if isinstance(obj, dict):
+        if not obj:
+            return "{}"
+        items = [f"{pad}{json.dumps(k)}: {_dump(v, indent + 1)}" for k, v in obj.items()]
+        return "{\n" + ",\n".join(items) + "\n" + " " * indent + "}"
+    if isinstance(obj, list) and any(isinstance(v, dict) for v in obj):
+        return "[\n" + ",\n".join(pad + _dump(v, indent + 1) for v in obj) + "\n" + " " * indent + "]"
+    return json.dumps(obj, separators=(",", ":"))
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(_dump(doc) + "\n")
+    tmp.replace(path)
+
+
+def _export_parity_json(against: str, problems: list[str], worst: dict) -> dict:
+    return {
+        "description": "ONNX Runtime (this pack's files, pipeline.session options) vs PyTorch, issue 4",
+        "against": against,
+        "max_abs_diff": {k: worst[k] for k in sorted(worst)},
+        "tolerance": TOLERANCE,
+        "holds": not problems,
+        "mismatches": problems,
+    }
+
+
+def _manifest_configurations(m: dict) -> list[list[int]]:
+    return [list(c) for c in m["configurations"]]
+
+
+def write_reference(pack: Path, net: EcoFusionNet, inputs: dict[str, np.ndarray], fixture: dict) -> dict:
+    """Writes ``parity.json`` and ``parity_inputs.npz`` into ``pack`` (its ONNX files and
+    ``manifest.json`` already written): the PyTorch run of ``net``, the export parity of the
+    ONNX files against it, and the pipeline reference on their ONNX Runtime outputs.
+    """
+    from . import manifest as mf
+
+    pack = Path(pack)
+    ref = reference_json(torch_outputs(net, inputs), fixture, inputs)
+    np.savez_compressed(pack / "parity_inputs.npz", **inputs)
+    m = mf.load(pack / "manifest.json")
+    ort_out = onnx_outputs(pack, m, inputs)
+    worst: dict = {}
+    problems = compare(ref, reference_json(ort_out, fixture, inputs), worst=worst)
+    ref["export_parity"] = _export_parity_json(RECORDED, problems, worst)
+    ref["pipeline"] = pipeline_json(ort_out, _manifest_configurations(m))
+    _write_json(pack / "parity.json", ref)
+    return ref
+
+
+def _load_checked(pack: Path) -> tuple[dict, dict, dict[str, np.ndarray]]:
     from . import manifest as mf
 
     m = mf.load(pack / "manifest.json")
@@ -223,15 +451,68 @@ def check_pack(pack: Path, checkpoint: Path | None = None) -> list[str]:
         want = ref["fixture"]["inputs"][k]["sha256"]
         if sha256(v) != want:
             raise ParityError(f"parity_inputs.npz[{k}]: SHA-256 {sha256(v)} differs from parity.json's {want}")
-    got = reference_json(onnx_outputs(pack, m, inputs), ref["fixture"], inputs)
-    problems = [f"onnx vs parity.json: {p}" for p in compare(ref, got)]
+    return m, ref, inputs
+
+
+def _export_problems(ref: dict, got: dict, inputs, checkpoint: Path | None, worst: dict) -> tuple[list[str], str]:
+    problems = [f"onnx vs parity.json: {p}" for p in compare(ref, got, worst=worst)]
+    against = RECORDED
     if checkpoint is not None:
         from .train import load_net
 
-        net = load_net(checkpoint)
-        live = reference_json(torch_outputs(net, inputs), ref["fixture"], inputs)
-        problems += [f"onnx vs pytorch checkpoint: {p}" for p in compare(live, got)]
+        live = reference_json(torch_outputs(load_net(checkpoint), inputs), ref["fixture"], inputs)
+        worst.clear()
+        problems += [f"onnx vs pytorch checkpoint: {p}" for p in compare(live, got, worst=worst)]
+        against = f"a live PyTorch run of checkpoint {checkpoint.name} (and the recorded outputs)"
+    return problems, against
+
+
+def check_pack(pack: Path, checkpoint: Path | None = None) -> list[str]:
+    """Runs the pack in ONNX Runtime and compares with ``parity.json`` (and a checkpoint's PyTorch
+    run): export parity, and the recorded pipeline section against a fresh pipeline run. Writes nothing.
+    """
+    pack = Path(pack)
+    m, ref, inputs = _load_checked(pack)
+    ort_out = onnx_outputs(pack, m, inputs)
+    problems, _ = _export_problems(ref, reference_json(ort_out, ref["fixture"], inputs), inputs, checkpoint, {})
+    if "pipeline" not in ref:
+        problems.append(f"parity.json has no pipeline section: run `python -m ecofusion_models.parity --pack {pack}`")
+    else:
+        problems += compare_pipeline(ref["pipeline"], pipeline_json(ort_out, _manifest_configurations(m)))
     return problems
+
+
+def regenerate(pack: Path, checkpoint: Path | None = None) -> tuple[dict, list[str]]:
+    """Rewrites ``parity.json``'s ``export_parity`` and ``pipeline`` sections from a fresh ONNX
+    Runtime run of ``pack`` (the PyTorch sections stay); returns the document and the export
+    parity mismatches.
+    """
+    pack = Path(pack)
+    m, ref, inputs = _load_checked(pack)
+    ort_out = onnx_outputs(pack, m, inputs)
+    worst: dict = {}
+    problems, against = _export_problems(ref, reference_json(ort_out, ref["fixture"], inputs), inputs, checkpoint, worst)
+    rounding = ref.get("rounding", LEGACY_ROUNDING)
+    if any(v is not None for v in rounding.values()):
+        against += (
+            f" (recorded rounded: boxes to {rounding['boxes_px']:g} px, scores to {rounding['scores']:g}; "
+            "the differences include that rounding)"
+        )
+    ref["export_parity"] = _export_parity_json(against, problems, worst)
+    ref["pipeline"] = pipeline_json(ort_out, _manifest_configurations(m))
+    _write_json(pack / "parity.json", ref)
+    return ref, problems
+
+
+def _summary(ref: dict) -> str:
+    ep = ref["export_parity"]["max_abs_diff"]
+    n = sum(len(c["scores"]) for c in ref["pipeline"]["configurations"])
+    return (
+        f"export parity (ONNX vs PyTorch): features {ep.get('features', 0):.2e}, gates {ep.get('gate', 0):.2e}, "
+        f"branch scores {ep.get('branch_scores', 0):.2e}, branch boxes {ep.get('branch_boxes_px', 0):.2e} px, "
+        f"fused scores {ep.get('configuration_scores', 0):.2e}, fused boxes {ep.get('configuration_boxes_px', 0):.2e} px; "
+        f"pipeline reference: {len(ref['pipeline']['configurations'])} configurations, {n} fused boxes"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -239,12 +520,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ecofusion_models.parity", description=__doc__.split("\n")[0])
     ap.add_argument("--pack", type=Path, required=True, help="model pack folder (manifest.json, *.onnx, parity.json)")
     ap.add_argument("--checkpoint", type=Path, help="also compare with a live PyTorch run of this checkpoint")
+    ap.add_argument("--check-only", action="store_true", help="compare only; do not rewrite parity.json")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        problems = check_pack(args.pack, args.checkpoint)
-    except (ParityError, ValueError, OSError) as e:
-        print(f"parity: {e}", file=sys.stderr)
+        if args.check_only:
+            problems = check_pack(args.pack, args.checkpoint)
+        else:
+            ref, problems = regenerate(args.pack, args.checkpoint)
+            print(f"parity: wrote {args.pack / 'parity.json'}: {_summary(ref)}")
+    except (ParityError, ValueError, OSError, KeyError) as e:
+        print(f"parity: {e!r}" if isinstance(e, KeyError) else f"parity: {e}", file=sys.stderr)
         return 2
     for p in problems:
         print(f"MISMATCH {p}")

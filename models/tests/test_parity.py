@@ -1,7 +1,9 @@
-"""A pack written from random weights passes its own parity check, and a tampered one fails it."""
+"""A pack written from random weights passes its own parity check, and a tampered one fails it;
+the pipeline reference is the Python pipeline on the pack's ONNX Runtime outputs."""
 
 from __future__ import annotations
 
+import doctest
 import json
 import shutil
 
@@ -48,9 +50,21 @@ def pack(tmp_path_factory):
     return out
 
 
-def test_pack_passes_parity(pack):
+def test_doctests():
+    res = doctest.testmod(parity)
+    assert res.failed == 0 and res.attempted >= 4
+
+
+def test_pack_passes_parity(pack, tmp_path):
     assert parity.check_pack(pack) == []
-    assert parity.main(["--pack", str(pack)]) == 0
+    assert parity.main(["--pack", str(pack), "--check-only"]) == 0
+    copy = tmp_path / "copy"
+    shutil.copytree(pack, copy)
+    before = json.loads((copy / "parity.json").read_text())
+    assert parity.main(["--pack", str(copy)]) == 0
+    after = json.loads((copy / "parity.json").read_text())
+    # Regenerating rewrites the ONNX Runtime sections to the same values and keeps the PyTorch ones.
+    assert after == before
 
 
 def test_parity_json_has_what_rust_needs(pack):
@@ -63,6 +77,69 @@ def test_parity_json_has_what_rust_needs(pack):
     assert str(mf.late_fusion_index()) in ref["configurations"]
     for k, v in ref["fixture"]["inputs"].items():
         assert len(v["sha256"]) == 64, k
+    assert ref["rounding"] == {"boxes_px": None, "scores": None}
+    ep = ref["export_parity"]
+    assert ep["holds"] and ep["mismatches"] == []
+    assert set(ep["max_abs_diff"]) >= {"features", "gate", "branch_scores", "branch_boxes_px", "configuration_boxes_px"}
+    assert all(0 <= v <= ep["tolerance"].get(k.split("_", 1)[-1], 1.0) for k, v in ep["max_abs_diff"].items() if k != "label_mismatches")
+    p = ref["pipeline"]
+    assert p["tolerance"] == {"boxes_px": 1e-4, "scores": 1e-5}
+    assert p["wbf"] == {"iou_thr": 0.4, "skip_box_thr": 0.01, "conf_type": "avg", "image_size": [672, 376]}
+    assert p["session"]["inter_op_threads"] == 1 and p["session"]["spinning"] is False
+    assert set(p["features"]) == set(FEATURES) and len(p["gates"]["deep"]) == 127
+    assert set(p["branches"]) == set(ref["branches"])
+    phi = mf.all_configurations()
+    assert [c["branches"] for c in p["configurations"]] == phi
+    assert [c["index"] for c in p["configurations"]] == list(range(len(phi)))
+
+
+def test_pipeline_is_the_python_pipeline_on_onnx_outputs(pack):
+    """Recomputed here from the ONNX files: projection, then ensemble_boxes WBF per configuration."""
+    from ecofusion_models.fusion import weighted_boxes_fusion
+    from ecofusion_models.nets import BRANCHES
+    from ecofusion_models.targets import to_camera
+
+    ref = json.loads((pack / "parity.json").read_text())
+    m = mf.load(pack / "manifest.json")
+    out = parity.onnx_outputs(pack, m, parity.load_inputs(pack))
+    for b in BRANCHES:
+        boxes, scores, labels = out["branches"][b]
+        rec = ref["pipeline"]["branches"][b]
+        assert np.array_equal(np.asarray(rec["boxes"]).reshape(-1, 4), boxes.astype(np.float64)), b  # exact float32 values
+        assert np.array_equal(rec["scores"], scores.astype(np.float64)) and rec["labels"] == labels.tolist(), b
+    cam = {b: to_camera(b, *out["branches"][b]) for b in BRANCHES}
+    n_boxes = 0
+    for c in ref["pipeline"]["configurations"]:
+        f = weighted_boxes_fusion([cam[BRANCHES[i]] for i in c["branches"]])
+        assert c["labels"] == f.labels.tolist(), c["index"]
+        assert np.allclose(c["boxes"], f.boxes.reshape(-1, 4), atol=5e-7, rtol=0) if len(f) else c["boxes"] == []
+        assert np.allclose(c["scores"], f.scores, atol=5e-10, rtol=0)
+        n_boxes += len(f)
+    assert n_boxes > 0, "the random pack's fixture gives no fused box: the test would prove nothing"
+    late = ref["pipeline"]["configurations"][mf.late_fusion_index()]
+    assert late["branches"] == mf.LATE_FUSION and late["scores"] == sorted(late["scores"], reverse=True)
+
+
+def test_tampered_pipeline_reference_fails_and_regenerates(pack, tmp_path):
+    bad = tmp_path / "badp"
+    shutil.copytree(pack, bad)
+    ref = json.loads((bad / "parity.json").read_text())
+    c = next(c for c in ref["pipeline"]["configurations"] if c["boxes"])
+    c["boxes"][0][0] += 5e-5  # within the pipeline bound
+    (bad / "parity.json").write_text(json.dumps(ref))
+    assert parity.check_pack(bad) == []
+    c["boxes"][0][0] += 1e-4  # now 1.5e-4 px off
+    (bad / "parity.json").write_text(json.dumps(ref))
+    problems = parity.check_pack(bad)
+    assert any(p.startswith(f"pipeline configuration {c['index']} ") and "boxes differ" in p for p in problems), problems
+    assert parity.main(["--pack", str(bad), "--check-only"]) == 1
+    del ref["pipeline"]
+    (bad / "parity.json").write_text(json.dumps(ref))
+    assert any("no pipeline section" in p for p in parity.check_pack(bad))
+    # The parity command alone writes it back.
+    assert parity.main(["--pack", str(bad)]) == 0
+    assert parity.check_pack(bad) == []
+    assert json.loads((bad / "parity.json").read_text())["pipeline"] == json.loads((pack / "parity.json").read_text())["pipeline"]
 
 
 def test_tampered_pack_fails_parity(pack, tmp_path):
@@ -75,7 +152,12 @@ def test_tampered_pack_fails_parity(pack, tmp_path):
     export_stem(other.stems["radar"], bad / mf.stem_file("radar"))
     problems = parity.check_pack(bad)
     assert any("features radar" in p for p in problems)
+    assert parity.main(["--pack", str(bad), "--check-only"]) == 1
+    # Regenerating records the failed export parity (and still exits 1).
     assert parity.main(["--pack", str(bad)]) == 1
+    ep = json.loads((bad / "parity.json").read_text())["export_parity"]
+    assert not ep["holds"] and any("features radar" in p for p in ep["mismatches"])
+    assert ep["max_abs_diff"]["features"] > 1e-4
 
 
 def test_changed_fixture_is_refused(pack, tmp_path):

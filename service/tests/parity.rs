@@ -1,13 +1,31 @@
-//! Rust/Python parity on a real model pack (issue 5: stem features within
-//! 1e-4, identical fused detections within 1e-4 in box coordinates): the
-//! trainer's export writes `parity.json` (PyTorch outputs on a fixture frame)
-//! and `parity_inputs.npz` (the native uint8 inputs) into the pack; this
-//! test runs the same inputs through the service's stems, branches, gates,
-//! BEV projection and WBF and compares.
+//! Rust/Python parity on a real model pack.
+//!
+//! Issue 5's done-when: stem features within 1e-4, identical fused detections
+//! within 1e-4 in box coordinates. `python -m ecofusion_models.parity --pack
+//! DIR` (also run by the trainer's export) writes into the pack
+//! `parity_inputs.npz` (the fixture frame's native uint8 inputs) and
+//! `parity.json`, which holds
+//!
+//! * the PyTorch outputs on that frame (`features`, `branches`, `gates`,
+//!   `configurations`) and `export_parity`, the ONNX-vs-PyTorch differences
+//!   Python measured (issue 4; Python asserts them, and so does
+//!   [`rust_onnx_matches_the_pytorch_export`] here with the same bounds);
+//! * `pipeline`: the ONNX Runtime outputs of the pack's files on that frame
+//!   (session options as `service/src/runtime`) and the *Python pipeline*
+//!   (BEV->camera projection, `ensemble_boxes` WBF) on those outputs for every
+//!   configuration of Φ.
+//!
+//! [`rust_pipeline_matches_the_python_pipeline`] compares pipelines on the
+//! same branch outputs, so float32 differences between PyTorch's and ONNX
+//! Runtime's kernels do not enter: fused boxes within 1e-4 px, scores within
+//! 1e-5, labels, count and order equal, both on the branch outputs Python
+//! recorded (the projection and fusion alone) and on the service's own ONNX
+//! Runtime run (stems, branches, projection, fusion); boxes and scores are
+//! compared as the service publishes them (`f32`).
 //!
 //! Packs checked: `$ECOFUSION_PARITY_PACK`, `models/pack`, `target/pack-smoke`.
 //! An absent pack is skipped with a message; a present one must pass (and
-//! must carry its parity files).
+//! must carry its parity files, with the `pipeline` section).
 
 use ecofusion_service::branches::run_branch;
 use ecofusion_service::fuse::BoxDet;
@@ -16,6 +34,7 @@ use ecofusion_service::fuse::wbf::{WbfParams, weighted_boxes_fusion};
 use ecofusion_service::gate::run_learned;
 use ecofusion_service::pack::ModelPack;
 use ecofusion_service::stems::{FeatureMap, run_image};
+use ecofusion_types::manifest::Manifest;
 use ecofusion_types::{Branch, BranchSet};
 use ort::session::RunOptions;
 use serde_json::Value;
@@ -28,6 +47,13 @@ fn packs() -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::env::var_os("ECOFUSION_PARITY_PACK").map(PathBuf::from).into_iter().collect();
     v.push(root.join("models/pack"));
     v.push(root.join("target/pack-smoke"));
+    v.retain(|p| {
+        let present = p.join("manifest.json").is_file();
+        if !present {
+            eprintln!("parity: skipping {}: no pack there", p.display());
+        }
+        present
+    });
     v
 }
 
@@ -60,9 +86,10 @@ fn read_npz(path: &Path) -> BTreeMap<String, (Vec<usize>, Vec<u8>)> {
 }
 
 fn dets_of(v: &Value) -> Vec<BoxDet> {
-    let boxes = v["boxes"].as_array().unwrap();
-    let scores = v["scores"].as_array().unwrap();
-    let labels = v["labels"].as_array().unwrap();
+    let boxes = v["boxes"].as_array().expect("boxes");
+    let scores = v["scores"].as_array().expect("scores");
+    let labels = v["labels"].as_array().expect("labels");
+    assert_eq!(boxes.len(), scores.len());
     (0..scores.len())
         .map(|i| {
             let b: Vec<f64> = boxes[i].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
@@ -75,10 +102,57 @@ fn dets_of(v: &Value) -> Vec<BoxDet> {
         .collect()
 }
 
-/// Largest score and box differences seen, for the report.
-static MAX_DIFF: std::sync::Mutex<[f64; 3]> = std::sync::Mutex::new([0.0; 3]);
+fn branch_set(v: &Value) -> BranchSet {
+    v.as_array().unwrap().iter().map(|b| Branch::try_from(b.as_u64().unwrap() as u32).unwrap()).collect()
+}
 
-fn compare_dets(what: &str, want: &[BoxDet], got: &[BoxDet], score_tol: f64, box_tol: f64, problems: &mut Vec<String>) {
+/// The service's projection and fusion (`service/src/ecofusion`, step 6) of
+/// native-frame branch outputs (`branches[b.index()]`) for `config`, in f64.
+fn fuse(m: &Manifest, branches: &[Vec<BoxDet>], config: BranchSet) -> Vec<BoxDet> {
+    let lists: Vec<Vec<BoxDet>> = config
+        .iter()
+        .map(|b| {
+            let spec = &m.branches[b.index()];
+            to_camera_right(&branches[b.index()], spec.frame, spec.frame_size)
+        })
+        .collect();
+    weighted_boxes_fusion(&lists, None, &WbfParams::default()).unwrap().into_iter().map(|f| f.det).collect()
+}
+
+/// [`fuse`] as the service publishes it: the `Detection` fields are `f32`.
+fn fuse_published(m: &Manifest, branches: &[Vec<BoxDet>], config: BranchSet) -> Vec<BoxDet> {
+    fuse(m, branches, config)
+        .into_iter()
+        .map(|d| BoxDet { bbox: d.bbox.map(|v| v as f32 as f64), score: d.score as f32 as f64, ..d })
+        .collect()
+}
+
+/// Largest differences seen, by what was compared.
+#[derive(Default)]
+struct Worst(BTreeMap<&'static str, f64>);
+
+impl Worst {
+    fn see(&mut self, key: &'static str, d: f64) {
+        let e = self.0.entry(key).or_insert(0.0);
+        *e = e.max(d);
+    }
+    fn get(&self, key: &str) -> f64 {
+        self.0.get(key).copied().unwrap_or(0.0)
+    }
+}
+
+/// Same count, labels and order; scores and boxes within bounds.
+#[allow(clippy::too_many_arguments)]
+fn compare_dets(
+    what: &str,
+    want: &[BoxDet],
+    got: &[BoxDet],
+    score_tol: f64,
+    box_tol: f64,
+    worst: &mut Worst,
+    key: (&'static str, &'static str),
+    problems: &mut Vec<String>,
+) {
     if want.len() != got.len() || want.iter().zip(got).any(|(a, b)| a.label != b.label) {
         problems.push(format!(
             "{what}: {} detections (labels {:?}) vs Python's {} ({:?})",
@@ -92,117 +166,238 @@ fn compare_dets(what: &str, want: &[BoxDet], got: &[BoxDet], score_tol: f64, box
     for (i, (a, b)) in want.iter().zip(got).enumerate() {
         let ds = (a.score - b.score).abs();
         let db = (0..4).map(|k| (a.bbox[k] - b.bbox[k]).abs()).fold(0.0, f64::max);
-        {
-            let mut m = MAX_DIFF.lock().unwrap();
-            m[0] = m[0].max(ds);
-            m[1] = m[1].max(db);
-        }
+        worst.see(key.0, ds);
+        worst.see(key.1, db);
         if ds > score_tol || db > box_tol {
             problems.push(format!(
-                "{what}[{i}]: score differs by {ds:.3e}, box by {db:.3e} px ({:?} vs {:?})",
+                "{what}[{i}]: score differs by {ds:.3e} (bound {score_tol:e}), box by {db:.3e} px (bound {box_tol:e}): {:?} vs Python's {:?}",
                 b.bbox, a.bbox
             ));
         }
     }
 }
 
-fn check(pack_dir: &Path) -> Vec<String> {
-    *MAX_DIFF.lock().unwrap() = [0.0; 3];
+/// Largest difference between a feature map's data and a `parity.json` features entry.
+fn feature_diff(key: &str, data: &[f32], shape: &[usize], r: &Value, problems: &mut Vec<String>) -> f64 {
+    let want: Vec<usize> = r["shape"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
+    if want != shape {
+        problems.push(format!("features {key}: shape {shape:?} vs Python's {want:?}"));
+        return f64::INFINITY;
+    }
+    let stride = r["stride"].as_u64().unwrap() as usize;
+    r["samples"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+        .map(|(k, v)| (data[k * stride] as f64 - v.as_f64().unwrap()).abs())
+        .fold(0.0, f64::max)
+}
+
+/// One pack's fixture frame through the service's stems, branches and gates.
+struct Run {
+    reference: Value,
+    manifest: Manifest,
+    /// Per feature key, (data, shape).
+    features: BTreeMap<String, (Vec<f32>, Vec<usize>)>,
+    /// Native-frame detections, by `Branch::index`.
+    branches: Vec<Vec<BoxDet>>,
+    /// Gate name -> predicted losses.
+    gates: BTreeMap<&'static str, Vec<f32>>,
+}
+
+fn run_pack(pack_dir: &Path) -> Run {
     let ref_path = pack_dir.join("parity.json");
-    let inputs_path = pack_dir.join("parity_inputs.npz");
-    assert!(ref_path.is_file(), "{}: missing (the pack's export writes it)", ref_path.display());
+    assert!(
+        ref_path.is_file(),
+        "{}: missing (run `python -m ecofusion_models.parity --pack {}`)",
+        ref_path.display(),
+        pack_dir.display()
+    );
     let reference: Value = serde_json::from_str(&std::fs::read_to_string(&ref_path).unwrap()).unwrap();
-    let inputs = read_npz(&inputs_path);
+    let inputs = read_npz(&pack_dir.join("parity_inputs.npz"));
     let pack = ModelPack::load(pack_dir).unwrap();
-    let m = pack.manifest().clone();
+    let manifest = pack.manifest().clone();
     let rt = ecofusion_service::runtime::try_default().expect("ONNX Runtime (cargo xtask setup, or ORT_DYLIB_PATH)");
     let mut s = pack.open(rt).unwrap();
-    let tol = &reference["tolerance"];
-    let ftol = tol["features"].as_f64().unwrap_or(1e-4);
-    // The reference is PyTorch; ONNX Runtime's kernels differ from it in the last float32 bits, which
-    // moves boxes by up to ~1e-3 px: boxes are held to the reference's own `boxes_px` bound (0.01 px,
-    // 1.5e-5 of the image width), scores to 1e-4, features to 1e-4.
-    let box_tol = tol["boxes_px"].as_f64().unwrap_or(0.01);
-    let score_tol = tol["scores"].as_f64().unwrap_or(1e-4);
-    let mut problems = Vec::new();
-
-    // Stems: the same native inputs, feature samples compared.
-    let mut features = FeatureMap::default();
-    for i in &m.gates.deep.inputs {
+    let mut fm = FeatureMap::default();
+    let mut features = BTreeMap::new();
+    for i in &manifest.gates.deep.inputs {
         let key = i.tensor.name.as_str();
         let (_, bytes) = inputs.get(key).unwrap_or_else(|| panic!("parity_inputs.npz has no `{key}`"));
-        let spec = m.stem(i.stem).unwrap();
+        let spec = manifest.stem(i.stem).unwrap();
         let f = run_image(s.stems.get_mut(&i.stem).unwrap(), spec, bytes).unwrap();
-        let r = &reference["features"][key];
-        let shape: Vec<usize> = r["shape"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
-        if shape != f.shape {
-            problems.push(format!("features {key}: shape {:?} vs Python's {shape:?}", f.shape));
-            continue;
-        }
-        let stride = r["stride"].as_u64().unwrap() as usize;
-        let samples = r["samples"].as_array().unwrap();
-        let d = samples
-            .iter()
-            .enumerate()
-            .map(|(k, v)| (f.data[k * stride] as f64 - v.as_f64().unwrap()).abs())
-            .fold(0.0, f64::max);
-        {
-            let mut m = MAX_DIFF.lock().unwrap();
-            m[2] = m[2].max(d);
-        }
-        if d > ftol {
-            problems.push(format!("features {key}: samples differ by {d:.3e} > {ftol}"));
-        }
-        features.insert((i.stem, i.sensor), f);
+        features.insert(key.to_string(), (f.data.clone(), f.shape.clone()));
+        fm.insert((i.stem, i.sensor), f);
     }
     let ro = RunOptions::new().unwrap();
-
-    // Branches in their own frames.
-    let mut cam: Vec<Vec<BoxDet>> = Vec::new();
-    for b in Branch::ALL {
-        let spec = &m.branches[b.index()];
-        let got = run_branch(s.branch(b), spec, &features, &ro, || false).unwrap();
-        // parity.json rounds branch boxes to 1e-4 px and scores to 1e-6.
-        compare_dets(
-            &format!("branch {b}"),
-            &dets_of(&reference["branches"][b.name()]),
-            &got,
-            score_tol + 1e-6,
-            box_tol,
-            &mut problems,
-        );
-        cam.push(to_camera_right(&got, spec.frame, spec.frame_size));
-    }
-    // Gates.
+    let branches = Branch::ALL
+        .iter()
+        .map(|&b| run_branch(s.branch(b), &manifest.branches[b.index()], &fm, &ro, || false).unwrap())
+        .collect();
+    let mut gates = BTreeMap::new();
     for (name, spec, sess) in
-        [("deep", &m.gates.deep, &mut s.deep), ("attention", &m.gates.attention, &mut s.attention)]
+        [("deep", &manifest.gates.deep, &mut s.deep), ("attention", &manifest.gates.attention, &mut s.attention)]
     {
-        let got = run_learned(sess, spec, &features, m.configurations.len(), &ro, || false, &mut Vec::new()).unwrap();
-        let want = reference["gates"][name].as_array().unwrap();
-        let d = want.iter().zip(&got).map(|(w, g)| (w.as_f64().unwrap() - *g as f64).abs()).fold(0.0, f64::max);
-        if want.len() != got.len() || d > tol["gate"].as_f64().unwrap_or(1e-4) {
-            problems.push(format!("gate {name}: {} losses, differ by {d:.3e}", got.len()));
+        let got = run_learned(sess, spec, &fm, manifest.configurations.len(), &ro, || false, &mut Vec::new()).unwrap();
+        gates.insert(name, got);
+    }
+    Run { reference, manifest, features, branches, gates }
+}
+
+/// Issue 5: the service's stems match PyTorch within 1e-4; its projection and
+/// fusion equal the Python pipeline's on the same ONNX Runtime branch outputs.
+fn check_pipeline(run: &Run, worst: &mut Worst) -> Vec<String> {
+    let mut problems = Vec::new();
+    let r = &run.reference;
+    let p = &r["pipeline"];
+    if !p.is_object() {
+        return vec![
+            "parity.json has no `pipeline` section: run `python -m ecofusion_models.parity --pack <pack>`".into(),
+        ];
+    }
+    let box_tol = p["tolerance"]["boxes_px"].as_f64().unwrap();
+    let score_tol = p["tolerance"]["scores"].as_f64().unwrap();
+    assert!(box_tol <= 1e-4 && score_tol <= 1e-5, "pipeline tolerance loosened in parity.json: {}", p["tolerance"]);
+    // The Python side fused with the service's parameters.
+    let wbf = WbfParams::default();
+    let pw = &p["wbf"];
+    assert_eq!(pw["iou_thr"].as_f64(), Some(wbf.iou_thr), "{pw}");
+    assert_eq!(pw["skip_box_thr"].as_f64(), Some(wbf.skip_box_thr), "{pw}");
+    assert_eq!(pw["conf_type"].as_str(), Some("avg"), "{pw}");
+    let size: Vec<f64> = pw["image_size"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert_eq!(size, wbf.image_size, "{pw}");
+
+    // Stems: PyTorch reference within 1e-4 (and the Python ONNX Runtime run, reported).
+    let ftol = r["tolerance"]["features"].as_f64().unwrap_or(1e-4).min(1e-4);
+    for (key, (data, shape)) in &run.features {
+        let d = feature_diff(key, data, shape, &r["features"][key.as_str()], &mut problems);
+        worst.see("features vs pytorch", d);
+        if d > ftol {
+            problems.push(format!("features {key}: differ from PyTorch by {d:.3e} > {ftol}"));
+        }
+        let d = feature_diff(key, data, shape, &p["features"][key.as_str()], &mut problems);
+        worst.see("features vs python ort", d);
+        if d > ftol {
+            problems.push(format!("features {key}: differ from Python's ONNX Runtime run by {d:.3e} > {ftol}"));
         }
     }
-    // Fused configurations: projection + WBF, identical detections within 1e-4.
-    let configs = reference["configurations"].as_object().unwrap();
-    assert!(!configs.is_empty());
-    for (idx, r) in configs {
-        let branches: BranchSet = r["branches"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|b| Branch::try_from(b.as_u64().unwrap() as u32).unwrap())
-            .collect();
-        let lists: Vec<Vec<BoxDet>> = branches.iter().map(|b| cam[b.index()].clone()).collect();
-        let fused: Vec<BoxDet> =
-            weighted_boxes_fusion(&lists, None, &WbfParams::default()).unwrap().into_iter().map(|f| f.det).collect();
+    // Gates: PyTorch reference within its bound.
+    let gtol = r["tolerance"]["gate"].as_f64().unwrap_or(1e-4);
+    for (name, got) in &run.gates {
+        let want = r["gates"][*name].as_array().unwrap();
+        let d = want.iter().zip(got).map(|(w, g)| (w.as_f64().unwrap() - *g as f64).abs()).fold(0.0, f64::max);
+        worst.see("gates vs pytorch", d);
+        if want.len() != got.len() || d > gtol {
+            problems.push(format!("gate {name}: {} losses vs {}, differ by {d:.3e}", got.len(), want.len()));
+        }
+        let want = p["gates"][*name].as_array().unwrap();
+        let d = want.iter().zip(got).map(|(w, g)| (w.as_f64().unwrap() - *g as f64).abs()).fold(0.0, f64::max);
+        worst.see("gates vs python ort", d);
+        if want.len() != got.len() || d > gtol {
+            problems.push(format!("gate {name}: differs from Python's ONNX Runtime run by {d:.3e}"));
+        }
+    }
+    // Branch outputs: the service's ONNX Runtime run against Python's (the pipelines' inputs).
+    let mut recorded: Vec<Vec<BoxDet>> = Vec::new();
+    for b in Branch::ALL {
+        let want = dets_of(&p["branches"][b.name()]);
         compare_dets(
-            &format!("configuration {idx} ({branches})"),
-            &dets_of(r),
-            &fused,
-            score_tol + 1e-6,
+            &format!("branch {b} (ONNX Runtime, Rust vs Python)"),
+            &want,
+            &run.branches[b.index()],
+            score_tol,
             box_tol,
+            worst,
+            ("branch scores vs python ort", "branch boxes px vs python ort"),
+            &mut problems,
+        );
+        recorded.push(want);
+    }
+    // Fused configurations: every one Python recorded, on both inputs.
+    let configs = p["configurations"].as_array().unwrap();
+    assert!(!configs.is_empty(), "pipeline.configurations is empty");
+    for c in configs {
+        let set = branch_set(&c["branches"]);
+        let idx = c["index"].as_u64().unwrap() as usize;
+        let phi: Option<BranchSet> = run
+            .manifest
+            .configurations
+            .get(idx)
+            .map(|c| c.iter().map(|&b| Branch::try_from(b as u32).unwrap()).collect());
+        assert_eq!(phi, Some(set), "configuration {idx}: not the manifest's Φ[{idx}]");
+        let want = dets_of(c);
+        worst.see("fused boxes (count)", want.len() as f64);
+        // The same in f64, before the published f32 rounding (reported; bounded by the published check).
+        compare_dets(
+            &format!("configuration {idx} ({set}), projection + WBF of Python's branch outputs, f64"),
+            &want,
+            &fuse(&run.manifest, &recorded, set),
+            score_tol,
+            box_tol,
+            worst,
+            ("pipeline-only f64 scores", "pipeline-only f64 boxes px"),
+            &mut problems,
+        );
+        compare_dets(
+            &format!("configuration {idx} ({set}), projection + WBF of Python's branch outputs"),
+            &want,
+            &fuse_published(&run.manifest, &recorded, set),
+            score_tol,
+            box_tol,
+            worst,
+            ("pipeline-only scores", "pipeline-only boxes px"),
+            &mut problems,
+        );
+        compare_dets(
+            &format!("configuration {idx} ({set}), the service's own run"),
+            &want,
+            &fuse_published(&run.manifest, &run.branches, set),
+            score_tol,
+            box_tol,
+            worst,
+            ("end-to-end scores", "end-to-end boxes px"),
+            &mut problems,
+        );
+    }
+    worst.see("configurations", configs.len() as f64);
+    problems
+}
+
+/// Issue 4's export parity, as the service sees it: its ONNX Runtime branch
+/// outputs and fused configurations against the PyTorch ones, within
+/// `parity.json`'s own bounds (boxes 0.01 px, scores 1e-4): float32 kernel
+/// differences, amplified by box decoding, move boxes by up to ~1e-3 px.
+fn check_export(run: &Run, worst: &mut Worst) -> Vec<String> {
+    let mut problems = Vec::new();
+    let r = &run.reference;
+    let tol = &r["tolerance"];
+    // Files written before the `rounding` key rounded PyTorch scores to 1e-6 (boxes to 1e-4 px).
+    let rounding = if r.get("rounding").is_some() { 0.0 } else { 1e-6 };
+    let score_tol = tol["scores"].as_f64().unwrap_or(1e-4) + rounding;
+    let box_tol = tol["boxes_px"].as_f64().unwrap_or(0.01);
+    for b in Branch::ALL {
+        compare_dets(
+            &format!("branch {b} (Rust ONNX Runtime vs PyTorch)"),
+            &dets_of(&r["branches"][b.name()]),
+            &run.branches[b.index()],
+            score_tol,
+            box_tol,
+            worst,
+            ("branch scores", "branch boxes px"),
+            &mut problems,
+        );
+    }
+    for (idx, c) in r["configurations"].as_object().unwrap() {
+        let set = branch_set(&c["branches"]);
+        compare_dets(
+            &format!("configuration {idx} ({set}) (Rust ONNX Runtime vs PyTorch)"),
+            &dets_of(c),
+            &fuse_published(&run.manifest, &run.branches, set),
+            score_tol,
+            box_tol,
+            worst,
+            ("fused scores", "fused boxes px"),
             &mut problems,
         );
     }
@@ -210,26 +405,59 @@ fn check(pack_dir: &Path) -> Vec<String> {
 }
 
 #[test]
-fn rust_matches_python_on_the_pack_fixture_frame() {
+fn rust_pipeline_matches_the_python_pipeline() {
     let mut checked = 0;
     for p in packs() {
-        if !p.join("manifest.json").is_file() {
-            eprintln!("parity: skipping {}: no pack there", p.display());
-            continue;
-        }
-        let problems = check(&p);
-        assert!(problems.is_empty(), "{}: Rust/Python parity fails:\n  {}", p.display(), problems.join("\n  "));
-        let m = *MAX_DIFF.lock().unwrap();
-        eprintln!(
-            "parity: {} matches parity.json (max differences: features {:.2e}, scores {:.2e}, boxes {:.2e} px)",
+        let run = run_pack(&p);
+        let mut w = Worst::default();
+        let problems = check_pipeline(&run, &mut w);
+        assert!(
+            problems.is_empty(),
+            "{}: Rust/Python pipeline parity fails:\n  {}",
             p.display(),
-            m[2],
-            m[0],
-            m[1]
+            problems.join("\n  ")
+        );
+        eprintln!(
+            "parity: {}: pipeline matches Python's on {} configurations ({} fused boxes at most): \
+             features {:.2e} vs PyTorch ({:.2e} vs Python ORT); branch outputs vs Python ORT: scores {:.2e}, boxes {:.2e} px; \
+             fused, projection + WBF alone: scores {:.2e}, boxes {:.2e} px as published (f32), {:.2e} px in f64; \
+             fused, the service's own run: scores {:.2e}, boxes {:.2e} px; gates {:.2e} vs PyTorch ({:.2e} vs Python ORT)",
+            p.display(),
+            w.get("configurations"),
+            w.get("fused boxes (count)"),
+            w.get("features vs pytorch"),
+            w.get("features vs python ort"),
+            w.get("branch scores vs python ort"),
+            w.get("branch boxes px vs python ort"),
+            w.get("pipeline-only scores"),
+            w.get("pipeline-only boxes px"),
+            w.get("pipeline-only f64 boxes px"),
+            w.get("end-to-end scores"),
+            w.get("end-to-end boxes px"),
+            w.get("gates vs pytorch"),
+            w.get("gates vs python ort"),
         );
         checked += 1;
     }
     if checked == 0 {
         eprintln!("parity: SKIPPED: no model pack present (models/pack, target/pack-smoke, $ECOFUSION_PARITY_PACK)");
+    }
+}
+
+#[test]
+fn rust_onnx_matches_the_pytorch_export() {
+    for p in packs() {
+        let run = run_pack(&p);
+        let mut w = Worst::default();
+        let problems = check_export(&run, &mut w);
+        assert!(problems.is_empty(), "{}: export parity fails:\n  {}", p.display(), problems.join("\n  "));
+        eprintln!(
+            "parity: {}: export parity (Rust ONNX Runtime vs PyTorch): branch scores {:.2e}, boxes {:.2e} px; fused scores {:.2e}, boxes {:.2e} px",
+            p.display(),
+            w.get("branch scores"),
+            w.get("branch boxes px"),
+            w.get("fused scores"),
+            w.get("fused boxes px"),
+        );
     }
 }
