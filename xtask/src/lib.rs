@@ -8,8 +8,9 @@
 //!   as named steps with a pass/fail summary (`cargo xtask test`).
 //! * [`train`]: wraps the Python training CLI.
 //! * [`demo`]: a simulated drive through every scene kind, the service and
-//!   one driver per sensor as separate processes, with a per-second summary of
-//!   what the service publishes.
+//!   one driver per sensor as separate processes, with a live dashboard of
+//!   what the service publishes (running mAP against the simulator's ground
+//!   truth included) and its figures compared with `ecofusion eval`'s.
 //!
 //! Every command prints what it runs (`xtask: [step] $ command`) and fails
 //! with an [`Error`] naming the step and the command.

@@ -82,9 +82,23 @@ enum Cmd {
         /// Use the release binaries as they are instead of building them.
         #[arg(long)]
         no_build: bool,
-        /// After the drive, run `ecofusion eval` on the same sequences (mAP, the paper's tables).
+        /// Skip `ecofusion eval` on the same sequences after the drive (and
+        /// the comparison of its figures with the demo's).
         #[arg(long)]
+        no_eval: bool,
+        /// Kept for old command lines: eval runs by default now.
+        #[arg(long, hide = true, conflicts_with = "no_eval")]
         eval: bool,
+        /// The service's gate: knowledge, deep or attention.
+        #[arg(long, default_value = "knowledge")]
+        gate: ecofusion_service::gate::GateKind,
+        /// The service's λ_E (eval has rows for 0, 0.01, 0.05 and 0.1).
+        #[arg(long, default_value_t = 0.01)]
+        lambda_e: f64,
+        /// Redraw the dashboard in place even when stdout is not a terminal
+        /// (default: only on a terminal; otherwise one line per second).
+        #[arg(long)]
+        dashboard: bool,
     },
 }
 
@@ -104,8 +118,19 @@ fn main() -> ExitCode {
             &ws,
             &xtask::bench_check::BenchCheckArgs { pack, cycles, only, ..Default::default() },
         ),
-        Cmd::Demo { pack, scenes, seconds, speed, seed, no_build, eval } => {
-            let mut args = DemoArgs { pack, seconds, speed, seed, build: !no_build, eval, ..DemoArgs::default() };
+        Cmd::Demo { pack, scenes, seconds, speed, seed, no_build, no_eval, eval: _, gate, lambda_e, dashboard } => {
+            let mut args = DemoArgs {
+                pack,
+                seconds,
+                speed,
+                seed,
+                build: !no_build,
+                eval: !no_eval,
+                gate,
+                lambda_e,
+                live_dashboard: dashboard.then_some(true),
+                ..DemoArgs::default()
+            };
             if !scenes.is_empty() {
                 args.scenes = scenes;
             }

@@ -213,7 +213,8 @@ fn training_smoke(ws: &Workspace, args: &TestArgs) -> Result<Option<String>> {
 
 /// A short demo drive (two scene kinds, 2 s each) on the smoke pack: the
 /// release binaries, the simulator, the service and the drivers as separate
-/// processes, and nothing left in `/dev/shm`.
+/// processes, nothing left in `/dev/shm`, and the demo's figures within
+/// tolerance of `ecofusion eval`'s on the same drive (else the step fails).
 fn demo_smoke(ws: &Workspace, args: &TestArgs) -> Result<Option<String>> {
     let pack = TrainArgs { profile: Profile::Smoke, data: None, out: None }.out_dir(ws);
     if args.no_train && !pack.join("manifest.json").is_file() {
@@ -226,6 +227,9 @@ fn demo_smoke(ws: &Workspace, args: &TestArgs) -> Result<Option<String>> {
         pack: Some(pack),
         scenes: vec![ecofusion_types::SceneKind::Fog, ecofusion_types::SceneKind::Motorway],
         seconds: 2.0,
+        // Its figures must agree with `ecofusion eval` on the same drive.
+        eval: true,
+        require_agreement: true,
         ..Default::default()
     };
     crate::demo::demo(ws, &demo)?;

@@ -362,7 +362,9 @@ pub fn gated_metrics(
     advisory: AdvisoryConfig,
 ) -> BTreeMap<String, GatedMetrics> {
     let dt = Sensor::Radar.period_ns() as f64 * 1e-9;
-    let mut by_key: BTreeMap<String, (Vec<&FrameRecord>, Vec<CycleResult>, [f64; 2], [usize; 2])> = BTreeMap::new();
+    // key -> (frames, decisions, [sensor J gated, all measuring], [radar, lidar gated cycles])
+    type Acc<'f> = (Vec<&'f FrameRecord>, Vec<CycleResult>, [f64; 2], [usize; 2]);
+    let mut by_key: BTreeMap<String, Acc<'_>> = BTreeMap::new();
     for (f, gated, r) in replay_gated(setup, frames, setting, advisory) {
         for key in [f.scene.name().to_string(), "overall".to_string()] {
             let e = by_key.entry(key).or_default();

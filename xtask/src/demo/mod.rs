@@ -6,22 +6,28 @@
 //! service publishes nothing, it stops with an error that says what is
 //! missing and how to make it. It never shows invented output.
 
+pub mod compare;
+pub mod dashboard;
 pub mod drive;
 pub mod stats;
 pub mod supervisor;
+pub mod truth;
 
 use crate::cmd::{self, say};
 use crate::{Error, Result, Workspace, io_err, setup};
 use drive::Leg;
 use ecofusion_client::{NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, Transport};
+use ecofusion_service::gate::GateKind;
 use ecofusion_types::manifest::{Manifest, StemKind};
 use ecofusion_types::{Branch, SceneKind, Sensor};
 use stats::{Cycle, SecondLine, SensorLedger, Status, Window};
+use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use supervisor::{ChildId, Stopped, Supervisor};
+use truth::{DriveTruth, RunningMap};
 
 /// Options of `cargo xtask demo`.
 #[derive(Debug, Clone)]
@@ -38,8 +44,18 @@ pub struct DemoArgs {
     pub seed: u64,
     /// Build the release binaries first (default); `false` uses them as they are.
     pub build: bool,
-    /// After the drive, run `ecofusion eval` on the same sequences.
+    /// After the drive, run `ecofusion eval` on the same sequences and
+    /// compare its figures with the demo's (default).
     pub eval: bool,
+    /// Fail when the comparison flags a figure beyond its tolerance (the
+    /// suite's demo smoke); otherwise the flagged rows are only shown.
+    pub require_agreement: bool,
+    /// The service's gate (`ecofusion serve --gate`).
+    pub gate: GateKind,
+    /// The service's λ_E (`ecofusion serve --lambda-e`).
+    pub lambda_e: f64,
+    /// Redraw the dashboard in place: `None` decides by whether stdout is a terminal.
+    pub live_dashboard: Option<bool>,
 }
 
 impl Default for DemoArgs {
@@ -51,7 +67,11 @@ impl Default for DemoArgs {
             speed: 1.0,
             seed: 1,
             build: true,
-            eval: false,
+            eval: true,
+            require_agreement: false,
+            gate: GateKind::Knowledge,
+            lambda_e: 0.01,
+            live_dashboard: None,
         }
     }
 }
@@ -250,10 +270,22 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
     let bins = if args.build { build(ws)? } else { find_binaries(ws)? };
     let legs = drive::ensure(ws, &bins.sim, &args.scenes, args.seconds, args.seed)?;
     let late_j = late_fusion_energy_j(&manifest, "px2");
+    let truth = DriveTruth::open(&legs)?;
     let iso = Isolation::for_this_process();
     let logs = fresh_log_dir(ws)?;
-    let run = Run { bins: &bins, iso: &iso, ort: &ort, pack: &pack, logs: &logs, speed: args.speed };
-    let outcome = run.drive(&legs, late_j);
+    let live_dashboard = args.live_dashboard.unwrap_or_else(|| std::io::stdout().is_terminal());
+    let run = Run {
+        bins: &bins,
+        iso: &iso,
+        ort: &ort,
+        pack: &pack,
+        logs: &logs,
+        speed: args.speed,
+        gate: args.gate,
+        lambda_e: args.lambda_e,
+        live_dashboard,
+    };
+    let outcome = run.drive(&legs, late_j, &truth);
     let cleaned = iso.clean_up();
     if cleaned > 0 {
         say("demo", format_args!("cleaned up {cleaned} dead iceoryx2 nodes"));
@@ -267,7 +299,7 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
         }
     }
     let live = outcome?;
-    summary(&live.total, &live.sensors, late_j);
+    summary(&live.total, &live.sensors, &live.map, late_j);
     say("demo", format_args!("logs in {}", ws.rel(&logs)));
     if !left.is_empty() {
         return Err(Error::Demo(format!("{} shared-memory files left behind (see above)", left.len())));
@@ -276,7 +308,28 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
         return Err(Error::Interrupted);
     }
     if args.eval {
-        evaluate(ws, &bins, &pack, &ort, &legs)?;
+        let t = Instant::now();
+        let out = evaluate(ws, &bins, &pack, &ort, &legs)?;
+        say("demo", format_args!("ecofusion eval took {:.1}s", t.elapsed().as_secs_f64()));
+        let report = compare::read_report(&out)?;
+        let figures = compare::DemoFigures {
+            total: &live.total,
+            map: &live.map,
+            sensors: &live.sensors,
+            late_j,
+            gate: args.gate.name(),
+            lambda_e: args.lambda_e,
+        };
+        let c = compare::compare(&figures, &report)?;
+        println!("\n{}", c.table());
+        let flagged = c.flagged();
+        if args.require_agreement && !flagged.is_empty() {
+            let names: Vec<&str> = flagged.iter().map(|r| r.figure.as_str()).collect();
+            return Err(Error::Demo(format!(
+                "the demo's figures disagree with ecofusion eval's beyond tolerance: {}",
+                names.join(", ")
+            )));
+        }
     }
     Ok(())
 }
@@ -284,7 +337,7 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
 /// `ecofusion eval` over exactly this drive's sequences (linked into a
 /// folder of their own), for the figures that need ground truth (mAP) and
 /// the paper's tables on the same frames.
-fn evaluate(ws: &Workspace, bins: &Binaries, pack: &Path, ort: &Path, legs: &[Leg]) -> Result<()> {
+fn evaluate(ws: &Workspace, bins: &Binaries, pack: &Path, ort: &Path, legs: &[Leg]) -> Result<PathBuf> {
     let demo = ws.target().join("demo");
     let data = demo.join("eval-data");
     let out = demo.join("eval");
@@ -301,7 +354,7 @@ fn evaluate(ws: &Workspace, bins: &Binaries, pack: &Path, ort: &Path, legs: &[Le
     c.env("ORT_DYLIB_PATH", ort).arg("eval").arg("--data").arg(&data).arg("--pack").arg(pack).arg("--out").arg(&out);
     cmd::run("demo eval", &mut c)?;
     say("demo", format_args!("evaluation of this drive: {}", ws.rel(&out.join("report.md"))));
-    Ok(())
+    Ok(out)
 }
 
 /// `target/demo/logs/<pid>/` for this run; the folders of earlier runs whose
@@ -333,6 +386,9 @@ struct Run<'a> {
     pack: &'a Path,
     logs: &'a Path,
     speed: f64,
+    gate: GateKind,
+    lambda_e: f64,
+    live_dashboard: bool,
 }
 
 const GRACE: Duration = Duration::from_secs(3);
@@ -363,11 +419,12 @@ impl Run<'_> {
         }
     }
 
-    fn drive(&self, legs: &[Leg], late_j: Option<f64>) -> Result<Live> {
+    fn drive<'t>(&self, legs: &[Leg], late_j: Option<f64>, truth: &'t DriveTruth) -> Result<Live<'t>> {
         let mut sup = Supervisor::new();
         let ns = self.iso.namespace.as_str();
         let mut serve = self.command(&self.bins.ecofusion);
         serve.arg("serve").arg("--pack").arg(self.pack).args(["--namespace", ns]);
+        serve.args(["--gate", self.gate.name(), "--lambda-e", &self.lambda_e.to_string()]);
         let service = sup.spawn_logged("service", serve, &self.log("service"))?;
         // The service loads and checks every model before its loop is up
         // (it logs `service loop up`); drivers started earlier would only
@@ -397,11 +454,12 @@ impl Run<'_> {
         let mut echo = self.command(&self.bins.ecofusion);
         echo.args(["echo", "status", "--namespace", ns]);
         let (echo_st, st_lines) = sup.spawn_piped("echo status", echo, &self.log("echo-status"))?;
-        let mut live = Live::new(det_lines, st_lines);
+        let mut live = Live::new(det_lines, st_lines, truth);
         let started = Instant::now();
         let mut next_tick = started + Duration::from_secs(1);
         let mut result = Ok(());
-        'legs: for leg in legs {
+        let mut first_frame = true;
+        'legs: for (leg_index, leg) in legs.iter().enumerate() {
             say("demo", format_args!("scene {} ({})", leg.scene, leg.dir.display()));
             let mut ctx = self.command(&self.bins.driver);
             ctx.args(["--context", "--sequence"]).arg(&leg.dir).args(["--namespace", ns]);
@@ -431,7 +489,16 @@ impl Run<'_> {
                 }
                 live.drain();
                 if Instant::now() >= next_tick {
-                    println!("{}", live.second_line(started.elapsed().as_secs_f64(), late_j));
+                    let t_s = started.elapsed().as_secs_f64();
+                    if self.live_dashboard {
+                        let d = live.dashboard(t_s, (leg_index, legs.len()), late_j);
+                        let mut out = std::io::stdout().lock();
+                        let _ = out.write_all(dashboard::redraw(&d, first_frame).as_bytes());
+                        let _ = out.flush();
+                        first_frame = false;
+                    } else {
+                        println!("{}", live.second_line(t_s, late_j));
+                    }
                     if live.total.is_empty() && started.elapsed() > Duration::from_secs(10) {
                         let log = supervisor::tail(&self.log("service"), 15);
                         result = Err(Error::Demo(format!(
@@ -494,28 +561,33 @@ impl Run<'_> {
 }
 
 /// What the demo has seen so far.
-struct Live {
+struct Live<'t> {
     detections: mpsc::Receiver<String>,
     status: mpsc::Receiver<String>,
     total: Window,
     second: Window,
     sensors: SensorLedger,
+    truth: &'t DriveTruth,
+    map: RunningMap,
 }
 
-impl Live {
-    fn new(detections: mpsc::Receiver<String>, status: mpsc::Receiver<String>) -> Self {
+impl<'t> Live<'t> {
+    fn new(detections: mpsc::Receiver<String>, status: mpsc::Receiver<String>, truth: &'t DriveTruth) -> Self {
         Self {
             detections,
             status,
             total: Window::default(),
             second: Window::default(),
             sensors: SensorLedger::default(),
+            truth,
+            map: RunningMap::default(),
         }
     }
 
     fn drain(&mut self) {
         while let Ok(line) = self.detections.try_recv() {
             if let Some(c) = Cycle::parse(&line) {
+                self.map.push(self.truth, &c);
                 self.total.push(c.clone());
                 self.second.push(c);
             }
@@ -525,6 +597,19 @@ impl Live {
                 self.sensors.update(s, st);
             }
         }
+    }
+
+    fn dashboard(&self, t_s: f64, leg: (usize, usize), late_j: Option<f64>) -> String {
+        dashboard::Dashboard {
+            t_s,
+            leg: Some(leg),
+            total: &self.total,
+            second: &self.second,
+            sensors: &self.sensors,
+            map: &self.map,
+            late_j,
+        }
+        .to_string()
     }
 
     fn second_line(&self, t_s: f64, late_j: Option<f64>) -> String {
@@ -537,32 +622,16 @@ impl Live {
     }
 }
 
-fn summary(total: &Window, sensors: &SensorLedger, late_j: Option<f64>) {
-    println!("\nsummary: {} cycles, {} deadline misses", total.len(), total.misses());
-    println!(
-        "  {:<9} {:>6} {:<28} {:>10} {:>10} {:>9} {:>9}",
-        "scene", "cycles", "usual branches", "J/cycle", "late J", "p50 ms", "p99 ms"
-    );
-    let row = |name: &str, w: &Window| {
-        let n = w.len().max(1) as f64;
-        let fmt = |x: Option<f64>| x.map_or("-".to_owned(), |v| format!("{v:.1}"));
-        println!(
-            "  {:<9} {:>6} {:<28} {:>10.3} {:>10} {:>9} {:>9}",
-            name,
-            w.len(),
-            stats::branch_names(w.usual_branches()),
-            w.energy_j() / n,
-            late_j.map_or("-".to_owned(), |l| format!("{l:.3}")),
-            fmt(w.latency_ms(0.5)),
-            fmt(w.latency_ms(0.99)),
-        );
-    };
-    for (scene, w) in total.per_scene() {
-        row(scene.name(), &w);
+fn summary(total: &Window, sensors: &SensorLedger, map: &RunningMap, late_j: Option<f64>) {
+    println!("\nsummary: {} cycles ({} used a frame), {} deadline misses", total.len(), total.active(), total.misses());
+    if let Some(l) = late_j {
+        println!("  late fusion: {l:.3} J/cycle (px2 profile); J/cycle and saved count the cycles that used a frame");
     }
-    row("all", total);
-    if let Some(l) = late_j.filter(|_| !total.is_empty()) {
-        let late = l * total.len() as f64;
+    for line in dashboard::scene_table(total, map, late_j).lines() {
+        println!("  {line}");
+    }
+    if let Some(l) = late_j.filter(|_| total.active() > 0) {
+        let late = l * total.active() as f64;
         let saved = late - total.energy_j();
         println!(
             "  compute energy {:.1} J against late fusion's {late:.1} J: {:.1}% saved (px2 profile)",
@@ -570,6 +639,13 @@ fn summary(total: &Window, sensors: &SensorLedger, late_j: Option<f64>) {
             100.0 * saved / late
         );
     }
+    println!(
+        "  mAP@0.5 {} over {} frames against the simulator's ground truth ({} cycles on a frame already scored, {} without a frame)",
+        map.map(None).map_or("-".to_string(), |m| format!("{m:.3}")),
+        map.count(None),
+        map.repeats,
+        map.unmatched + map.no_truth
+    );
     let (used, all) = sensors.energy_j();
     if all > 0.0 {
         let saved = 100.0 * (all - used) / all;

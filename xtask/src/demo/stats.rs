@@ -1,6 +1,7 @@
 //! Summaries of what the service publishes, from `ecofusion echo detections`
 //! JSON lines: one line per second while the drive runs, totals at the end.
 
+use ecofusion_service::fuse::BoxDet;
 use ecofusion_types::{Branch, BranchSet, SceneKind, Sensor, SensorSet};
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -27,6 +28,14 @@ pub struct Cycle {
     pub deadline_met: bool,
     /// Number of fused boxes.
     pub detections: usize,
+    /// Sensors whose frames the cycle used.
+    pub used: SensorSet,
+    /// Recording time of each used sensor's frame (the replay driver sets
+    /// it from the sequence's timestamp file), by [`Sensor::index`]; 0 where
+    /// none was used. Finds the frame's ground truth ([`super::truth`]).
+    pub source_time_ns: [u64; 4],
+    /// The fused boxes (right-camera pixels), as the service published them.
+    pub boxes: Vec<BoxDet>,
 }
 
 fn field<'a>(v: &'a Value, names: &[&str]) -> Option<&'a Value> {
@@ -91,10 +100,20 @@ impl Cycle {
             Some(Value::Number(n)) => n.as_u64() == Some(1),
             _ => false,
         };
-        let detections = match field(&v, &["detections"]) {
-            Some(Value::Array(a)) => a.len(),
-            _ => num(&v, &["num_detections"]).map_or(0, |n| n as usize),
+        let (detections, boxes) = match field(&v, &["detections"]) {
+            Some(Value::Array(a)) => (a.len(), a.iter().filter_map(parse_box).collect()),
+            _ => (num(&v, &["num_detections"]).map_or(0, |n| n as usize), Vec::new()),
         };
+        let used = set_of(field(&v, &["sensors_used"]), SensorSet::from_bits, |names| {
+            names.iter().filter_map(|n| n.parse::<Sensor>().ok()).collect()
+        })
+        .unwrap_or_default();
+        let mut source_time_ns = [0u64; 4];
+        if let Some(Value::Object(m)) = field(&v, &["source_time_ns"]) {
+            for s in Sensor::ALL {
+                source_time_ns[s.index()] = m.get(s.name()).and_then(Value::as_u64).unwrap_or(0);
+            }
+        }
         Some(Cycle {
             cycle,
             scene,
@@ -105,8 +124,27 @@ impl Cycle {
             latency_ms: num(&v, &["latency_ms"]),
             deadline_met,
             detections,
+            used,
+            source_time_ns,
+            boxes,
         })
     }
+}
+
+/// One echoed detection (`{"box": [x1, y1, x2, y2], "score", "label"}`);
+/// `None` when a field is missing or not finite.
+fn parse_box(v: &Value) -> Option<BoxDet> {
+    let b = v.get("box")?.as_array()?;
+    if b.len() != 4 {
+        return None;
+    }
+    let mut bbox = [0.0; 4];
+    for (o, x) in bbox.iter_mut().zip(b) {
+        *o = x.as_f64().filter(|x| x.is_finite())?;
+    }
+    let score = v.get("score")?.as_f64().filter(|x| x.is_finite())?;
+    let label = u32::try_from(v.get("label")?.as_u64()?).ok()?;
+    Some(BoxDet { bbox, score, label })
 }
 
 /// Names of a branch set, `+`-joined, or `none`.
@@ -189,6 +227,29 @@ impl Window {
     pub fn last(&self) -> Option<&Cycle> {
         self.cycles.last()
     }
+    /// The cycles, oldest first.
+    pub fn cycles(&self) -> &[Cycle] {
+        &self.cycles
+    }
+    /// Cycles that used at least one sensor's frame. A cycle without any
+    /// fresh frame runs nothing, as late fusion would not either, so energy
+    /// per cycle and savings against late fusion count these only.
+    pub fn active(&self) -> usize {
+        self.cycles.iter().filter(|c| !c.used.is_empty()).count()
+    }
+    /// Mean predicted loss of the cycles that report one.
+    pub fn mean_predicted_loss(&self) -> Option<f64> {
+        let v: Vec<f64> = self.cycles.iter().filter_map(|c| c.predicted_loss).collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    }
+    /// How often each branch set was run, by its name (`radar+lidar`, `none`).
+    pub fn branch_counts(&self) -> BTreeMap<String, usize> {
+        let mut n = BTreeMap::new();
+        for c in &self.cycles {
+            *n.entry(branch_names(c.branches)).or_default() += 1;
+        }
+        n
+    }
 }
 
 /// One line of the live view: a second's cycles, with late fusion's energy
@@ -261,6 +322,21 @@ mod tests {
         let named = Cycle::parse(r#"{"cycle":1,"branches":["camera_both","radar"],"sensors_gated":"none"}"#).unwrap();
         assert_eq!(branch_names(named.branches), "radar+camera_both");
         assert!(named.gated.is_empty());
+        // What the running mAP needs: the frames used, their recording times and the boxes.
+        let echo = r#"{"cycle":4,"sensors_used":["camera_right","radar"],
+            "source_time_ns":{"camera_left":null,"camera_right":1574867689816666667,"lidar":null,"radar":1574867689750000000},
+            "detections":[{"box":[1.0,2.0,30.5,40.0],"score":0.75,"class":"car","label":1,"branches":"camera_right"},
+                          {"box":[1.0,null,3.0,4.0],"score":0.5,"label":2}]}"#;
+        let x = Cycle::parse(echo).unwrap();
+        assert_eq!(sensor_names(x.used), "camera_right+radar");
+        assert_eq!(x.source_time_ns[Sensor::CameraRight.index()], 1574867689816666667);
+        assert_eq!(x.source_time_ns[Sensor::Lidar.index()], 0);
+        assert_eq!(x.detections, 2);
+        assert_eq!(
+            x.boxes,
+            vec![BoxDet { bbox: [1.0, 2.0, 30.5, 40.0], score: 0.75, label: 1 }],
+            "a null coordinate drops the box"
+        );
     }
 
     #[test]
