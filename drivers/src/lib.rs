@@ -5,7 +5,10 @@
 //!   SDK's synchronisation, decoding straight into a caller's buffer.
 //! * [`sim`]: the synthetic multimodal driving world that writes such
 //!   sequences (`ecofusion-sim`).
+//! * [`font`]: the 5x7 bitmap font (with a descender row) that labels the
+//!   simulator's contact sheet and the service's `ecofusion snapshot`.
 
+pub mod font;
 pub mod radiate;
 pub mod replay;
 pub mod sim;
