@@ -134,6 +134,7 @@ pub struct EcoFusionPipeline {
     watchdog: Watchdog,
     oracle: Option<LossOracle>,
     last_losses: Vec<f32>,
+    branch_boxes: Vec<(Branch, Vec<BoxDet>)>,
     cycles: u64,
     misses: u64,
 }
@@ -195,6 +196,7 @@ impl EcoFusionPipeline {
             watchdog,
             oracle: None,
             last_losses: Vec::new(),
+            branch_boxes: Vec::new(),
             cycles: 0,
             misses: 0,
         })
@@ -233,6 +235,14 @@ impl EcoFusionPipeline {
     /// The predicted losses of the last cycle, by configuration.
     pub fn last_losses(&self) -> &[f32] {
         &self.last_losses
+    }
+
+    /// The boxes of each branch that ran in the last cycle, in run order and
+    /// in the branch's own frame (manifest `frame` and `frame_size`: BEV
+    /// branches in radar-grid pixels), before projection and fusion. For
+    /// tools that show what each branch saw (`ecofusion snapshot`); read-only.
+    pub fn last_branch_boxes(&self) -> &[(Branch, Vec<BoxDet>)] {
+        &self.branch_boxes
     }
 
     /// The features of the last cycle (parity checks).
@@ -284,6 +294,7 @@ impl Pipeline for EcoFusionPipeline {
         );
         let _enter = span.enter();
         let available = input.available();
+        self.branch_boxes.clear();
         if available.is_empty() {
             // No sensor has a fresh frame: no branch can run, so no gate is
             // asked (an idle service then costs next to nothing). Nothing is
@@ -430,6 +441,7 @@ impl Pipeline for EcoFusionPipeline {
                 ) {
                     Ok(dets) => {
                         outputs.push(to_camera_right(&dets, spec.frame, spec.frame_size));
+                        self.branch_boxes.push((b, dets));
                         ran.push(b);
                         stages.push((format!("branch {b}"), ms(ts)));
                     }

@@ -183,3 +183,29 @@ fn a_cycle_without_frames_runs_nothing_and_wants_every_sensor() {
         assert!(p.features.runs().is_empty(), "{gate}: no stem ran");
     }
 }
+
+#[test]
+fn last_branch_boxes_are_each_run_branch_in_its_own_frame() {
+    let pack = ModelPack::load(tiny_pack()).unwrap();
+    let late = pack.manifest().configuration_sets().iter().position(|&c| c == late_fusion()).unwrap();
+    let mut cfg = EcoFusionConfig::new(tiny_pack());
+    cfg.gate = GateKind::Fixed;
+    cfg.fixed_configuration = Some(late);
+    let mut p = EcoFusionPipeline::new(cfg).unwrap();
+    let f = frames(3);
+    let out = p.process(&f.input(SensorSet::ALL, SensorSet::EMPTY, None, Duration::from_secs(5))).unwrap();
+    let ran: BranchSet = p.last_branch_boxes().iter().map(|(b, _)| *b).collect();
+    assert_eq!(ran, out.branches);
+    assert_eq!(ran, late_fusion());
+    for (b, boxes) in p.last_branch_boxes() {
+        assert_eq!(boxes.len(), 3, "{b}: the fixture's three boxes");
+        if b.frame() == ecofusion_types::BranchFrame::Bev {
+            // The fixture's first BEV box: a car 15 m ahead, in radar pixels (not projected).
+            let cy = 576.0 - 15.0 / 0.173611;
+            assert!(((boxes[0].bbox[1] + boxes[0].bbox[3]) / 2.0 - cy).abs() < 0.5, "{b}: {:?}", boxes[0]);
+        }
+    }
+    // A cycle with no fresh frame leaves none.
+    p.process(&f.input(SensorSet::EMPTY, SensorSet::EMPTY, None, Duration::from_secs(5))).unwrap();
+    assert!(p.last_branch_boxes().is_empty());
+}
