@@ -11,6 +11,9 @@
 //!   [`energy`], on models loaded by [`pack`] into the ONNX Runtime of
 //!   [`runtime`].
 //! * [`eval`]: the paper's tables and figures, through the same stages.
+//! * [`snapshot`]: one cycle of [`ecofusion`] on one recorded frame,
+//!   rendered as a PNG (camera with fused boxes, radar BEV with the BEV
+//!   branches' boxes).
 
 pub mod advisory;
 pub mod branches;
@@ -28,6 +31,7 @@ pub mod pipeline;
 pub mod raster;
 pub mod runtime;
 pub mod serve;
+pub mod snapshot;
 pub mod stems;
 #[cfg(test)]
 mod testvectors;

@@ -30,6 +30,8 @@ enum Command {
     Profile(ecofusion_service::ecofusion::cli::ProfileArgs),
     /// Evaluate a pack on a dataset: the paper's tables and figures (report.json, report.md, PNG/SVG).
     Eval(ecofusion_service::eval::EvalArgs),
+    /// Render one cycle on one recorded frame as a PNG: camera with fused boxes, radar BEV with BEV boxes.
+    Snapshot(ecofusion_service::snapshot::SnapshotArgs),
 }
 
 #[derive(Args, Debug)]
@@ -191,6 +193,22 @@ fn run_echo(a: EchoArgs) -> ExitCode {
     }
 }
 
+fn run_snapshot(a: ecofusion_service::snapshot::SnapshotArgs) -> ExitCode {
+    use ecofusion_service::snapshot::{SnapshotError, run};
+    match run(&a) {
+        Ok(summary) => {
+            println!("{}", summary.to_json());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            let usage =
+                matches!(e, SnapshotError::Data { .. } | SnapshotError::Frame { .. } | SnapshotError::NoPack { .. });
+            ExitCode::from(if usage { 2 } else { 1 })
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     init_tracing();
@@ -199,5 +217,6 @@ fn main() -> ExitCode {
         Command::Echo(a) => run_echo(a),
         Command::Profile(a) => run_profile(a),
         Command::Eval(a) => run_eval(a),
+        Command::Snapshot(a) => run_snapshot(a),
     }
 }
