@@ -8,6 +8,8 @@
 //!   [`ContextSubscriber`], [`StatusSubscriber`]): blocking receive with a
 //!   timeout through a WaitSet and the paired event service.
 //! * The service uses [`FrameSubscriber`] and the publishers.
+//! * `record` (feature `mcap`) records a running system to an MCAP file
+//!   for Foxglove; `ecofusion record` is its command line.
 //!
 //! Every process of one system uses the same [`Transport`] (namespace plus
 //! iceoryx2 prefix and root); [`Transport::from_env`] reads them from the
@@ -29,6 +31,8 @@
 pub mod channels;
 pub mod frames;
 pub mod messages;
+#[cfg(feature = "mcap")]
+pub mod record;
 pub mod sensor;
 pub mod transport;
 

@@ -1,5 +1,6 @@
-//! `ecofusion`: the EcoFusion perception service (`serve`) and a topic
-//! monitor (`echo`). Thin: parses arguments and calls the library.
+//! `ecofusion`: the EcoFusion perception service (`serve`), a topic
+//! monitor (`echo`) and an MCAP recorder (`record`). Thin: parses arguments
+//! and calls the library.
 
 use clap::{Args, Parser, Subcommand};
 use ecofusion_client::Transport;
@@ -32,6 +33,31 @@ enum Command {
     Eval(ecofusion_service::eval::EvalArgs),
     /// Render one cycle on one recorded frame as a PNG: camera with fused boxes, radar BEV with BEV boxes.
     Snapshot(ecofusion_service::snapshot::SnapshotArgs),
+    /// Record a running system to an MCAP file Foxglove opens (frames, boxes, decisions, advisory, status).
+    Record(RecordArgs),
+}
+
+#[derive(Args, Debug)]
+struct RecordArgs {
+    /// The MCAP file to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Namespace of the services (default: $ECOFUSION_NAMESPACE or `ecofusion`).
+    #[arg(long)]
+    namespace: Option<String>,
+    /// Stop after this many seconds (default: on Ctrl-C / SIGTERM).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Comma-separated: camera_left, camera_right, radar, lidar, detections, advisory, status
+    /// (default: camera_right,radar,detections,advisory,status).
+    #[arg(long, value_delimiter = ',')]
+    topics: Option<Vec<ecofusion_client::record::RecordTopic>>,
+    /// Record every N-th camera and radar image.
+    #[arg(long, default_value_t = 1)]
+    image_every: u32,
+    /// Image compression: jpeg (quality 80, small files) or png (lossless, about 10x larger).
+    #[arg(long, default_value = "jpeg")]
+    image_format: ecofusion_client::record::foxglove::ImageFormat,
 }
 
 #[derive(Args, Debug)]
@@ -193,6 +219,28 @@ fn run_echo(a: EchoArgs) -> ExitCode {
     }
 }
 
+fn run_record(a: RecordArgs) -> ExitCode {
+    use ecofusion_client::record::{RecordConfig, record};
+    let stop = stop_flag();
+    let mut cfg = RecordConfig::new(&a.out);
+    if let Some(t) = a.topics {
+        cfg.topics = t;
+    }
+    cfg.duration = a.seconds.filter(|s| s.is_finite() && *s >= 0.0).map(Duration::from_secs_f64);
+    cfg.image_every = a.image_every;
+    cfg.image_format = a.image_format;
+    match record(&Transport::from_env(a.namespace.as_deref()), &cfg, &stop) {
+        Ok(report) => {
+            println!("{}", report.to_json());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
 fn run_snapshot(a: ecofusion_service::snapshot::SnapshotArgs) -> ExitCode {
     use ecofusion_service::snapshot::{SnapshotError, run};
     match run(&a) {
@@ -218,5 +266,6 @@ fn main() -> ExitCode {
         Command::Profile(a) => run_profile(a),
         Command::Eval(a) => run_eval(a),
         Command::Snapshot(a) => run_snapshot(a),
+        Command::Record(a) => run_record(a),
     }
 }
