@@ -98,11 +98,11 @@ impl Comparison {
     pub fn table(&self) -> String {
         let mut s = String::new();
         let _ = writeln!(s, "demo vs ecofusion eval, same drive, {} (eval with clock gating replayed)", self.setting);
-        let _ = writeln!(s, "  {:<34} {:>24} {:>24}  {:<22}", "figure", "demo", "eval", "|diff| (tolerance)");
+        let _ = writeln!(s, "  {:<34} {:>34} {:>34}  {:<22}", "figure", "demo", "eval", "|diff| (tolerance)");
         for r in &self.rows {
             let _ = writeln!(
                 s,
-                "  {:<34} {:>24} {:>24}  {:<22}{}",
+                "  {:<34} {:>34} {:>34}  {:<22}{}",
                 r.figure,
                 r.demo,
                 r.eval,
@@ -113,14 +113,22 @@ impl Comparison {
         let n = self.flagged().len();
         let _ = writeln!(
             s,
-            "  {}: mAP within {MAP_SIGMAS} standard errors (floor {MAP_FLOOR}; different frames of the same drive), \
-             energy vs late fusion within {:.0} pt overall and {:.0} pt per scene, most-chosen share within {:.0} pt \
-             (live cycles are timed, eval is frame-synchronous), sensor energy saved within {:.0} pt (clock gating \
-             changes which frames exist)",
-            if n == 0 { "all rows within tolerance".to_string() } else { format!("{n} rows beyond tolerance") },
+            "  {}. Tolerances: mAP {MAP_SIGMAS} standard errors of the difference (bootstrap over the demo's frames, \
+             floor {MAP_FLOOR}: the two score different frames of the same drive);",
+            if n == 0 { "All rows within tolerance".to_string() } else { format!("{n} rows beyond tolerance") },
+        );
+        let _ = writeln!(
+            s,
+            "  energy / late fusion {:.0} pt overall, {:.0} pt per scene; most-chosen share {:.0} pt (live cycles are \
+             timed and each leg starts on the sensors that are back, eval is frame-synchronous);",
             100.0 * ENERGY_TOLERANCE,
             200.0 * ENERGY_TOLERANCE,
-            100.0 * SHARE_TOLERANCE,
+            100.0 * SHARE_TOLERANCE
+        );
+        let _ = writeln!(
+            s,
+            "  sensor energy saved {:.0} pt (clock gating changes which frames exist: the live advisory is timed, eval \
+             replays it at radar timestamps).",
             100.0 * GATING_TOLERANCE
         );
         s
@@ -350,7 +358,7 @@ mod tests {
         let ok = compare(&demo, &report(1.0, 1.0, json!({"camera_right": 16}))).unwrap();
         assert_eq!(ok.setting, "knowledge λ_E=0.01");
         assert!(ok.flagged().is_empty(), "{}", ok.table());
-        assert!(ok.table().contains("all rows within tolerance"), "{}", ok.table());
+        assert!(ok.table().contains("All rows within tolerance"), "{}", ok.table());
         let row = |c: &Comparison, name: &str| c.rows.iter().find(|r| r.figure == name).cloned().unwrap();
         assert_eq!(row(&ok, "energy / late fusion, all").demo, "50.0%");
         assert_eq!(row(&ok, "most chosen, fog").eval, "camera_right 100%");
