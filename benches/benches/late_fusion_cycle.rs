@@ -67,7 +67,13 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+// Plots off: criterion's plotters backend needs a system font to label them,
+// which a bare machine lacks (it panics after measuring); the figures are printed.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = bench
+}
 
 fn main() {
     benches();

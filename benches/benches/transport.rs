@@ -64,5 +64,11 @@ fn transport(c: &mut Criterion) {
     let _ = std::fs::remove_dir_all(&root);
 }
 
-criterion_group!(benches, transport);
+// Plots off: criterion's plotters backend needs a system font to label them,
+// which a bare machine lacks (it panics after measuring); the figures are printed.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = transport
+}
 criterion_main!(benches);
