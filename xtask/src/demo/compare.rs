@@ -98,11 +98,11 @@ impl Comparison {
     pub fn table(&self) -> String {
         let mut s = String::new();
         let _ = writeln!(s, "demo vs ecofusion eval, same drive, {} (eval with clock gating replayed)", self.setting);
-        let _ = writeln!(s, "  {:<34} {:>34} {:>34}  {:<22}", "figure", "demo", "eval", "|diff| (tolerance)");
+        let _ = writeln!(s, "  {:<34} {:>40} {:>40}  {:<22}", "figure", "demo", "eval", "|diff| (tolerance)");
         for r in &self.rows {
             let _ = writeln!(
                 s,
-                "  {:<34} {:>34} {:>34}  {:<22}{}",
+                "  {:<34} {:>40} {:>40}  {:<22}{}",
                 r.figure,
                 r.demo,
                 r.eval,
@@ -159,7 +159,7 @@ fn share_of(chosen: &Value, name: &str) -> f64 {
 
 fn num_row(figure: String, demo: Option<f64>, eval: Option<f64>, tol: Option<f64>, pct: bool) -> Row {
     let fmt = |x: Option<f64>| match x {
-        Some(v) if pct => format!("{:.1}%", 100.0 * v),
+        Some(v) if pct => format!("{:.1}%", if v.abs() < 5e-4 { 0.0 } else { 100.0 * v }),
         Some(v) => format!("{v:.3}"),
         None => "-".into(),
     };

@@ -117,7 +117,7 @@ pub fn scene_table(total: &Window, map: &RunningMap, late_j: Option<f64>) -> Str
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<9} {:>6} {:<28} {:>8} {:>7} {:>7} {:>7} {:>6} {:>8} {:>6}",
+        "{:<9} {:>6} {:<44} {:>8} {:>7} {:>7} {:>7} {:>6} {:>8} {:>6}",
         "scene", "cycles", "usual branches", "J/cycle", "saved", "p50 ms", "p99 ms", "misses", "mAP@0.5", "frames"
     );
     let mut row = |name: &str, w: &Window, scene: Option<SceneKind>| {
@@ -125,7 +125,7 @@ pub fn scene_table(total: &Window, map: &RunningMap, late_j: Option<f64>) -> Str
         let saved = late_j.map_or("-".into(), |l| pct(l - e, l));
         let _ = writeln!(
             s,
-            "{:<9} {:>6} {:<28} {:>8.3} {:>7} {:>7} {:>7} {:>6} {:>8} {:>6}",
+            "{:<9} {:>6} {:<44} {:>8.3} {:>7} {:>7} {:>7} {:>6} {:>8} {:>6}",
             name,
             w.len(),
             branch_names(w.usual_branches()),
@@ -246,10 +246,10 @@ latency          p50 40.0 ms  p99 120.0 ms (drive)   p50 30.0 p99 32.0 (last 1 s
 deadline misses  1 of 5 (20.0%)   0 in the last second
 mAP@0.5          0.500 over 2 frames (simulator ground truth, VOC all-point, difficult ignored)
 
-scene     cycles usual branches                J/cycle   saved  p50 ms  p99 ms misses  mAP@0.5 frames
-city           2 camera_right                    0.500   75.0%    30.0    32.0      0    1.000      1
-fog            3 radar                           1.000   50.0%    50.0   120.0      1    0.000      1
-all            5 radar                           0.800   60.0%    40.0   120.0      1    0.500      2
+scene     cycles usual branches                                J/cycle   saved  p50 ms  p99 ms misses  mAP@0.5 frames
+city           2 camera_right                                    0.500   75.0%    30.0    32.0      0    1.000      1
+fog            3 radar                                           1.000   50.0%    50.0   120.0      1    0.000      1
+all            5 radar                                           0.800   60.0%    40.0   120.0      1    0.500      2
 ";
         assert_eq!(d, want, "\n{d}");
         let empty = Window::default();
