@@ -99,6 +99,10 @@ enum Cmd {
         /// (default: only on a terminal; otherwise one line per second).
         #[arg(long)]
         dashboard: bool,
+        /// Do not record the drive (default: `ecofusion record` writes
+        /// target/demo/drive.mcap, which Foxglove opens).
+        #[arg(long)]
+        no_record: bool,
     },
 }
 
@@ -118,7 +122,20 @@ fn main() -> ExitCode {
             &ws,
             &xtask::bench_check::BenchCheckArgs { pack, cycles, only, ..Default::default() },
         ),
-        Cmd::Demo { pack, scenes, seconds, speed, seed, no_build, no_eval, eval: _, gate, lambda_e, dashboard } => {
+        Cmd::Demo {
+            pack,
+            scenes,
+            seconds,
+            speed,
+            seed,
+            no_build,
+            no_eval,
+            eval: _,
+            gate,
+            lambda_e,
+            dashboard,
+            no_record,
+        } => {
             let mut args = DemoArgs {
                 pack,
                 seconds,
@@ -129,6 +146,7 @@ fn main() -> ExitCode {
                 gate,
                 lambda_e,
                 live_dashboard: dashboard.then_some(true),
+                record: !no_record,
                 ..DemoArgs::default()
             };
             if !scenes.is_empty() {

@@ -56,6 +56,14 @@ pub struct DemoArgs {
     pub lambda_e: f64,
     /// Redraw the dashboard in place: `None` decides by whether stdout is a terminal.
     pub live_dashboard: Option<bool>,
+    /// Record the drive for Foxglove with `ecofusion record` (default): an
+    /// MCAP file at [`recording_path`].
+    pub record: bool,
+}
+
+/// Where the demo writes its recording: `target/demo/drive.mcap`.
+pub fn recording_path(ws: &Workspace) -> PathBuf {
+    ws.target().join("demo").join("drive.mcap")
 }
 
 impl Default for DemoArgs {
@@ -72,6 +80,7 @@ impl Default for DemoArgs {
             gate: GateKind::Knowledge,
             lambda_e: 0.01,
             live_dashboard: None,
+            record: true,
         }
     }
 }
@@ -274,6 +283,7 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
     let iso = Isolation::for_this_process();
     let logs = fresh_log_dir(ws)?;
     let live_dashboard = args.live_dashboard.unwrap_or_else(|| std::io::stdout().is_terminal());
+    let recording = args.record.then(|| recording_path(ws));
     let run = Run {
         bins: &bins,
         iso: &iso,
@@ -284,6 +294,7 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
         gate: args.gate,
         lambda_e: args.lambda_e,
         live_dashboard,
+        recording: recording.as_deref(),
     };
     let outcome = run.drive(&legs, late_j, &truth);
     let cleaned = iso.clean_up();
@@ -389,7 +400,12 @@ struct Run<'a> {
     gate: GateKind,
     lambda_e: f64,
     live_dashboard: bool,
+    recording: Option<&'a Path>,
 }
+
+/// Time `ecofusion record` gets after SIGINT to close its file (summary,
+/// indexes, footer) before it is killed.
+const RECORD_GRACE: Duration = Duration::from_secs(10);
 
 const GRACE: Duration = Duration::from_secs(3);
 /// What `ecofusion serve` logs once its cycle loop runs.
@@ -454,6 +470,17 @@ impl Run<'_> {
         let mut echo = self.command(&self.bins.ecofusion);
         echo.args(["echo", "status", "--namespace", ns]);
         let (echo_st, st_lines) = sup.spawn_piped("echo status", echo, &self.log("echo-status"))?;
+        let recorder = match self.recording {
+            Some(path) => {
+                if let Some(dir) = path.parent() {
+                    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+                }
+                let mut rec = self.command(&self.bins.ecofusion);
+                rec.arg("record").arg("--out").arg(path).args(["--namespace", ns]);
+                Some(sup.spawn_logged("record", rec, &self.log("record"))?)
+            }
+            None => None,
+        };
         let mut live = Live::new(det_lines, st_lines, truth);
         let started = Instant::now();
         let mut next_tick = started + Duration::from_secs(1);
@@ -538,6 +565,40 @@ impl Run<'_> {
                     let log = sup.log(d).map(|l| supervisor::tail(l, 10)).unwrap_or_default();
                     result = Err(Error::Demo(format!("driver {} failed ({s}):\n{log}", sup.name(d))));
                     break 'legs;
+                }
+            }
+        }
+        // The recorder stops first, while the service still publishes, so its
+        // file ends with the last cycles; then it must have closed the file.
+        if let (Some(rec), Some(path)) = (recorder, self.recording) {
+            let stopped = sup.stop(rec, RECORD_GRACE);
+            let report = sup
+                .log(rec)
+                .and_then(|l| std::fs::read_to_string(l).ok())
+                .and_then(|t| t.lines().rev().find(|l| l.trim_start().starts_with('{')).map(str::to_owned));
+            match (stopped, sup.exited(rec)) {
+                (Stopped::Killed, _) => {
+                    say("demo", format_args!("the recorder ignored SIGINT for {RECORD_GRACE:?} and was killed"));
+                    if result.is_ok() {
+                        result = Err(Error::Demo(format!("{} was not closed (recorder killed)", path.display())));
+                    }
+                }
+                (_, Some(status)) if !status.success() && !crate::interrupted() => {
+                    let log = sup.log(rec).map(|l| supervisor::tail(l, 10)).unwrap_or_default();
+                    if result.is_ok() {
+                        result = Err(Error::Demo(format!("ecofusion record failed ({status}):\n{log}")));
+                    }
+                }
+                _ => {
+                    let mib = std::fs::metadata(path).map(|m| m.len() as f64 / (1024.0 * 1024.0)).unwrap_or(0.0);
+                    say(
+                        "demo",
+                        format_args!(
+                            "recording {} ({mib:.1} MiB, MCAP for Foxglove){}",
+                            path.display(),
+                            report.map(|r| format!(": {r}")).unwrap_or_default()
+                        ),
+                    );
                 }
             }
         }
