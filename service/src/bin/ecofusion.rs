@@ -159,9 +159,15 @@ fn run_serve(a: ServeArgs) -> ExitCode {
         }
     };
     let stop = stop_flag();
-    match ecofusion_service::serve::serve(&cfg, &mut pipeline, &stop) {
-        Ok(report) => {
-            println!("{}", report.to_json());
+    finish(ecofusion_service::serve::serve(&cfg, &mut pipeline, &stop), |report| report.to_json().to_string())
+}
+
+/// Prints what a subcommand produced on stdout and exits 0, or its error on
+/// stderr and exits 1.
+fn finish<T, E: std::fmt::Display>(result: Result<T, E>, show: impl FnOnce(T) -> String) -> ExitCode {
+    match result {
+        Ok(v) => {
+            println!("{}", show(v));
             ExitCode::SUCCESS
         }
         Err(e) => {
@@ -172,16 +178,7 @@ fn run_serve(a: ServeArgs) -> ExitCode {
 }
 
 fn run_profile(a: ecofusion_service::ecofusion::cli::ProfileArgs) -> ExitCode {
-    match ecofusion_service::ecofusion::cli::run_profile(&a) {
-        Ok(path) => {
-            println!("{}", path.display());
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    finish(ecofusion_service::ecofusion::cli::run_profile(&a), |path| path.display().to_string())
 }
 
 fn run_eval(a: ecofusion_service::eval::EvalArgs) -> ExitCode {
@@ -229,16 +226,7 @@ fn run_record(a: RecordArgs) -> ExitCode {
     cfg.duration = a.seconds.filter(|s| s.is_finite() && *s >= 0.0).map(Duration::from_secs_f64);
     cfg.image_every = a.image_every;
     cfg.image_format = a.image_format;
-    match record(&Transport::from_env(a.namespace.as_deref()), &cfg, &stop) {
-        Ok(report) => {
-            println!("{}", report.to_json());
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    finish(record(&Transport::from_env(a.namespace.as_deref()), &cfg, &stop), |report| report.to_json().to_string())
 }
 
 fn run_snapshot(a: ecofusion_service::snapshot::SnapshotArgs) -> ExitCode {
