@@ -86,9 +86,6 @@ enum Cmd {
         /// the comparison of its figures with the demo's).
         #[arg(long)]
         no_eval: bool,
-        /// Kept for old command lines: eval runs by default now.
-        #[arg(long, hide = true, conflicts_with = "no_eval")]
-        eval: bool,
         /// The service's gate: knowledge, deep or attention.
         #[arg(long, default_value = "knowledge")]
         gate: ecofusion_service::gate::GateKind,
@@ -122,20 +119,7 @@ fn main() -> ExitCode {
             &ws,
             &xtask::bench_check::BenchCheckArgs { pack, cycles, only, ..Default::default() },
         ),
-        Cmd::Demo {
-            pack,
-            scenes,
-            seconds,
-            speed,
-            seed,
-            no_build,
-            no_eval,
-            eval: _,
-            gate,
-            lambda_e,
-            dashboard,
-            no_record,
-        } => {
+        Cmd::Demo { pack, scenes, seconds, speed, seed, no_build, no_eval, gate, lambda_e, dashboard, no_record } => {
             let mut args = DemoArgs {
                 pack,
                 seconds,

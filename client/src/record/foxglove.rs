@@ -70,11 +70,10 @@ pub fn frame_id(sensor: Sensor) -> &'static str {
 /// How images are compressed into `foxglove.CompressedImage`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ImageFormat {
-    /// Lossless PNG (fast compression): about 0.4-0.6 MB per simulator
-    /// camera frame, 0.5 MB per radar frame.
+    /// Lossless PNG (fast compression). The README's measured recording of
+    /// the default topics: 8.2 MB/s, against 0.99 MB/s with JPEG.
     Png,
-    /// Baseline JPEG at this quality (1-100): about 20-40 KB per simulator
-    /// camera frame and 0.11-0.13 MB per radar frame at quality 80.
+    /// Baseline JPEG at this quality (1-100); 80 by default.
     Jpeg(u8),
 }
 

@@ -88,7 +88,8 @@ pub enum RecordTopic {
     CameraRight,
     /// Radar images (`/radar/image`).
     Radar,
-    /// Lidar point clouds (`/lidar/points`): about 1 MB per frame before compression.
+    /// Lidar point clouds (`/lidar/points`): 20 bytes per point (up to
+    /// 2.6 MB a frame), a third more as base64 in JSON, before compression.
     Lidar,
     /// `{ns}/detections`: boxes as `/camera_right/detections` annotations and `/ecofusion/decision`.
     Detections,

@@ -55,7 +55,7 @@ struct RecordArgs {
     /// Record every N-th camera and radar image.
     #[arg(long, default_value_t = 1)]
     image_every: u32,
-    /// Image compression: jpeg (quality 80, small files) or png (lossless, about 10x larger).
+    /// Image compression: jpeg (quality 80, small files) or png (lossless; about 8x the bytes per second in the README's measurement).
     #[arg(long, default_value = "jpeg")]
     image_format: ecofusion_client::record::foxglove::ImageFormat,
 }

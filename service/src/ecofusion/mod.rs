@@ -296,11 +296,13 @@ impl Pipeline for EcoFusionPipeline {
         let available = input.available();
         self.branch_boxes.clear();
         if available.is_empty() {
+            self.features.clear();
             // No sensor has a fresh frame: no branch can run, so no gate is
             // asked (an idle service then costs next to nothing). Nothing is
             // known about the scene, so every sensor is wanted, as after a
             // failed cycle: measuring is the safe side.
-            self.last_losses = vec![f32::NAN; self.configs.len()];
+            self.last_losses.clear();
+            self.last_losses.resize(self.configs.len(), f32::NAN);
             tracing::debug!("no fresh frame: nothing to decide");
             return Ok(CycleOutput {
                 sensors_wanted: SensorSet::ALL,

@@ -647,8 +647,8 @@ impl<'t> Live<'t> {
 
     fn drain(&mut self) {
         while let Ok(line) = self.detections.try_recv() {
-            if let Some(c) = Cycle::parse(&line) {
-                self.map.push(self.truth, &c);
+            if let Some(mut c) = Cycle::parse(&line) {
+                self.map.push(self.truth, &mut c);
                 self.total.push(c.clone());
                 self.second.push(c);
             }

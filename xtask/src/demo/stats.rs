@@ -227,10 +227,6 @@ impl Window {
     pub fn last(&self) -> Option<&Cycle> {
         self.cycles.last()
     }
-    /// The cycles, oldest first.
-    pub fn cycles(&self) -> &[Cycle] {
-        &self.cycles
-    }
     /// Cycles that used at least one sensor's frame. A cycle without any
     /// fresh frame runs nothing, as late fusion would not either, so energy
     /// per cycle and savings against late fusion count these only.

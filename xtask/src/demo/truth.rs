@@ -64,11 +64,6 @@ impl DriveTruth {
         Ok(DriveTruth { legs: out })
     }
 
-    /// Number of legs.
-    pub fn legs(&self) -> usize {
-        self.legs.len()
-    }
-
     /// The scene kind of leg `leg`.
     pub fn scene(&self, leg: usize) -> Option<SceneKind> {
         self.legs.get(leg).map(|l| l.scene)
@@ -140,7 +135,10 @@ pub struct RunningMap {
 
 impl RunningMap {
     /// Scores cycle `c` (see the module docs for which frame).
-    pub fn push(&mut self, truth: &DriveTruth, c: &Cycle) {
+    /// Takes the cycle's boxes (whether it is scored or not), so the cycle
+    /// kept for the other figures does not carry them.
+    pub fn push(&mut self, truth: &DriveTruth, c: &mut Cycle) {
+        let detections = std::mem::take(&mut c.boxes);
         let Some(key) = truth.locate(c) else {
             self.unmatched += 1;
             return;
@@ -155,7 +153,7 @@ impl RunningMap {
         };
         let scene = truth.scene(key.leg).unwrap_or(SceneKind::City);
         self.seen.insert(key);
-        self.frames.push(Scored { key, scene, detections: c.boxes.clone(), ground_truth });
+        self.frames.push(Scored { key, scene, detections, ground_truth });
     }
 
     /// Adds an already matched frame (tests, and eval-style inputs).
@@ -165,11 +163,6 @@ impl RunningMap {
         } else {
             self.repeats += 1;
         }
-    }
-
-    /// Frames scored.
-    pub fn frames(&self) -> &[Scored] {
-        &self.frames
     }
 
     /// Frames scored of `scene` (`None`: all).
@@ -326,9 +319,9 @@ mod tests {
         let mut m = RunningMap::default();
         let mut t = [0u64; 4];
         t[Sensor::Radar.index()] = radar.timestamp_ns;
-        m.push(&truth, &cycle(SceneKind::City, &[Sensor::Radar], t, Vec::new()));
-        m.push(&truth, &cycle(SceneKind::City, &[Sensor::Radar], t, Vec::new()));
-        m.push(&truth, &cycle(SceneKind::City, &[], [0; 4], Vec::new()));
+        m.push(&truth, &mut cycle(SceneKind::City, &[Sensor::Radar], t, Vec::new()));
+        m.push(&truth, &mut cycle(SceneKind::City, &[Sensor::Radar], t, Vec::new()));
+        m.push(&truth, &mut cycle(SceneKind::City, &[], [0; 4], Vec::new()));
         assert_eq!((m.count(None), m.repeats, m.unmatched), (1, 1, 1));
         let _ = std::fs::remove_dir_all(legs[0].dir.parent().unwrap());
     }
