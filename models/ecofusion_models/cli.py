@@ -158,6 +158,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     profile = PROFILES[args.profile]
     if args.budget_s is not None:
         profile = replace(profile, det_budget_s=args.budget_s)
+    if args.det_workers is not None:
+        if args.det_workers < 1:
+            raise TrainError(f"--det-workers {args.det_workers}: must be at least 1")
+        profile = replace(profile, det_workers=args.det_workers)
     work = args.work or (REPO / "models" / "runs" / profile.name)
     work.mkdir(parents=True, exist_ok=True)
     fh = logging.FileHandler(work / "train.log")
@@ -198,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--work", type=Path, help="checkpoints, cache and log (default models/runs/<profile>)")
     t.add_argument("--threads", type=int, help="torch threads (default: 2, or 1 when the machine is busy)")
     t.add_argument("--budget-s", type=float, help="override the profile's detector training budget, seconds")
+    t.add_argument("--det-workers", type=int, help="override the profile's data-parallel detector processes (each takes its own batch)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:

@@ -31,6 +31,8 @@ class Profile:
     det_max_steps: int = 100_000
     det_min_steps: int = 10
     batch: int = 4
+    #: Data-parallel detector processes (:mod:`ecofusion_models.parallel`), each with its own batch.
+    det_workers: int = 1
     lr: float = 0.02
     weight_decay: float = 1e-4
     warmup_steps: int = 50
@@ -40,6 +42,11 @@ class Profile:
     gate_epochs: int = 40
     gate_batch: int = 32
     gate_lr: float = 1e-3
+    #: AdamW weight decay of the gates.
+    gate_weight_decay: float = 0.0
+    #: Standardise the gates' input per channel (statistics of the training frames) and
+    #: start the output layer's bias at the mean training loss of each configuration.
+    gate_standardise: bool = False
     #: Probability that a gate training sample has some radar/lidar features zeroed.
     sensor_dropout: float = 0.5
     #: Checkpoint interval, seconds.
@@ -71,6 +78,8 @@ PROFILES: dict[str, Profile] = {
         sim_args=("--sequences-per-scene", "6", "--seconds", "6.0", "--seed", "1"),
         det_budget_s=55 * 60.0,
         batch=4,
+        det_workers=2,
+        lr=0.03,
         warmup_steps=100,
         target_frames=384,
         gate_epochs=60,

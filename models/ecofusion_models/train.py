@@ -5,12 +5,15 @@ Stages (each resumable from ``<work>/``):
 1. ``det``: stems and all seven branches trained jointly (paper §5: "with all of the stems
    and branches enabled"), SGD with warm-up and cosine decay over a wall-clock budget;
    checkpoint ``det.pt``.
-2. ``targets``: every branch on every frame, every configuration of Φ fused and scored
+2. ``calibration``: each branch's score map (Platt scaling) fitted on the validation
+   frames (:mod:`ecofusion_models.calibration`), stored in the branch, so everything after
+   it (and the exported graphs) sees calibrated scores; ``calibration.pt``.
+3. ``targets``: every branch on every frame, every configuration of Φ fused and scored
    (:mod:`ecofusion_models.targets`); also the gates' resampled input features; ``targets.pt``.
-3. ``gates``: deep and attention gates on the training frames' targets, with sensor dropout
+4. ``gates``: deep and attention gates on the training frames' targets, with sensor dropout
    (radar and/or lidar features zeroed, configurations needing them masked out of the loss);
    ``gates.pt``.
-4. knowledge table (validation frames), evaluation (test frames: per-branch and late-fusion
+5. knowledge table (validation frames), evaluation (test frames: per-branch and late-fusion
    mAP in the right camera's frame, per-scene table, gate Spearman rho), export of the pack.
 
 Data comes as :class:`Frame` lists per split (``train``, ``val``, ``test``); see
@@ -32,7 +35,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from . import evaluate, manifest as mf, preprocess, targets as tg
+from . import calibration, evaluate, manifest as mf, parallel, preprocess, targets as tg
 from .fusion import Detections
 from .nets import BRANCH_FRAME, BRANCHES, FEATURES, EcoFusionNet, NetConfig, resample
 from .profiles import Profile
@@ -126,35 +129,62 @@ class Progress:
 
 
 def train_detectors(net: EcoFusionNet, frames: list[Frame], profile: Profile, work: Path) -> EcoFusionNet:
-    """Stage 1: stems and the seven branches, jointly; resumes from ``work/det.pt``."""
+    """Stage 1: stems and the seven branches, jointly; resumes from ``work/det.pt``.
+
+    With ``profile.det_workers`` above 1 the steps run data-parallel
+    (:mod:`ecofusion_models.parallel`): each process takes its own ``profile.batch``
+    frames, so a step sees ``det_workers * batch`` frames.
+    """
     if not frames:
         raise TrainError("no training frames")
+    ck_path = work / "det.pt"
+    state = None
+    if ck_path.is_file():
+        state = torch.load(ck_path, map_location="cpu", weights_only=False)
+        net.load_state_dict(state["model"])
+        if state.get("done"):
+            log.info("det: %s is complete (%d steps), skipping", ck_path, state["step"])
+            return net.eval()
+        if state.get("workers", 1) != profile.det_workers:
+            raise TrainError(f"det: {ck_path} was written by {state.get('workers', 1)} worker(s), the profile has {profile.det_workers}; remove it to start over")
+        log.info("det: resuming at step %d of %s", state["step"], state["total"])
+    parallel.run(profile.det_workers, _det_loop, net, frames, profile, work, state)
+    # rank 0 (this process) trained ``net`` in place and wrote the final checkpoint
+    return net.eval()
+
+
+def _det_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], profile: Profile, work: Path, state: dict | None) -> None:
     ck_path = work / "det.pt"
     params = [p for n, p in net.named_parameters() if not n.startswith("gates.")]
     opt = torch.optim.SGD(params, lr=profile.lr, momentum=0.9, weight_decay=profile.weight_decay)
     step, total, spent = 0, None, 0.0
-    if ck_path.is_file():
-        ck = torch.load(ck_path, map_location="cpu", weights_only=False)
-        net.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["opt"])
-        step, total, spent = ck["step"], ck["total"], ck["spent_s"]
-        if ck.get("done"):
-            log.info("det: %s is complete (%d steps), skipping", ck_path, step)
-            return net
-        log.info("det: resuming at step %d of %s", step, total)
-    rng = random.Random(profile.seed + step)
+    if state is not None:
+        opt.load_state_dict(state["opt"])
+        step, total, spent = state["step"], state["total"], state["spent_s"]
+    rng = random.Random(profile.seed + step + 100_003 * group.rank)
+    torch.manual_seed(profile.seed + step + 7_919 * group.rank)
     net.train()
     t_start = time.monotonic() - spent
     last_ck = time.monotonic()
     calib_steps = 10
     running: dict[str, float] = {}
     prog = Progress("det", total or profile.det_max_steps, start=step)
+
+    def checkpoint(done: bool) -> None:
+        _atomic_save(
+            {"model": net.state_dict(), "opt": opt.state_dict(), "step": step, "total": total, "spent_s": time.monotonic() - t_start,
+             "net_cfg": net.cfg.to_dict(), "workers": group.world, "done": done, "running_loss": running},
+            ck_path,
+        )
+
     while total is None or step < total:
         if total is None and step >= calib_steps:
             rate = step / (time.monotonic() - t_start)
-            total = int(min(profile.det_max_steps, max(profile.det_min_steps, rate * profile.det_budget_s)))
+            fixed = int(min(profile.det_max_steps, max(profile.det_min_steps, rate * profile.det_budget_s)))
+            total = group.broadcast_int(fixed)
             prog.total = total
-            log.info("det: %.2f steps/s measured, fixing the schedule at %d steps", rate, total)
+            if group.is_main:
+                log.info("det: %.2f steps/s measured (%d frames per step), fixing the schedule at %d steps", rate, group.world * profile.batch, total)
         horizon = total or profile.det_max_steps
         if step < profile.warmup_steps:
             lr = profile.lr * (0.1 + 0.9 * step / profile.warmup_steps)
@@ -172,29 +202,57 @@ def train_detectors(net: EcoFusionNet, frames: list[Frame], profile: Profile, wo
             lv = float(lb.detach())
             running[b] = 0.9 * running.get(b, lv) + 0.1 * lv
             loss = loss + lb
-        if not torch.isfinite(loss):
-            raise TrainError(f"det: loss is {float(loss)} at step {step}")
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        if torch.isfinite(loss):
+            loss.backward()
+        mean_loss = float(group.average_gradients(params, loss.reshape(1))[0])
+        if not math.isfinite(mean_loss):
+            raise TrainError(f"det: loss is {mean_loss} at step {step}")
         torch.nn.utils.clip_grad_norm_(params, 10.0)
         opt.step()
         step += 1
-        prog.update(step, f"lr {lr:.4f} loss {float(loss):.3f} " + " ".join(f"{b}={v:.2f}" for b, v in running.items()))
-        if time.monotonic() - last_ck > profile.checkpoint_s:
-            _atomic_save(
-                {"model": net.state_dict(), "opt": opt.state_dict(), "step": step, "total": total, "spent_s": time.monotonic() - t_start, "net_cfg": net.cfg.to_dict(), "done": False},
-                ck_path,
-            )
-            last_ck = time.monotonic()
-    prog.update(step, "done", force=True)
-    _atomic_save(
-        {"model": net.state_dict(), "opt": opt.state_dict(), "step": step, "total": total, "spent_s": time.monotonic() - t_start, "net_cfg": net.cfg.to_dict(), "done": True, "running_loss": running},
-        ck_path,
-    )
-    return net.eval()
+        if group.is_main:
+            prog.update(step, f"lr {lr:.4f} loss {mean_loss:.3f} " + " ".join(f"{b}={v:.2f}" for b, v in running.items()))
+            if time.monotonic() - last_ck > profile.checkpoint_s:
+                checkpoint(False)
+                last_ck = time.monotonic()
+    if group.is_main:
+        prog.update(step, "done", force=True)
+        checkpoint(True)
 
 
 # ----------------------------------------------------------------------------- stage 2
+
+
+@torch.no_grad()
+def calibrate_branches(net: EcoFusionNet, frames: list[Frame], work: Path) -> dict[str, calibration.PlattFit]:
+    """Stage 2: each branch's score map, fitted on ``frames`` (validation); resumes from ``work/calibration.pt``.
+
+    Sets every branch's ``score_calibration`` buffer, so the gate targets, the evaluation
+    and the exported graphs all see calibrated scores.
+    """
+    ck_path = work / "calibration.pt"
+    if ck_path.is_file():
+        fits = {b: calibration.PlattFit(**d) for b, d in torch.load(ck_path, map_location="cpu", weights_only=False).items()}
+        log.info("calibration: loaded %s", ck_path)
+    else:
+        net.eval()
+        for b in BRANCHES:
+            net.branches[b].score_calibration.copy_(torch.tensor([1.0, 0.0]))
+        pairs = []
+        prog = Progress("calibration", len(frames))
+        for i, f in enumerate(frames):
+            pairs.append((tg.run_branches(net, net.features(batch_inputs([f])))[0], f.camera_gt()))
+            prog.update(i + 1)
+        prog.update(len(frames), "done", force=True)
+        fits = calibration.fit_branches(pairs, BRANCHES)
+        _atomic_save({b: f.to_dict() for b, f in fits.items()}, ck_path)
+    for b, f in fits.items():
+        net.branches[b].score_calibration.copy_(torch.tensor([f.a, f.b], dtype=torch.float32))
+    return fits
+
+
+# ----------------------------------------------------------------------------- stage 3
 
 
 @dataclass
@@ -210,7 +268,7 @@ class Targets:
 
 @torch.no_grad()
 def compute_targets(net: EcoFusionNet, frames: list[Frame], phi: list[list[int]], what: str) -> Targets:
-    """Stage 2 for one split."""
+    """Stage 3 for one split."""
     net.eval()
     gate_in, losses, dets, scenes, gts = [], [], [], [], []
     prog = Progress(f"targets[{what}]", len(frames))
@@ -235,7 +293,7 @@ def compute_targets(net: EcoFusionNet, frames: list[Frame], phi: list[list[int]]
     ) if n else Targets(torch.zeros(0), np.zeros((0, len(phi)), np.float32), [], [], [])
 
 
-# ----------------------------------------------------------------------------- stage 3
+# ----------------------------------------------------------------------------- stage 4
 
 
 def sensor_masks(phi: list[list[int]]) -> dict[str, torch.Tensor]:
@@ -267,7 +325,7 @@ def sensor_dropout(x: torch.Tensor, valid: torch.Tensor, width: int, masks: dict
 
 
 def train_gates(net: EcoFusionNet, train_t: Targets, phi: list[list[int]], profile: Profile, work: Path) -> EcoFusionNet:
-    """Stage 3: deep and attention gates, masked smooth-L1 on the true losses."""
+    """Stage 4: deep and attention gates, masked smooth-L1 on the true losses."""
     ck_path = work / "gates.pt"
     if ck_path.is_file():
         ck = torch.load(ck_path, map_location="cpu", weights_only=False)
@@ -284,7 +342,12 @@ def train_gates(net: EcoFusionNet, train_t: Targets, phi: list[list[int]], profi
     for kind in ("deep", "attention"):
         gate = net.gates[kind]
         gate.train()
-        opt = torch.optim.Adam(gate.parameters(), lr=profile.gate_lr)
+        if profile.gate_standardise:
+            with torch.no_grad():
+                gate.in_mean.copy_(x_all.float().mean(dim=(0, 2, 3)))
+                gate.in_std.copy_(x_all.float().std(dim=(0, 2, 3)).clamp(min=1e-3))
+                gate.fc.bias.copy_(y_all.mean(dim=0))
+        opt = torch.optim.AdamW(gate.parameters(), lr=profile.gate_lr, weight_decay=profile.gate_weight_decay)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=profile.gate_epochs)
         g = torch.Generator().manual_seed(profile.seed + (0 if kind == "deep" else 1))
         prog = Progress(f"gate[{kind}]", profile.gate_epochs, every_s=5.0)
@@ -317,7 +380,7 @@ def predict_losses(net: EcoFusionNet, t: Targets, kind: str) -> np.ndarray:
     return net.gates[kind].eval().trunk(t.gate_in).numpy()
 
 
-# ----------------------------------------------------------------------------- stage 4
+# ----------------------------------------------------------------------------- stage 5
 
 
 def knowledge_table(t: Targets, fallback: Targets | None = None) -> tuple[dict[str, int], dict[str, list[float]]]:
@@ -510,6 +573,7 @@ def run_pipeline(
     log.info("frames: %s", {k: len(v) for k, v in splits.items()})
     net = train_detectors(net, splits["train"], profile, work)
     t_det = time.monotonic() - t0
+    fits = calibrate_branches(net, splits.get("val") or splits["train"], work)
 
     tpath = work / "targets.pt"
     if tpath.is_file():
@@ -536,6 +600,8 @@ def run_pipeline(
     ck = torch.load(work / "det.pt", map_location="cpu", weights_only=False)
     metrics["det_steps"] = ck["step"]
     metrics["det_batch"] = profile.batch
+    metrics["det_workers"] = ck.get("workers", 1)
+    metrics["score_calibration"] = {b: f.to_dict() for b, f in fits.items()}
     metrics = _jsonable(metrics)
     _atomic_save({"model": net.state_dict(), "net_cfg": net.cfg.to_dict(), "n_configs": len(phi)}, work / "final.pt")
     (work / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n")

@@ -130,6 +130,15 @@ class DetBranch(nn.Module):
         )
         sx, sy = geometry.scale_xy()
         self.register_buffer("_scale", torch.tensor([sx, sy, sx, sy], dtype=torch.float32), persistent=False)
+        #: Platt map ``(a, b)`` on the output scores, ``sigmoid(a * logit(s) + b)``; ``(1, 0)``
+        #: until :mod:`ecofusion_models.calibration` fits it on validation frames.
+        self.register_buffer("score_calibration", torch.tensor([1.0, 0.0], dtype=torch.float32))
+
+    def calibrate(self, scores: torch.Tensor) -> torch.Tensor:
+        """The branch's score map (monotone; the identity until fitted)."""
+        a, b = self.score_calibration[0], self.score_calibration[1]
+        s = scores.clamp(1e-6, 1.0 - 1e-6)
+        return torch.sigmoid(a * torch.log(s / (1.0 - s)) + b)
 
     def backbone(self, feats: list[torch.Tensor]) -> torch.Tensor:
         """Stem features -> ``layer4`` features."""
@@ -152,13 +161,13 @@ class DetBranch(nn.Module):
         return {**rpn_losses, **det_losses}
 
     def detect(self, feats: list[torch.Tensor]) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-        """Detections per image in native pixels: ``(boxes [N,4], scores [N], labels [N])``."""
+        """Detections per image in native pixels: ``(boxes [N,4], calibrated scores [N], labels [N])``."""
         x = self.backbone(feats)
         images = self._images(x.shape[0])
         fmap = {"0": x}
         proposals, _ = self.rpn(images, fmap)
         dets, _ = self.roi_heads(fmap, proposals, images.image_sizes)
-        return [(d["boxes"] * self._scale, d["scores"], d["labels"]) for d in dets]
+        return [(d["boxes"] * self._scale, self.calibrate(d["scores"]), d["labels"]) for d in dets]
 
     def forward(self, feats: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Batch-1 inference (the exported graph): ``boxes [N,4]``, ``scores [N]``, ``labels [N]``."""

@@ -68,9 +68,14 @@ class DeepGate(nn.Module):
         cells = ((grid + 1) // 2 + 1) // 2
         self.attention: nn.Module = nn.Identity()
         self.fc = nn.Linear(hidden // 2 * cells * cells, n_configs)
+        #: Per-channel standardisation of the input, ``(x - mean) / std`` (identity until
+        #: training sets it from the training frames' features; part of the exported graph).
+        self.register_buffer("in_mean", torch.zeros(c))
+        self.register_buffer("in_std", torch.ones(c))
 
     def trunk(self, x: torch.Tensor) -> torch.Tensor:
         """Resampled, concatenated features (``[N, n_inputs*width, grid, grid]``) -> losses."""
+        x = (x - self.in_mean[None, :, None, None]) / self.in_std[None, :, None, None]
         return self.fc(self.attention(self.convs(x)).flatten(1))
 
     def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
