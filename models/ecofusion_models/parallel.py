@@ -114,6 +114,43 @@ def _worker(rank: int, world: int, port: int, threads: int, fn: Callable[..., An
     os._exit(0)
 
 
+_CHUNK_TASK: tuple[Callable[[list], Any], list[list]] | None = None
+
+
+def _chunk(i: int) -> Any:
+    assert _CHUNK_TASK is not None
+    fn, chunks = _CHUNK_TASK
+    return fn(chunks[i])
+
+
+def map_chunks(fn: Callable[[list], Any], items: Sequence[Any], workers: int) -> list[Any]:
+    """``fn(chunk)`` for ``workers`` contiguous chunks of ``items`` on forked processes, in order.
+
+    For work with no communication (the gate targets: branches, 127 fusions and losses per
+    frame, mostly single-threaded Python). Workers inherit ``fn``'s closure by forking, each
+    with ``cores // workers`` threads; results come back pickled, so ``fn`` should return
+    plain data (NumPy arrays rather than tensors). ``workers`` 1 (or fewer than two items)
+    runs ``fn`` here on everything, as ``[fn(items)]``.
+
+    >>> map_chunks(sum, [1, 2, 3, 4, 5], 2)
+    [3, 12]
+    """
+    items = list(items)
+    k = min(max(1, workers), len(items))
+    if k <= 1:
+        return [fn(items)]
+    bounds = [round(i * len(items) / k) for i in range(k + 1)]
+    chunks = [items[bounds[i] : bounds[i + 1]] for i in range(k)]
+    global _CHUNK_TASK
+    _CHUNK_TASK = (fn, chunks)
+    try:
+        ctx = mp.get_context("fork")
+        with ctx.Pool(k, initializer=torch.set_num_threads, initargs=(max(1, (os.cpu_count() or 1) // k),)) as pool:
+            return pool.map(_chunk, range(k))
+    finally:
+        _CHUNK_TASK = None
+
+
 def run(world: int, fn: Callable[..., Any], *args: Any) -> Any:
     """``fn(group, *args)`` on ``world`` processes; returns rank 0's result.
 

@@ -38,6 +38,8 @@ class Profile:
     warmup_steps: int = 50
     #: Frames per split the gate targets are computed on (``None``: all).
     target_frames: int | None = None
+    #: Forked processes the gate targets are computed on (:func:`ecofusion_models.parallel.map_chunks`).
+    target_workers: int = 1
     #: Gate training epochs and batch size.
     gate_epochs: int = 40
     gate_batch: int = 32
@@ -82,6 +84,7 @@ PROFILES: dict[str, Profile] = {
         lr=0.03,
         warmup_steps=100,
         target_frames=384,
+        target_workers=2,
         gate_epochs=60,
     ),
 }

@@ -97,13 +97,27 @@ def batch_inputs(frames: list[Frame]) -> dict[str, torch.Tensor]:
     return {k: normalised(FEATURES[k][0], torch.stack([f.inputs[k] for f in frames]).float()) for k in FEATURES}
 
 
+#: State-dict keys a checkpoint may lack: buffers later stages set (the gates' input
+#: standardisation, a branch's score map), so a detector checkpoint written before they
+#: existed still loads; they keep their identity defaults until their stage runs.
+_LATE_BUFFERS = (".in_mean", ".in_std", ".score_calibration")
+
+
+def load_state(net: torch.nn.Module, state: dict, what: str) -> None:
+    """``net.load_state_dict(state)``, tolerating only missing :data:`_LATE_BUFFERS`."""
+    missing, unexpected = net.load_state_dict(state, strict=False)
+    bad = [k for k in missing if not k.endswith(_LATE_BUFFERS)]
+    if bad or unexpected:
+        raise TrainError(f"{what}: does not fit this network (missing {bad}, unexpected {list(unexpected)})")
+
+
 def load_net(path: str | Path) -> EcoFusionNet:
     """An :class:`EcoFusionNet` from a ``det.pt`` / ``gates.pt`` / ``final.pt`` checkpoint."""
     ck = torch.load(path, map_location="cpu", weights_only=False)
     if "net_cfg" not in ck or "model" not in ck:
         raise TrainError(f"{path}: not an EcoFusion checkpoint (no net_cfg/model)")
     net = EcoFusionNet(NetConfig.from_dict(ck["net_cfg"]), n_configs=ck.get("n_configs", 127))
-    net.load_state_dict(ck["model"])
+    load_state(net, ck["model"], str(path))
     return net.eval()
 
 
@@ -141,7 +155,7 @@ def train_detectors(net: EcoFusionNet, frames: list[Frame], profile: Profile, wo
     state = None
     if ck_path.is_file():
         state = torch.load(ck_path, map_location="cpu", weights_only=False)
-        net.load_state_dict(state["model"])
+        load_state(net, state["model"], str(ck_path))
         if state.get("done"):
             log.info("det: %s is complete (%d steps), skipping", ck_path, state["step"])
             return net.eval()
@@ -267,14 +281,14 @@ class Targets:
 
 
 @torch.no_grad()
-def compute_targets(net: EcoFusionNet, frames: list[Frame], phi: list[list[int]], what: str) -> Targets:
-    """Stage 3 for one split."""
+def _targets_chunk(net: EcoFusionNet, frames: list[Frame], phi: list[list[int]], what: str) -> tuple:
+    """Stage 3 on some frames: gate inputs as NumPy (they travel back from a worker), the rest as is."""
     net.eval()
     gate_in, losses, dets, scenes, gts = [], [], [], [], []
     prog = Progress(f"targets[{what}]", len(frames))
     for i, f in enumerate(frames):
         feats = net.features(batch_inputs([f]))
-        gate_in.append(resample([feats[k] for k in FEATURES], net.cfg.gate_grid)[0])
+        gate_in.append(resample([feats[k] for k in FEATURES], net.cfg.gate_grid)[0].numpy())
         d = tg.run_branches(net, feats)[0]
         gt = f.camera_gt()
         losses.append(tg.configuration_losses(d, gt[0], gt[1], gt[2], phi))
@@ -283,14 +297,23 @@ def compute_targets(net: EcoFusionNet, frames: list[Frame], phi: list[list[int]]
         gts.append(gt)
         prog.update(i + 1)
     prog.update(len(frames), "done", force=True)
-    n = len(frames)
+    return gate_in, losses, dets, scenes, gts
+
+
+@torch.no_grad()
+def compute_targets(net: EcoFusionNet, frames: list[Frame], phi: list[list[int]], what: str, workers: int = 1) -> Targets:
+    """Stage 3 for one split, on ``workers`` forked processes (:func:`ecofusion_models.parallel.map_chunks`)."""
+    if not frames:
+        return Targets(torch.zeros(0), np.zeros((0, len(phi)), np.float32), [], [], [])
+    parts = parallel.map_chunks(lambda chunk: _targets_chunk(net, chunk, phi, what), frames, workers)
+    gate_in, losses, dets, scenes, gts = ([x for p in parts for x in p[j]] for j in range(5))
     return Targets(
-        gate_in=torch.stack(gate_in) if gate_in else torch.zeros(0),
-        losses=np.stack(losses) if losses else np.zeros((0, len(phi)), np.float32),
+        gate_in=torch.from_numpy(np.stack(gate_in)),
+        losses=np.stack(losses),
         dets=dets,
         scenes=scenes,
         gt=gts,
-    ) if n else Targets(torch.zeros(0), np.zeros((0, len(phi)), np.float32), [], [], [])
+    )
 
 
 # ----------------------------------------------------------------------------- stage 4
@@ -586,7 +609,7 @@ def run_pipeline(
             if profile.target_frames is not None and len(frames) > profile.target_frames:
                 step = len(frames) / profile.target_frames
                 frames = [frames[int(i * step)] for i in range(profile.target_frames)]
-            targets[split] = compute_targets(net, frames, phi, split)
+            targets[split] = compute_targets(net, frames, phi, split, workers=profile.target_workers)
         _atomic_save(targets, tpath)
     t_tg = time.monotonic() - t0 - t_det
 
