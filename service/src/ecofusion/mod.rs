@@ -481,7 +481,8 @@ impl Pipeline for EcoFusionPipeline {
         let branches: BranchSet = ran.iter().copied().collect();
         let energy_j = self.costs.energy_of_run(&stems_ran, branches);
         let sensors_used: SensorSet = stems_ran.iter().map(|r| r.1).collect();
-        let predicted_loss = chosen.map(|c| losses[c]);
+        // A forced configuration has no prediction: its 0.0 only steers the optimizer.
+        let predicted_loss = chosen.filter(|_| self.cfg.gate != GateKind::Fixed).map(|c| losses[c]);
         if let Some(stage) = &overrun {
             self.misses += 1;
             tracing::warn!(stage = %stage, misses = self.misses, finished = %branches, "deadline missed: fusing the branches that finished");

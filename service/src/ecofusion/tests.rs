@@ -122,6 +122,7 @@ fn fixed_late_fusion_projects_bev_boxes_into_the_camera() {
     let f = frames(5);
     let out = p.process(&f.input(SensorSet::ALL, SensorSet::EMPTY, None, Duration::from_secs(5))).unwrap();
     assert_eq!(out.branches, late_fusion());
+    assert_eq!(out.predicted_loss, None, "a forced configuration publishes no predicted loss");
     let bev_bits = BranchSet::from_iter([Branch::Radar, Branch::Lidar]).bits();
     assert!(out.detections.iter().any(|d| d.branch_mask & bev_bits != 0), "BEV branches' boxes reach the fused output");
     assert!(out.detections.iter().any(|d| d.branch_mask.count_ones() >= 2), "overlapping boxes fuse across branches");

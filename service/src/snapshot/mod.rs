@@ -430,13 +430,12 @@ pub fn run(args: &SnapshotArgs) -> Result<SnapshotSummary, SnapshotError> {
         out.configuration.and_then(|c| pipeline.configurations().get(c as usize).copied()).unwrap_or_default();
     let late_j = pipeline.configuration_index(late_fusion()).map(|i| pipeline.energies()[i]).unwrap_or(f64::NAN);
     let energy_j = out.energy_j as f64;
-    let predicted_loss = if args.gate == SnapshotGate::Late { None } else { out.predicted_loss };
     let mut header = vec![
         format!("scene {}", scene.name()),
         format!("{} radar frame {}", seq.meta().name, args.frame),
         format!("gate {}", args.gate.name()),
         format!("configuration {configuration}"),
-        match predicted_loss {
+        match out.predicted_loss {
             Some(l) => format!("predicted loss {l:.3}"),
             None => "predicted loss n/a".into(),
         },
@@ -491,7 +490,7 @@ pub fn run(args: &SnapshotArgs) -> Result<SnapshotSummary, SnapshotError> {
         gate: args.gate.name().into(),
         configuration: configuration.to_string(),
         branches: out.branches.to_string(),
-        predicted_loss,
+        predicted_loss: out.predicted_loss,
         energy_j,
         late_fusion_energy_j: late_j,
         latency_ms,
