@@ -162,6 +162,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.det_workers < 1:
             raise TrainError(f"--det-workers {args.det_workers}: must be at least 1")
         profile = replace(profile, det_workers=args.det_workers)
+    if args.calibrate_scores:
+        profile = replace(profile, score_calibration=True)
     work = args.work or (REPO / "models" / "runs" / profile.name)
     work.mkdir(parents=True, exist_ok=True)
     fh = logging.FileHandler(work / "train.log")
@@ -203,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--threads", type=int, help="torch threads (default: 2, or 1 when the machine is busy)")
     t.add_argument("--budget-s", type=float, help="override the profile's detector training budget, seconds")
     t.add_argument("--det-workers", type=int, help="override the profile's data-parallel detector processes (each takes its own batch)")
+    t.add_argument("--calibrate-scores", action="store_true", help="fit each branch's score map on the validation frames (see ecofusion_models.calibration)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:

@@ -33,6 +33,8 @@ class Profile:
     batch: int = 4
     #: Data-parallel detector processes (:mod:`ecofusion_models.parallel`), each with its own batch.
     det_workers: int = 1
+    #: Fit each branch's score map on the validation frames (:mod:`ecofusion_models.calibration`).
+    score_calibration: bool = False
     lr: float = 0.02
     weight_decay: float = 1e-4
     warmup_steps: int = 50
@@ -70,6 +72,10 @@ PROFILES: dict[str, Profile] = {
         det_budget_s=35.0,
         det_min_steps=8,
         batch=2,
+        # the options the reference pack does not use yet, so CI runs them
+        det_workers=2,
+        score_calibration=True,
+        target_workers=2,
         warmup_steps=5,
         target_frames=12,
         gate_epochs=5,
@@ -80,8 +86,6 @@ PROFILES: dict[str, Profile] = {
         sim_args=("--sequences-per-scene", "6", "--seconds", "6.0", "--seed", "1"),
         det_budget_s=55 * 60.0,
         batch=4,
-        det_workers=2,
-        lr=0.03,
         warmup_steps=100,
         target_frames=384,
         target_workers=2,

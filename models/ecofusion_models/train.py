@@ -596,7 +596,7 @@ def run_pipeline(
     log.info("frames: %s", {k: len(v) for k, v in splits.items()})
     net = train_detectors(net, splits["train"], profile, work)
     t_det = time.monotonic() - t0
-    fits = calibrate_branches(net, splits.get("val") or splits["train"], work)
+    fits = calibrate_branches(net, splits.get("val") or splits["train"], work) if profile.score_calibration else {}
 
     tpath = work / "targets.pt"
     if tpath.is_file():
@@ -624,7 +624,8 @@ def run_pipeline(
     metrics["det_steps"] = ck["step"]
     metrics["det_batch"] = profile.batch
     metrics["det_workers"] = ck.get("workers", 1)
-    metrics["score_calibration"] = {b: f.to_dict() for b, f in fits.items()}
+    if fits:
+        metrics["score_calibration"] = {b: f.to_dict() for b, f in fits.items()}
     metrics = _jsonable(metrics)
     _atomic_save({"model": net.state_dict(), "net_cfg": net.cfg.to_dict(), "n_configs": len(phi)}, work / "final.pt")
     (work / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n")
