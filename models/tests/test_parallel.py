@@ -77,3 +77,14 @@ def test_world_must_be_positive():
 def test_doctests():
     res = doctest.testmod(parallel)
     assert res.attempted > 0 and res.failed == 0
+
+
+def test_map_chunks_keeps_order_and_covers_every_item():
+    import numpy as np
+
+    items = list(range(11))
+    for workers in (1, 2, 3):
+        parts = parallel.map_chunks(lambda chunk: np.array(chunk) * 2, items, workers)
+        assert len(parts) == min(workers, len(items))
+        assert np.concatenate(parts).tolist() == [2 * i for i in items]
+    assert parallel.map_chunks(len, [7], 2) == [1]
