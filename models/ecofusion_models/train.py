@@ -5,9 +5,10 @@ Stages (each resumable from ``<work>/``):
 1. ``det``: stems and all seven branches trained jointly (paper §5: "with all of the stems
    and branches enabled"), SGD with warm-up and cosine decay over a wall-clock budget;
    checkpoint ``det.pt``.
-2. ``calibration``: each branch's score map (Platt scaling) fitted on the validation
-   frames (:mod:`ecofusion_models.calibration`), stored in the branch, so everything after
-   it (and the exported graphs) sees calibrated scores; ``calibration.pt``.
+2. ``calibration`` (when the profile's ``score_calibration`` is on): each branch's score map
+   (Platt scaling) fitted on the validation frames (:mod:`ecofusion_models.calibration`),
+   stored in the branch, so everything after it (and the exported graphs) sees calibrated
+   scores; ``calibration.pt``.
 3. ``targets``: every branch on every frame, every configuration of Φ fused and scored
    (:mod:`ecofusion_models.targets`); also the gates' resampled input features; ``targets.pt``.
 4. ``gates``: deep and attention gates on the training frames' targets, with sensor dropout
@@ -176,7 +177,8 @@ def _det_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], pro
         opt.load_state_dict(state["opt"])
         step, total, spent = state["step"], state["total"], state["spent_s"]
     rng = random.Random(profile.seed + step + 100_003 * group.rank)
-    torch.manual_seed(profile.seed + step + 7_919 * group.rank)
+    if group.world > 1:  # forked workers start from the same torch RNG state: give each its own
+        torch.manual_seed(profile.seed + step + 7_919 * group.rank)
     net.train()
     t_start = time.monotonic() - spent
     last_ck = time.monotonic()
