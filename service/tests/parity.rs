@@ -18,10 +18,12 @@
 //! [`rust_pipeline_matches_the_python_pipeline`] compares pipelines on the
 //! same branch outputs, so float32 differences between PyTorch's and ONNX
 //! Runtime's kernels do not enter: fused boxes within 1e-4 px, scores within
-//! 1e-5, labels, count and order equal, both on the branch outputs Python
-//! recorded (the projection and fusion alone) and on the service's own ONNX
-//! Runtime run (stems, branches, projection, fusion); boxes and scores are
-//! compared as the service publishes them (`f32`).
+//! 1e-5, labels, count and order equal, on the branch outputs Python recorded
+//! (the projection and fusion alone); on the service's own ONNX Runtime run
+//! (stems, branches, projection, fusion) the same, except boxes within 0.01 px,
+//! since ONNX Runtime's float32 kernels differ between kinds of CPU and
+//! `parity.json` may come from another one (see [`ORT_ACROSS_CPUS_BOX_PX`]);
+//! boxes and scores are compared as the service publishes them (`f32`).
 //!
 //! Packs checked: `$ECOFUSION_PARITY_PACK`, `models/pack`, `target/pack-smoke`.
 //! An absent pack is skipped with a message; a present one must pass (and
@@ -247,6 +249,10 @@ fn run_pack(pack_dir: &Path) -> Run {
 
 /// Issue 5: the service's stems match PyTorch within 1e-4; its projection and
 /// fusion equal the Python pipeline's on the same ONNX Runtime branch outputs.
+/// Box bound for comparisons that include this machine's ONNX Runtime run against the one
+/// `parity.json` recorded, possibly on another kind of CPU: `parity.json`'s export bound.
+const ORT_ACROSS_CPUS_BOX_PX: f64 = 0.01;
+
 fn check_pipeline(run: &Run, worst: &mut Worst) -> Vec<String> {
     let mut problems = Vec::new();
     let r = &run.reference;
@@ -299,6 +305,13 @@ fn check_pipeline(run: &Run, worst: &mut Worst) -> Vec<String> {
         }
     }
     // Branch outputs: the service's ONNX Runtime run against Python's (the pipelines' inputs).
+    // These two ONNX Runtime runs agree to 1e-13 px on the same kind of CPU, but `parity.json`
+    // may come from another: ORT picks its float32 kernels by instruction set, and a run on
+    // an AMD EPYC against a reference written on an Intel Xeon measured boxes 1.2e-4 px apart
+    // (fused, 7.4e-4 px). So everything downstream of this machine's own ORT run is held to
+    // the export bound (0.01 px); the pipeline itself, on the branch outputs Python recorded,
+    // stays within `box_tol` (1e-4 px) below.
+    let ort_box_tol = box_tol.max(ORT_ACROSS_CPUS_BOX_PX);
     let mut recorded: Vec<Vec<BoxDet>> = Vec::new();
     for b in Branch::ALL {
         let want = dets_of(&p["branches"][b.name()]);
@@ -307,7 +320,7 @@ fn check_pipeline(run: &Run, worst: &mut Worst) -> Vec<String> {
             &want,
             &run.branches[b.index()],
             score_tol,
-            box_tol,
+            ort_box_tol,
             worst,
             ("branch scores vs python ort", "branch boxes px vs python ort"),
             &mut problems,
@@ -354,7 +367,7 @@ fn check_pipeline(run: &Run, worst: &mut Worst) -> Vec<String> {
             &want,
             &fuse_published(&run.manifest, &run.branches, set),
             score_tol,
-            box_tol,
+            ort_box_tol,
             worst,
             ("end-to-end scores", "end-to-end boxes px"),
             &mut problems,
