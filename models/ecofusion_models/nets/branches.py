@@ -27,6 +27,7 @@ from torchvision.models.detection.roi_heads import RoIHeads
 from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
 from torchvision.ops import MultiScaleRoIAlign
 
+from ..calibration import EPS as SCORE_EPS
 from .blocks import init_weights, make_layer
 
 #: Number of detector classes including background (RADIATE's eight, labels 1..=8).
@@ -137,7 +138,7 @@ class DetBranch(nn.Module):
     def calibrate(self, scores: torch.Tensor) -> torch.Tensor:
         """The branch's score map (monotone; the identity until fitted)."""
         a, b = self.score_calibration[0], self.score_calibration[1]
-        s = scores.clamp(1e-6, 1.0 - 1e-6)
+        s = scores.clamp(SCORE_EPS, 1.0 - SCORE_EPS)
         return torch.sigmoid(a * torch.log(s / (1.0 - s)) + b)
 
     def backbone(self, feats: list[torch.Tensor]) -> torch.Tensor:
