@@ -72,13 +72,15 @@ PROFILES: dict[str, Profile] = {
         det_budget_s=35.0,
         det_min_steps=8,
         batch=2,
-        # the options the reference pack does not use yet, so CI runs them
+        # data-parallel detectors, which the reference pack does not use, so CI runs them
         det_workers=2,
         score_calibration=True,
         target_workers=2,
         warmup_steps=5,
         target_frames=12,
         gate_epochs=5,
+        gate_weight_decay=0.05,
+        gate_standardise=True,
         checkpoint_s=15.0,
     ),
     "full": Profile(
@@ -87,8 +89,11 @@ PROFILES: dict[str, Profile] = {
         det_budget_s=55 * 60.0,
         batch=4,
         warmup_steps=100,
+        score_calibration=True,
         target_frames=384,
         target_workers=2,
         gate_epochs=60,
+        gate_weight_decay=0.05,
+        gate_standardise=True,
     ),
 }
