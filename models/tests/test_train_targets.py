@@ -1,0 +1,50 @@
+"""Stage 3 (gate targets) gives the same targets on forked workers as in one process."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ecofusion_models import manifest as mf
+from ecofusion_models.nets import FEATURES, EcoFusionNet, NetConfig
+from ecofusion_models.train import Frame, compute_targets
+
+CFG = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(96, 96), head_channels=8, representation=32)
+
+
+def _frames(n: int) -> list[Frame]:
+    g = torch.Generator().manual_seed(3)
+    frames = []
+    for i in range(n):
+        inputs = {}
+        for key, (kind, _) in FEATURES.items():
+            geo = CFG.stem_geometry(kind)
+            inputs[key] = torch.randint(0, 256, (geo.channels, *geo.model_hw), generator=g).float()
+        w, h = CFG.stem_geometry("camera").native_hw[::-1]
+        boxes = torch.tensor([[0.1 * w, 0.2 * h, 0.3 * w, 0.5 * h], [0.5 * w, 0.4 * h, 0.7 * w, 0.9 * h]])
+        targets = {"camera_right": {"boxes": boxes, "labels": torch.tensor([1, 3])}, "bev": {"boxes": torch.zeros(0, 4), "labels": torch.zeros(0, dtype=torch.int64)}}
+        frames.append(Frame(inputs=inputs, targets=targets, scene=mf.SCENES[i % len(mf.SCENES)], sequence="s", index=i))
+    return frames
+
+
+def test_two_workers_give_the_targets_of_one_process():
+    torch.manual_seed(0)
+    phi = mf.all_configurations()
+    phi = phi[:7] + phi[-2:]  # every single branch, and the two largest sets
+    net = EcoFusionNet(CFG, n_configs=len(phi)).eval()
+    for b in net.branches.values():  # an untrained head scores near 1/9: let its boxes through
+        b.roi_heads.score_thresh = 0.0
+    frames = _frames(4)
+    one = compute_targets(net, frames, phi, "test", workers=1)
+    two = compute_targets(net, frames, phi, "test", workers=2)
+
+    assert sum(len(d[b].scores) for d in one.dets for b in d) > 0, "no detections: the comparison would be empty"
+    assert torch.equal(one.gate_in, two.gate_in)
+    np.testing.assert_array_equal(one.losses, two.losses)
+    assert one.scenes == two.scenes == [f.scene for f in frames]
+    for a, b in zip(one.dets, two.dets):
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k].boxes, b[k].boxes)
+            np.testing.assert_array_equal(a[k].scores, b[k].scores)
+            np.testing.assert_array_equal(a[k].labels, b[k].labels)
