@@ -168,6 +168,24 @@ def train_detectors(net: EcoFusionNet, frames: list[Frame], profile: Profile, wo
     return net.eval()
 
 
+#: Detector steps left out of the rate measurement, then the steps it is measured over.
+_RATE_WARMUP_STEPS, _RATE_STEPS = 5, 20
+
+
+def schedule_steps(step: int, rate: float, elapsed_s: float, profile: Profile) -> int:
+    """The detector schedule's length: ``step`` steps done in ``elapsed_s``, then ``rate`` steps/s
+    for the rest of ``profile.det_budget_s``, within the profile's step bounds.
+
+    >>> from ecofusion_models.profiles import PROFILES
+    >>> schedule_steps(25, 0.5, 60.0, PROFILES["full"])  # 25 + 0.5 * (3300 - 60)
+    1645
+    >>> schedule_steps(25, 0.5, 4000.0, PROFILES["full"])  # over budget already: stop here
+    25
+    """
+    left = max(0.0, profile.det_budget_s - elapsed_s)
+    return int(min(profile.det_max_steps, max(profile.det_min_steps, step, step + rate * left)))
+
+
 def _det_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], profile: Profile, work: Path, state: dict | None) -> None:
     ck_path = work / "det.pt"
     params = [p for n, p in net.named_parameters() if not n.startswith("gates.")]
@@ -182,7 +200,10 @@ def _det_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], pro
     net.train()
     t_start = time.monotonic() - spent
     last_ck = time.monotonic()
-    calib_steps = 10
+    # The step rate is measured after a few warm-up steps: the first ones also pay one-off
+    # costs (allocator, caches), and counting them fixed too short a schedule (measured:
+    # 0.35 steps/s over the first 10 steps, 0.46 steady).
+    warm_at, warm_t = step + _RATE_WARMUP_STEPS, None
     running: dict[str, float] = {}
     prog = Progress("det", total or profile.det_max_steps, start=step)
 
@@ -194,10 +215,12 @@ def _det_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], pro
         )
 
     while total is None or step < total:
-        if total is None and step >= calib_steps:
-            rate = step / (time.monotonic() - t_start)
-            fixed = int(min(profile.det_max_steps, max(profile.det_min_steps, rate * profile.det_budget_s)))
-            total = group.broadcast_int(fixed)
+        if total is None and step == warm_at:
+            warm_t = time.monotonic()
+        if total is None and warm_t is not None and step >= warm_at + _RATE_STEPS:
+            now = time.monotonic()
+            rate = (step - warm_at) / (now - warm_t)
+            total = group.broadcast_int(schedule_steps(step, rate, now - t_start, profile))
             prog.total = total
             if group.is_main:
                 log.info("det: %.2f steps/s measured (%d frames per step), fixing the schedule at %d steps", rate, group.world * profile.batch, total)

@@ -1,11 +1,14 @@
-"""Stage 3 (gate targets) gives the same targets on forked workers as in one process."""
+"""Pieces of the training pipeline (the end-to-end run is ``test_train_smoke``)."""
 
 from __future__ import annotations
+
+import doctest
 
 import numpy as np
 import torch
 
 from ecofusion_models import manifest as mf
+from ecofusion_models import train
 from ecofusion_models.nets import FEATURES, EcoFusionNet, NetConfig
 from ecofusion_models.train import Frame, compute_targets
 
@@ -48,3 +51,18 @@ def test_two_workers_give_the_targets_of_one_process():
             np.testing.assert_array_equal(a[k].boxes, b[k].boxes)
             np.testing.assert_array_equal(a[k].scores, b[k].scores)
             np.testing.assert_array_equal(a[k].labels, b[k].labels)
+
+
+def test_doctests():
+    res = doctest.testmod(train)
+    assert res.failed == 0 and res.attempted > 0
+
+
+def test_the_schedule_is_measured_after_the_warm_up_steps():
+    from ecofusion_models.profiles import PROFILES
+
+    full = PROFILES["full"]
+    # the rate the measurement window saw, over the budget that is left
+    assert train.schedule_steps(25, 0.46, 70.0, full) == 25 + int(0.46 * (full.det_budget_s - 70.0))
+    assert train.schedule_steps(3, 10.0, 1e9, PROFILES["smoke"]) == PROFILES["smoke"].det_min_steps
+    assert train.schedule_steps(10, 1e6, 0.0, full) == full.det_max_steps
