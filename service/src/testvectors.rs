@@ -16,3 +16,20 @@ pub(crate) fn load(name: &str) -> serde_json::Value {
     });
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
+
+/// One detection list as the vectors write it (labels are JSON numbers).
+#[derive(serde::Deserialize)]
+pub(crate) struct Dets {
+    pub boxes: Vec<[f64; 4]>,
+    pub scores: Vec<f64>,
+    pub labels: Vec<f64>,
+}
+
+impl Dets {
+    /// As the fusion stage's input.
+    pub fn to_box_dets(&self) -> Vec<crate::fuse::BoxDet> {
+        (self.boxes.iter().zip(&self.scores).zip(&self.labels))
+            .map(|((b, &s), &l)| crate::fuse::BoxDet { bbox: *b, score: s, label: l as u32 })
+            .collect()
+    }
+}

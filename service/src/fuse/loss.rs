@@ -129,14 +129,9 @@ pub fn fusion_loss(dets: &[BoxDet], gt: &[GroundTruth], image_size: [f64; 2]) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testvectors::Dets;
     use serde::Deserialize;
 
-    #[derive(Deserialize)]
-    struct Dets {
-        boxes: Vec<[f64; 4]>,
-        scores: Vec<f64>,
-        labels: Vec<f64>,
-    }
     #[derive(Deserialize)]
     struct Gt {
         boxes: Vec<[f64; 4]>,
@@ -173,9 +168,7 @@ mod tests {
         let f: File = serde_json::from_value(crate::testvectors::load("fusion_loss.json")).unwrap();
         assert!(f.cases.len() >= 10);
         for c in &f.cases {
-            let dets: Vec<BoxDet> = (c.detections.boxes.iter().zip(&c.detections.scores).zip(&c.detections.labels))
-                .map(|((b, &s), &l)| BoxDet { bbox: *b, score: s, label: l as u32 })
-                .collect();
+            let dets = c.detections.to_box_dets();
             let gt: Vec<GroundTruth> = c
                 .ground_truth
                 .boxes

@@ -200,14 +200,9 @@ fn weighted_box(c: &[Entry]) -> Entry {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testvectors::Dets;
     use serde::Deserialize;
 
-    #[derive(Deserialize)]
-    struct Dets {
-        boxes: Vec<[f64; 4]>,
-        scores: Vec<f64>,
-        labels: Vec<f64>,
-    }
     #[derive(Deserialize)]
     struct Expected {
         boxes: Vec<[f64; 4]>,
@@ -234,15 +229,6 @@ mod tests {
         cases: Vec<Case>,
     }
 
-    fn dets(d: &Dets) -> Vec<BoxDet> {
-        d.boxes
-            .iter()
-            .zip(&d.scores)
-            .zip(&d.labels)
-            .map(|((b, &s), &l)| BoxDet { bbox: *b, score: s, label: l as u32 })
-            .collect()
-    }
-
     #[test]
     fn matches_ensemble_boxes_vectors() {
         let f: File = serde_json::from_value(crate::testvectors::load("wbf.json")).unwrap();
@@ -253,7 +239,7 @@ mod tests {
         };
         assert!(f.cases.len() >= 10);
         for c in &f.cases {
-            let inputs: Vec<Vec<BoxDet>> = c.branches.iter().map(dets).collect();
+            let inputs: Vec<Vec<BoxDet>> = c.branches.iter().map(Dets::to_box_dets).collect();
             let out = weighted_boxes_fusion(&inputs, c.weights.as_deref(), &p).unwrap();
             assert_eq!(out.len(), c.expected.scores.len(), "case {}: box count", c.name);
             for (i, o) in out.iter().enumerate() {
