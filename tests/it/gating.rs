@@ -1,9 +1,10 @@
 //! Clock gating against a real replay driver: the test plays the service,
 //! publishing advisories, and watches the radar's frames and status.
 
-use ecofusion_client::{AdvisoryPublisher, FrameSubscriber, StatusSubscriber};
+use ecofusion_client::{AdvisoryPublisher, FrameSubscriber, Ipc, StatusSubscriber};
 use ecofusion_tests::{System, binary, fixture_sequence, wait_for};
-use ecofusion_types::{ClockGatingAdvisory, Sensor, SensorSet, SensorStatus, monotonic_ns};
+use ecofusion_types::{ClockGatingAdvisory, Sensor, SensorSet, SensorStatus, ServiceNames, monotonic_ns};
+use iceoryx2::node::Node;
 use std::time::Duration;
 
 const MS: u64 = 1_000_000;
@@ -35,6 +36,47 @@ fn latest_status(sub: &StatusSubscriber) -> Option<SensorStatus> {
     sub.latest(Duration::from_secs(1)).unwrap()
 }
 
+/// The test in the service's place: its node, advisory publisher and subscribers.
+struct FakeService {
+    node: Node<Ipc>,
+    names: ServiceNames,
+    adv: AdvisoryPublisher,
+}
+
+impl FakeService {
+    fn new(sys: &System) -> Self {
+        let node = sys.transport.node("fake-service").unwrap();
+        let names = sys.transport.names();
+        let adv = AdvisoryPublisher::new(&node, &names, None).unwrap();
+        FakeService { node, names, adv }
+    }
+
+    fn frames(&self, s: Sensor) -> FrameSubscriber {
+        FrameSubscriber::new(&self.node, &self.names.frames(s), &self.names.frame_events(s)).unwrap()
+    }
+
+    fn status(&self, s: Sensor) -> StatusSubscriber {
+        StatusSubscriber::new(&self.node, &self.names, Some(s)).unwrap()
+    }
+}
+
+/// Starts a looping replay driver for `sensor`.
+fn spawn_driver(sys: &mut System, sensor: &str) {
+    let driver = binary("ecofusion-drivers", "ecofusion-driver");
+    let seq = fixture_sequence(env!("CARGO_TARGET_TMPDIR"));
+    sys.spawn(sensor, &driver, &["--sensor", sensor, "--sequence", seq.to_str().unwrap(), "--loop"]);
+}
+
+/// Starts the driver and waits for its first frame.
+fn start_driver(sys: &mut System, sensor: &str, frames: &FrameSubscriber) {
+    spawn_driver(sys, sensor);
+    assert!(
+        first_frame_after(frames, 0, Duration::from_secs(10)).is_some(),
+        "{sensor} never published\n{}",
+        sys.logs()
+    );
+}
+
 fn gate(seq: u64, lease_ms: u64, gated: SensorSet) -> ClockGatingAdvisory {
     ClockGatingAdvisory {
         sequence: seq,
@@ -48,21 +90,12 @@ fn gate(seq: u64, lease_ms: u64, gated: SensorSet) -> ClockGatingAdvisory {
 #[test]
 fn advisory_gates_radar_within_a_cycle_and_ungating_resumes_within_a_period() {
     let mut sys = System::new("gate");
-    let driver = binary("ecofusion-drivers", "ecofusion-driver");
-    let seq = fixture_sequence(env!("CARGO_TARGET_TMPDIR"));
     {
-        let node = sys.transport.node("fake-service").unwrap();
-        let names = sys.transport.names();
-        let adv = AdvisoryPublisher::new(&node, &names, None).unwrap();
-        let frames =
-            FrameSubscriber::new(&node, &names.frames(Sensor::Radar), &names.frame_events(Sensor::Radar)).unwrap();
-        let status = StatusSubscriber::new(&node, &names, Some(Sensor::Radar)).unwrap();
-        sys.spawn("radar", &driver, &["--sensor", "radar", "--sequence", seq.to_str().unwrap(), "--loop"]);
-        assert!(
-            first_frame_after(&frames, 0, Duration::from_secs(10)).is_some(),
-            "radar never published\n{}",
-            sys.logs()
-        );
+        let svc = FakeService::new(&sys);
+        let adv = &svc.adv;
+        let frames = svc.frames(Sensor::Radar);
+        let status = svc.status(Sensor::Radar);
+        start_driver(&mut sys, "radar", &frames);
 
         // Gate radar (long lease): no frame captured more than one cycle later.
         let g = gate(1, 10_000, SensorSet::EMPTY.with(Sensor::Radar));
@@ -97,20 +130,11 @@ fn advisory_gates_radar_within_a_cycle_and_ungating_resumes_within_a_period() {
 #[test]
 fn lapsed_lease_resumes_gated_driver() {
     let mut sys = System::new("lease");
-    let driver = binary("ecofusion-drivers", "ecofusion-driver");
-    let seq = fixture_sequence(env!("CARGO_TARGET_TMPDIR"));
     {
-        let node = sys.transport.node("fake-service").unwrap();
-        let names = sys.transport.names();
-        let adv = AdvisoryPublisher::new(&node, &names, None).unwrap();
-        let frames =
-            FrameSubscriber::new(&node, &names.frames(Sensor::Lidar), &names.frame_events(Sensor::Lidar)).unwrap();
-        sys.spawn("lidar", &driver, &["--sensor", "lidar", "--sequence", seq.to_str().unwrap(), "--loop"]);
-        assert!(
-            first_frame_after(&frames, 0, Duration::from_secs(10)).is_some(),
-            "lidar never published\n{}",
-            sys.logs()
-        );
+        let svc = FakeService::new(&sys);
+        let adv = &svc.adv;
+        let frames = svc.frames(Sensor::Lidar);
+        start_driver(&mut sys, "lidar", &frames);
         let lease_ms = 700;
         let g = gate(1, lease_ms, SensorSet::EMPTY.with(Sensor::Lidar).with(Sensor::Radar));
         adv.publish(&g).unwrap();
@@ -129,18 +153,14 @@ fn lapsed_lease_resumes_gated_driver() {
 #[test]
 fn late_driver_takes_the_current_advisory_from_history() {
     let mut sys = System::new("late");
-    let driver = binary("ecofusion-drivers", "ecofusion-driver");
-    let seq = fixture_sequence(env!("CARGO_TARGET_TMPDIR"));
     {
-        let node = sys.transport.node("fake-service").unwrap();
-        let names = sys.transport.names();
-        let adv = AdvisoryPublisher::new(&node, &names, None).unwrap();
-        let frames =
-            FrameSubscriber::new(&node, &names.frames(Sensor::Radar), &names.frame_events(Sensor::Radar)).unwrap();
-        let status = StatusSubscriber::new(&node, &names, Some(Sensor::Radar)).unwrap();
+        let svc = FakeService::new(&sys);
+        let adv = &svc.adv;
+        let frames = svc.frames(Sensor::Radar);
+        let status = svc.status(Sensor::Radar);
         // The advice is out before the driver exists.
         adv.publish(&gate(1, 10_000, SensorSet::EMPTY.with(Sensor::Radar))).unwrap();
-        sys.spawn("radar", &driver, &["--sensor", "radar", "--sequence", seq.to_str().unwrap(), "--loop"]);
+        spawn_driver(&mut sys, "radar");
         // Like the service: connect newcomers once per 100 ms cycle, which
         // hands them the history sample.
         let mut sent = Vec::new();
