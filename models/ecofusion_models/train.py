@@ -523,7 +523,12 @@ def evaluate_split(net: EcoFusionNet, t: Targets, phi: list[list[int]]) -> dict:
     singles = {b: [i] for i, b in enumerate(BRANCHES)}
     metrics: dict = {"map_implementation": evaluate.IMPLEMENTATION, "frames": len(t.dets)}
     metrics["map_branch"] = {b: evaluate.voc_map(_config_dets(t, c), t.gt)["map"] for b, c in singles.items()}
-    metrics["map_late_fusion"] = evaluate.voc_map(_config_dets(t, late), t.gt)["map"]
+    late_voc = evaluate.voc_map(_config_dets(t, late), t.gt)
+    metrics["map_late_fusion"] = late_voc["map"]
+    # mAP is the mean over classes: say which classes hold it down
+    metrics["ap_late_fusion_per_class"] = {
+        mf.CLASSES[c - 1]: {"ap": late_voc["ap"].get(c, float("nan")), "n_gt": late_voc["n_gt"][c]} for c in late_voc["n_gt"]
+    }
     per_scene: dict[str, dict] = {}
     scenes = np.array(t.scenes)
     li = mf.configuration_index(late)
@@ -571,6 +576,9 @@ def per_scene_markdown(metrics: dict) -> str:
         lines.append(f"| {s} | {r['frames']} | " + " | ".join(cells) + " |")
     lines.append("")
     lines.append("All test frames: " + ", ".join(f"{b} {_f(v)}" for b, v in metrics["map_branch"].items()) + f", late fusion {_f(metrics['map_late_fusion'])}.")
+    per_class = metrics.get("ap_late_fusion_per_class")
+    if per_class:
+        lines.append("Late fusion AP per class (ground-truth boxes): " + ", ".join(f"{c} {_f(r['ap'])} ({r['n_gt']})" for c, r in per_class.items()) + ".")
     for kind in ("deep", "attention"):
         r = metrics[f"gate_{kind}_spearman"]
         lines.append(f"Gate `{kind}` Spearman rho vs true loss: pooled {_f(r['pooled'])}, mean per frame {_f(r['per_frame_mean'])}.")

@@ -66,3 +66,20 @@ def test_the_schedule_is_measured_after_the_warm_up_steps():
     assert train.schedule_steps(25, 0.46, 70.0, full) == 25 + int(0.46 * (full.det_budget_s - 70.0))
     assert train.schedule_steps(3, 10.0, 1e9, PROFILES["smoke"]) == PROFILES["smoke"].det_min_steps
     assert train.schedule_steps(10, 1e6, 0.0, full) == full.det_max_steps
+
+
+def test_evaluation_reports_ap_per_class_and_the_scene_table():
+    torch.manual_seed(0)
+    phi = mf.all_configurations()
+    net = EcoFusionNet(CFG, n_configs=len(phi)).eval()
+    for b in net.branches.values():
+        b.roi_heads.score_thresh = 0.0
+    t = compute_targets(net, _frames(2), phi, "test")
+    m = train.evaluate_split(net, t, phi)
+    per_class = m["ap_late_fusion_per_class"]
+    assert list(per_class) == mf.CLASSES
+    assert per_class["car"]["n_gt"] == 2 and per_class["truck"]["n_gt"] == 2 and per_class["bus"]["n_gt"] == 0
+    with_gt = [r["ap"] for r in per_class.values() if r["n_gt"]]
+    assert np.isclose(np.mean(with_gt), m["map_late_fusion"])
+    md = train.per_scene_markdown(m)
+    assert "Late fusion AP per class (ground-truth boxes): car " in md and "bus n/a (0)" in md
