@@ -201,8 +201,9 @@ def _det_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], pro
     t_start = time.monotonic() - spent
     last_ck = time.monotonic()
     # The step rate is measured after a few warm-up steps: the first ones also pay one-off
-    # costs (allocator, caches), and counting them fixed too short a schedule (measured:
-    # 0.35 steps/s over the first 10 steps, 0.46 steady).
+    # costs (allocator, a cold page cache), and counting them fixed too short a schedule
+    # (measured on a freshly copied cache: 0.35 steps/s over the first 10 steps, about 0.48
+    # steady).
     warm_at, warm_t = step + _RATE_WARMUP_STEPS, None
     running: dict[str, float] = {}
     prog = Progress("det", total or profile.det_max_steps, start=step)
