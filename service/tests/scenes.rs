@@ -15,10 +15,11 @@
 //!
 //! Ignored by default: it is the acceptance check of issue 5 and the current
 //! reference pack fails it. Its knowledge table, the lowest mean fusion loss
-//! per scene on the validation sequences, maps the motorway to `radar` and fog
-//! to `camera_lidar`, so no camera-only configuration is chosen in either
-//! (measured camera-only share motorway 0.00, fog 0.01; the previous pack
-//! failed the other way, fog 0.90). Run it with
+//! per scene on the validation sequences, maps both the motorway and fog to
+//! `camera_lidar` (camera plus lidar early fusion, the best branch by mAP in
+//! five of the eight scene kinds), so no camera-only configuration is chosen
+//! in either (measured camera-only share motorway 0.00, fog 0.01; earlier
+//! packs: radar on the motorway, and before that fog 0.90). Run it with
 //! `cargo test -p ecofusion-service --test scenes -- --ignored` after
 //! retraining the pack; it must pass before issue 5 is closed.
 
@@ -109,7 +110,7 @@ fn camera_only(branches: &str) -> bool {
 }
 
 #[test]
-#[ignore = "the current reference pack fails it (its knowledge table picks radar on the motorway); see the module docs"]
+#[ignore = "the current reference pack fails it (its knowledge table picks camera_lidar on the motorway and in fog); see the module docs"]
 fn fog_avoids_cameras_and_gating_follows_the_scene() {
     let Some(pack) = pack() else {
         eprintln!("scenes: SKIPPED: no reference pack (models/pack or $ECOFUSION_SCENE_PACK)");
