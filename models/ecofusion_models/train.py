@@ -23,6 +23,7 @@ Data comes as :class:`Frame` lists per split (``train``, ``val``, ``test``); see
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -612,6 +613,43 @@ def _jsonable(o):
     return o
 
 
+class StageTimes:
+    """Wall-clock seconds per stage, kept in the work folder so a resumed run reports the
+    time each stage took when it ran, not the moment it took to load its checkpoint.
+
+    >>> import tempfile, pathlib
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "timing.json"
+    >>> StageTimes(path).record("targets", 331.96)
+    >>> t = StageTimes(path)  # a later, resumed run
+    >>> with t.stage("targets", cached=True):
+    ...     pass  # loads the checkpoint: the recorded time stands
+    >>> t.as_dict()
+    {'targets': 332.0}
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.seconds: dict[str, float] = json.loads(path.read_text()) if path.is_file() else {}
+
+    def record(self, name: str, seconds: float) -> None:
+        """Sets ``name``'s time and saves the ledger."""
+        self.seconds[name] = round(float(seconds), 1)
+        self.path.write_text(json.dumps(self.seconds, indent=1) + "\n")
+
+    @contextlib.contextmanager
+    def stage(self, name: str, cached: bool):
+        """Times the block as ``name`` unless ``cached`` (the stage only loads its checkpoint;
+        a ledger without the stage, from before it existed, then leaves its time out)."""
+        t = time.monotonic()
+        yield
+        if not cached:
+            self.record(name, time.monotonic() - t)
+
+    def as_dict(self) -> dict[str, float]:
+        """Stage -> seconds."""
+        return dict(self.seconds)
+
+
 def run_pipeline(
     splits: dict[str, list[Frame]],
     profile: Profile,
@@ -627,34 +665,41 @@ def run_pipeline(
     phi = mf.all_configurations()
     net = EcoFusionNet(profile.net, n_configs=len(phi))
     t0 = time.monotonic()
+    times = StageTimes(work / "timing.json")
     log.info("frames: %s", {k: len(v) for k, v in splits.items()})
     net = train_detectors(net, splits["train"], profile, work)
-    t_det = time.monotonic() - t0
-    fits = calibrate_branches(net, splits.get("val") or splits["train"], work) if profile.score_calibration else {}
+    ck = torch.load(work / "det.pt", map_location="cpu", weights_only=False)
+    times.record("detectors", ck["spent_s"])  # the checkpoint carries its time over resumes
+
+    if profile.score_calibration:
+        with times.stage("calibration", cached=(work / "calibration.pt").is_file()):
+            fits = calibrate_branches(net, splits.get("val") or splits["train"], work)
+    else:
+        fits = {}
 
     tpath = work / "targets.pt"
-    if tpath.is_file():
-        targets = torch.load(tpath, map_location="cpu", weights_only=False)
-        log.info("targets: loaded %s", tpath)
-    else:
-        targets = {}
-        for split in ("train", "val", "test"):
-            frames = splits.get(split, [])
-            if profile.target_frames is not None and len(frames) > profile.target_frames:
-                step = len(frames) / profile.target_frames
-                frames = [frames[int(i * step)] for i in range(profile.target_frames)]
-            targets[split] = compute_targets(net, frames, phi, split, workers=profile.target_workers)
-        _atomic_save(targets, tpath)
-    t_tg = time.monotonic() - t0 - t_det
+    with times.stage("targets", cached=tpath.is_file()):
+        if tpath.is_file():
+            targets = torch.load(tpath, map_location="cpu", weights_only=False)
+            log.info("targets: loaded %s", tpath)
+        else:
+            targets = {}
+            for split in ("train", "val", "test"):
+                frames = splits.get(split, [])
+                if profile.target_frames is not None and len(frames) > profile.target_frames:
+                    step = len(frames) / profile.target_frames
+                    frames = [frames[int(i * step)] for i in range(profile.target_frames)]
+                targets[split] = compute_targets(net, frames, phi, split, workers=profile.target_workers)
+            _atomic_save(targets, tpath)
 
     gate_train = targets["train"]
-    net = train_gates(net, gate_train, phi, profile, work)
+    with times.stage("gates", cached=(work / "gates.pt").is_file()):
+        net = train_gates(net, gate_train, phi, profile, work)
     knowledge, knowledge_losses = knowledge_table(targets["val"], targets["train"])
     test = targets["test"] if len(targets["test"].dets) else targets["val"]
     metrics = evaluate_split(net, test, phi)
     metrics["split_frames"] = {k: len(v) for k, v in splits.items()}
-    metrics["timing_s"] = {"detectors": round(t_det, 1), "targets": round(t_tg, 1), "total_before_export": round(time.monotonic() - t0, 1)}
-    ck = torch.load(work / "det.pt", map_location="cpu", weights_only=False)
+    metrics["timing_s"] = {**times.as_dict(), "this_run_before_export": round(time.monotonic() - t0, 1)}
     metrics["det_steps"] = ck["step"]
     metrics["det_batch"] = profile.batch
     metrics["det_workers"] = ck.get("workers", 1)

@@ -66,6 +66,10 @@ def test_smoke_profile_end_to_end(tmp_path):
     log = (work / "train.log").read_text()
     assert "eta" in log and "pack written" in log
 
+    timing = dict(metrics["timing_s"])
+    assert set(timing) == {"detectors", "calibration", "targets", "gates", "this_run_before_export"}
+    assert 0 < timing["detectors"] < timing["this_run_before_export"]
+
     # Rerunning resumes: every stage is found complete, and the pack is rewritten identically.
     before = json.loads((out / "parity.json").read_text())
     r = subprocess.run(
@@ -89,3 +93,8 @@ def test_smoke_profile_end_to_end(tmp_path):
         assert after["features"][k]["shape"] == f["shape"], k
         assert np.allclose(after["features"][k]["samples"], f["samples"], atol=tol, rtol=0), k
     assert after["branches"].keys() == before["branches"].keys()
+    # The resumed run reports the stages' times from when they ran, not their loading.
+    timing_after = mf.load(out / "manifest.json")["provenance"]["metrics"]["timing_s"]
+    this_run = timing_after.pop("this_run_before_export")
+    timing.pop("this_run_before_export")
+    assert timing_after == timing and this_run < timing["detectors"]
