@@ -678,8 +678,9 @@ def run_pipeline(
         fits = {}
 
     tpath = work / "targets.pt"
-    with times.stage("targets", cached=tpath.is_file()):
-        if tpath.is_file():
+    cached = tpath.is_file()
+    with times.stage("targets", cached=cached):
+        if cached:
             targets = torch.load(tpath, map_location="cpu", weights_only=False)
             log.info("targets: loaded %s", tpath)
         else:

@@ -22,7 +22,7 @@
 //! (the projection and fusion alone); on the service's own ONNX Runtime run
 //! (stems, branches, projection, fusion) the same, except boxes within 0.01 px,
 //! since ONNX Runtime's float32 kernels differ between kinds of CPU and
-//! `parity.json` may come from another one (see [`ORT_ACROSS_CPUS_BOX_PX`]);
+//! `parity.json` may come from another one (its export bound, `tolerance.boxes_px`);
 //! boxes and scores are compared as the service publishes them (`f32`).
 //!
 //! Packs checked: `$ECOFUSION_PARITY_PACK`, `models/pack`, `target/pack-smoke`.
@@ -249,10 +249,6 @@ fn run_pack(pack_dir: &Path) -> Run {
 
 /// Issue 5: the service's stems match PyTorch within 1e-4; its projection and
 /// fusion equal the Python pipeline's on the same ONNX Runtime branch outputs.
-/// Box bound for comparisons that include this machine's ONNX Runtime run against the one
-/// `parity.json` recorded, possibly on another kind of CPU: `parity.json`'s export bound.
-const ORT_ACROSS_CPUS_BOX_PX: f64 = 0.01;
-
 fn check_pipeline(run: &Run, worst: &mut Worst) -> Vec<String> {
     let mut problems = Vec::new();
     let r = &run.reference;
@@ -311,7 +307,9 @@ fn check_pipeline(run: &Run, worst: &mut Worst) -> Vec<String> {
     // (fused, 7.4e-4 px). So everything downstream of this machine's own ORT run is held to
     // the export bound (0.01 px); the pipeline itself, on the branch outputs Python recorded,
     // stays within `box_tol` (1e-4 px) below.
-    let ort_box_tol = box_tol.max(ORT_ACROSS_CPUS_BOX_PX);
+    let export_box_tol = r["tolerance"]["boxes_px"].as_f64().unwrap();
+    assert!(export_box_tol <= 0.01, "export box bound loosened in parity.json: {}", r["tolerance"]);
+    let ort_box_tol = box_tol.max(export_box_tol);
     let mut recorded: Vec<Vec<BoxDet>> = Vec::new();
     for b in Branch::ALL {
         let want = dets_of(&p["branches"][b.name()]);
