@@ -211,8 +211,12 @@ pub struct DetectionFrame {
     pub deadline_met: u32,
     /// Number of valid entries in `detections`.
     pub num_detections: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// [`SensorSet`] bits of the sensors whose fresh frame the cycle was
+    /// offered (measuring, frame not older than its period plus the slack):
+    /// the sensors its decision could use. A sensor neither offered nor
+    /// gated had no fresh frame (stale or missing); 0 also in frames of
+    /// services from before this field (it was reserved, zero).
+    pub sensors_fresh: u32,
     /// The fused boxes; the first `num_detections` are valid.
     pub detections: [Detection; MAX_DETECTIONS],
 }
@@ -256,6 +260,10 @@ impl DetectionFrame {
     /// The sensors gated during the cycle.
     pub fn gated(&self) -> SensorSet {
         SensorSet::from_bits(self.sensors_gated)
+    }
+    /// The sensors whose fresh frame the cycle was offered.
+    pub fn fresh(&self) -> SensorSet {
+        SensorSet::from_bits(self.sensors_fresh)
     }
     /// The driving context, if known.
     pub fn scene(&self) -> Option<SceneKind> {

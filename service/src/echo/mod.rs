@@ -229,6 +229,7 @@ pub fn detection_json(f: &DetectionFrame) -> Value {
         "branches": f.branches().to_string(),
         "sensors_used": sensors(f.sensors_used),
         "sensors_gated": sensors(f.sensors_gated),
+        "sensors_fresh": sensors(f.sensors_fresh),
         "scene": f.scene().map(|s| s.name()),
         "gate": f.gate,
         "predicted_loss": f32_json(f.predicted_loss),
@@ -299,8 +300,10 @@ mod tests {
         let mut f = DetectionFrame { cycle: 3, ..Default::default() };
         f.push(Detection { x1: 1.0, y1: 2.0, x2: 3.0, y2: 4.0, score: 0.5, label: 1, branch_mask: 1, reserved: 0 })
             .unwrap();
+        f.sensors_fresh = SensorSet::EMPTY.with(Sensor::CameraRight).bits();
         let j = detection_json(&f);
         assert_eq!(j["cycle"], 3);
+        assert_eq!(j["sensors_fresh"], json!(["camera_right"]));
         assert_eq!(j["detections"][0]["class"], "car");
         assert_eq!(j["detections"][0]["branches"], "radar");
         assert!(j["predicted_loss"].is_null());

@@ -305,6 +305,7 @@ pub fn detection_frame(input: &CycleInput<'_>, out: &CycleOutput, scene: Option<
     f.branch_mask = out.branches.bits();
     f.sensors_used = used.bits();
     f.sensors_gated = input.gated.bits();
+    f.sensors_fresh = input.available().bits();
     f.scene = scene.map(|s| s as u32).unwrap_or(u32::MAX);
     f.gate = out.gate;
     f.predicted_loss = out.predicted_loss.unwrap_or(f32::NAN);
