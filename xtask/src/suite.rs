@@ -211,10 +211,13 @@ fn training_smoke(ws: &Workspace, args: &TestArgs) -> Result<Option<String>> {
     Ok(None)
 }
 
-/// A short demo drive (two scene kinds, 2 s each) on the smoke pack: the
+/// A short demo drive (two scene kinds, 4 s each) on the smoke pack: the
 /// release binaries, the simulator, the service and the drivers as separate
-/// processes, nothing left in `/dev/shm`, and the demo's figures within
-/// tolerance of `ecofusion eval`'s on the same drive (else the step fails).
+/// processes, nothing left in `/dev/shm`, the demo's figures within their
+/// bounds of `ecofusion eval`'s on the same drive, and a deliberately wrong
+/// copy of them flagged (else the step fails). 4 s legs: each scene then has
+/// 16 radar frames, enough for its rows to be decided
+/// (`demo::compare::decidable`); 2 s legs leave them "too few to decide".
 fn demo_smoke(ws: &Workspace, args: &TestArgs) -> Result<Option<String>> {
     let pack = TrainArgs { profile: Profile::Smoke, data: None, out: None }.out_dir(ws);
     if args.no_train && !pack.join("manifest.json").is_file() {
@@ -226,10 +229,12 @@ fn demo_smoke(ws: &Workspace, args: &TestArgs) -> Result<Option<String>> {
     let demo = crate::demo::DemoArgs {
         pack: Some(pack),
         scenes: vec![ecofusion_types::SceneKind::Fog, ecofusion_types::SceneKind::Motorway],
-        seconds: 2.0,
-        // Its figures must agree with `ecofusion eval` on the same drive.
+        seconds: 4.0,
+        // Its figures must agree with `ecofusion eval` on the same drive,
+        // and the comparison must flag figures that do not.
         eval: true,
         require_agreement: true,
+        negative_check: true,
         ..Default::default()
     };
     crate::demo::demo(ws, &demo)?;

@@ -1,67 +1,292 @@
 //! The demo's figures against `ecofusion eval`'s for the same drive and the
 //! same gate, λ_E and γ: a side-by-side table whose rows are flagged when
-//! they differ by more than a stated tolerance.
+//! they differ by more than a bound that follows from their samples, and
+//! marked "too few to decide" when their samples cannot tell agreement from
+//! disagreement.
 //!
 //! Eval's side is its `report.json` (`service/src/eval/report.rs`):
 //! `per_scene` rows of the demo's setting with clock gating replayed
 //! (`clock_gating`: Table 4's method, the closest eval comes to a live
 //! run) and the `late fusion` row for the energy baseline.
 //!
-//! Why the two differ at all, and the tolerances that follow:
-//! * **Frames.** Eval scores one frame per radar frame (4 Hz, the right
-//!   camera frame RADIATE's sync pairs with it), frame-synchronously; the
-//!   live service runs every 100 ms on whatever frames are fresh, so the demo
-//!   scores other (more) camera frames of the same drive. mAP over a few
-//!   dozen frames moves with which frames were drawn: the tolerance is three
-//!   combined standard errors, the demo's from a bootstrap over its frames
-//!   and eval's scaled from it by the frame counts (√(n_demo / n_eval)),
-//!   with a floor of [`MAP_FLOOR`].
-//! * **Timing.** Live cycles see stale or missing frames at the ends of each
-//!   leg, and under CPU load the deadline check (time actually left, not the
-//!   px2 profile eval uses) can rule out slower configurations; a learned gate
-//!   sees different frames than eval's. Configuration shares may differ by
-//!   [`SHARE_TOLERANCE`], energy relative to late fusion by
-//!   [`ENERGY_TOLERANCE`] overall and twice that per scene (fewer cycles).
-//! * **Clock gating** changes which frames exist: the live advisory is timed
-//!   (hold 1 s, probes every 2 s for 300 ms, lease) and the drivers account
-//!   their own frame periods, where eval replays the policy at radar
-//!   timestamps. Sensor energy saved may differ by [`GATING_TOLERANCE`].
+//! **Which live cycles are compared** ([`classify`]). Eval decides once per
+//! radar frame, frame-synchronously, on every sensor the frame has, with the
+//! advisory replayed from a fresh policy at the start of each sequence. A
+//! live cycle decides on what is fresh at the time. Cycles whose decision
+//! eval cannot make are left out, each for a reason the published frame
+//! states: no fresh frame at all (the gaps between legs, the ends of the
+//! drive); a driving context that is not yet the one of the leg whose frames
+//! it used (the context driver of a new leg has not spoken yet: the service
+//! decides for the previous scene); a sensor neither fresh nor gated (stale:
+//! a driver starting, resuming after an ungate, or late under load); the
+//! first cycle on a new context while some sensor is gated (gating carried
+//! over from the previous leg can rule out what the new scene wants; the
+//! policy ungates it after that cycle, and the cycles until its frame
+//! arrives are stale); a missed deadline (the branches published are those
+//! that finished). The table says how many cycles each reason removed. This
+//! is what made short legs fail by chance: with ~20 cycles a leg, the
+//! leg-start and leg-end cycles without frames or on the previous scene's
+//! decision were a third of a scene's cycles, and how many there were
+//! depended on how fast the processes started.
+//!
+//! **The sample.** Consecutive 10 Hz cycles share their radar frame (4 Hz)
+//! and mostly their decision, so cycles are not independent draws. The unit
+//! is one radar period of the recording (a *slot*: the cycles whose newest
+//! frame falls in the same 250 ms of the leg), as eval's unit is one radar
+//! frame; a slot's cycles count as one observation (their mean). Slots are
+//! taken as independent: positive correlation between neighbouring slots
+//! would widen the true spread, which the margin of [`SIGMAS`] standard
+//! errors absorbs up to a variance inflation of about 1.8 while keeping
+//! three of them.
+//!
+//! **Bounds.** With `n_d` slots live and `n_e` eval frames:
+//! * *Most chosen* (the share of each side's most-chosen configuration):
+//!   two-proportion test, `|p_d − p_e| ≤ SIGMAS · √(p̄(1 − p̄)(1/n_d + 1/n_e))`
+//!   with the pooled share `p̄`, for both configurations.
+//! * *Energy relative to late fusion*: the difference of two means of the
+//!   chosen configurations' px2 energy; its standard error from the pooled
+//!   distribution of the configurations chosen on both sides and their
+//!   energies from the pack's px2 profile (`√(Var·(1/n_d + 1/n_e))` over
+//!   late fusion's energy).
+//! * *mAP*: a bootstrap over the demo's scored frames; the demo scores
+//!   camera frames that pair with eval's radar frames, several per radar
+//!   frame with the same annotations, so its effective sample is at most
+//!   eval's frames: each side's standard error is the bootstrap's scaled to
+//!   `min(n_demo, n_eval)` and `n_eval` frames (floor [`MAP_FLOOR`] for
+//!   frames that all score alike).
+//! * *Sensor energy saved by clock gating* is no draw: the policy is
+//!   deterministic given the decisions. It differs by construction, and the
+//!   bound is that difference's explicit worst case ([`gating_bound`]):
+//!   eval measures every sensor for the first hold window of each sequence
+//!   where a live leg after the first may start gated (hold 1 s per later
+//!   leg); the probes' phase differs (one probe window, 300 ms, per leg);
+//!   eval samples the gating at radar timestamps, so each gating change the
+//!   live frames show may be placed up to one radar period and one cycle
+//!   apart.
+//! * Late fusion's energy per cycle is the same profile on both sides (1 mJ).
+//!
+//! At [`SIGMAS`] = 4 the chance that a row of agreeing figures is flagged is
+//! at most 6.3e-5 per test under the normal approximation (two tests per
+//! most-chosen row): at most 8e-4 per run of the two-scene demo smoke
+//! (twelve tests) and 2.3e-3 per run of the eight-scene demo (36 tests).
+//! A row is decided only when both samples have at least [`MIN_UNITS`]
+//! units (fewer and the normal approximation is not to be trusted) and a
+//! total disagreement (one side always, the other never) would exceed the
+//! bound (`SIGMAS²·(1/n_d + 1/n_e) < 4`); otherwise it shows "too few to
+//! decide" and is not flagged. Two-second legs (8 radar frames) leave every
+//! per-scene row undecided: the suite's demo smoke drives 4 s legs.
 
-use super::stats::{SensorLedger, Window, branch_names};
+use super::stats::{Cycle, SensorLedger, Window, branch_names};
 use super::truth::RunningMap;
 use crate::{Error, Result};
-use ecofusion_types::SceneKind;
+use ecofusion_service::advisory::AdvisoryConfig;
+use ecofusion_types::{SceneKind, Sensor};
 use serde_json::Value;
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
-/// Least mAP tolerance (absolute), for drives so small the bootstrap says little.
-pub const MAP_FLOOR: f64 = 0.02;
-/// Standard errors of the mAP difference accepted.
-pub const MAP_SIGMAS: f64 = 3.0;
-/// Energy relative to late fusion, overall: accepted difference (fraction of late fusion's).
-pub const ENERGY_TOLERANCE: f64 = 0.08;
-/// Share of the most-chosen configuration: accepted difference (fraction of cycles).
-pub const SHARE_TOLERANCE: f64 = 0.25;
-/// Sensor energy saved by clock gating: accepted difference (fraction of always-measuring energy).
-pub const GATING_TOLERANCE: f64 = 0.10;
+/// Standard errors of a difference accepted before a row is flagged.
+pub const SIGMAS: f64 = 4.0;
+/// Least units (radar periods, eval frames) on each side for a row to be decided.
+pub const MIN_UNITS: usize = 8;
+/// Least standard error of an mAP (absolute), for frames that all score alike.
+pub const MAP_FLOOR: f64 = 0.01;
 /// Bootstrap resamples for the mAP standard error.
 pub const BOOTSTRAP_REPS: usize = 300;
+/// A slot: one radar period of the recording.
+const SLOT_NS: u64 = Sensor::Radar.period_ns();
 
 /// The demo's side: what it measured live.
 pub struct DemoFigures<'a> {
-    /// Every cycle.
+    /// Every cycle, in order.
     pub total: &'a Window,
-    /// Detections scored against ground truth.
+    /// Detections of the compared cycles ([`classify`]) scored against ground truth.
     pub map: &'a RunningMap,
     /// Sensor energy from the drivers.
     pub sensors: &'a SensorLedger,
     /// Late fusion's energy per cycle (px2), from the pack.
     pub late_j: Option<f64>,
+    /// Energy (px2, J) of each configuration of the pack, by name (`radar+lidar`).
+    pub config_energy_j: &'a BTreeMap<String, f64>,
     /// The service's gate (`knowledge`, `deep`, `attention`).
     pub gate: &'a str,
     /// The service's λ_E.
     pub lambda_e: f64,
+}
+
+/// Why a live cycle is or is not compared with eval's decisions (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Class {
+    /// Compared.
+    Compared,
+    /// No fresh frame: nothing decided.
+    NoFrame,
+    /// The published context is not the scene of the leg its frames came from.
+    ContextPending,
+    /// A sensor was neither fresh nor gated.
+    Stale,
+    /// First cycle on a new context with a sensor gated.
+    CarriedGating,
+    /// Missed the deadline: the branches published are those that finished.
+    Overrun,
+}
+
+impl Class {
+    /// Every reason to leave a cycle out.
+    pub const EXCLUDED: [Class; 5] =
+        [Class::NoFrame, Class::ContextPending, Class::Stale, Class::CarriedGating, Class::Overrun];
+
+    /// Its words in the table.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Class::Compared => "compared",
+            Class::NoFrame => "without a frame",
+            Class::ContextPending => "before the leg's context",
+            Class::Stale => "with a stale sensor",
+            Class::CarriedGating => "first on a new context under carried-over gating",
+            Class::Overrun => "past the deadline",
+        }
+    }
+}
+
+/// Classifies cycle `c`, given the cycle published before it (module docs).
+///
+/// ```
+/// use xtask::demo::compare::{classify, Class};
+/// use xtask::demo::stats::Cycle;
+/// use ecofusion_types::{SceneKind, Sensor, SensorSet};
+/// let cam = SensorSet::EMPTY.with(Sensor::CameraRight);
+/// let fog = Cycle { scene: Some(SceneKind::Fog), used: cam, fresh: Some(SensorSet::ALL), deadline_met: true,
+///     frame_leg: Some((0, SceneKind::Fog)), ..Default::default() };
+/// assert_eq!(classify(Some(&fog), &fog), Class::Compared);
+/// assert_eq!(classify(None, &Cycle { used: SensorSet::EMPTY, ..fog.clone() }), Class::NoFrame);
+/// let stale = Cycle { fresh: Some(cam), ..fog.clone() };
+/// assert_eq!(classify(Some(&fog), &stale), Class::Stale);
+/// ```
+pub fn classify(prev: Option<&Cycle>, c: &Cycle) -> Class {
+    if c.used.is_empty() {
+        return Class::NoFrame;
+    }
+    if c.frame_leg.is_some_and(|(_, scene)| c.scene != Some(scene)) {
+        return Class::ContextPending;
+    }
+    // Frames used were fresh: a set that lacks one is not the service's word (an older binary's zero).
+    if let Some(fresh) = c.fresh.filter(|f| f.is_superset(c.used))
+        && Sensor::ALL.iter().any(|&s| !fresh.contains(s) && !c.gated.contains(s))
+    {
+        return Class::Stale;
+    }
+    if !c.gated.is_empty() && prev.is_none_or(|p| p.scene != c.scene) {
+        return Class::CarriedGating;
+    }
+    if !c.deadline_met {
+        return Class::Overrun;
+    }
+    Class::Compared
+}
+
+/// Each cycle of `w` with its class.
+pub fn classified(w: &Window) -> Vec<(Class, &Cycle)> {
+    let cs = w.cycles();
+    cs.iter().enumerate().map(|(i, c)| (classify(i.checked_sub(1).map(|j| &cs[j]), c), c)).collect()
+}
+
+/// The compared cycles of one window, grouped by slot (module docs).
+#[derive(Debug, Default)]
+struct Sample<'c> {
+    slots: BTreeMap<(usize, u64), Vec<&'c Cycle>>,
+}
+
+impl<'c> Sample<'c> {
+    fn of(cycles: impl IntoIterator<Item = &'c Cycle>) -> Self {
+        let mut slots: BTreeMap<(usize, u64), Vec<&Cycle>> = BTreeMap::new();
+        for c in cycles {
+            let t = c.source_time_ns.iter().max().copied().unwrap_or(0);
+            let leg = c.frame_leg.map_or(0, |(l, _)| l);
+            // A cycle without a recording time is its own slot.
+            let key = if t == 0 { (usize::MAX, c.cycle) } else { (leg, t / SLOT_NS) };
+            slots.entry(key).or_default().push(c);
+        }
+        Self { slots }
+    }
+    fn n(&self) -> usize {
+        self.slots.len()
+    }
+    /// Slot-weighted share of each configuration run.
+    fn shares(&self) -> BTreeMap<String, f64> {
+        let mut m: BTreeMap<String, f64> = BTreeMap::new();
+        let n = self.n().max(1) as f64;
+        for cs in self.slots.values() {
+            for c in cs {
+                *m.entry(branch_names(c.branches)).or_default() += 1.0 / (cs.len() as f64 * n);
+            }
+        }
+        m
+    }
+    /// Slot-weighted mean energy per cycle, J.
+    fn mean_energy_j(&self) -> Option<f64> {
+        let v: Vec<f64> = self
+            .slots
+            .values()
+            .filter_map(|cs| {
+                let e: Vec<f64> = cs.iter().filter_map(|c| c.energy_j).collect();
+                (!e.is_empty()).then(|| e.iter().sum::<f64>() / e.len() as f64)
+            })
+            .collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    }
+}
+
+/// Whether samples of `n_d` and `n_e` units can decide a row (module docs).
+///
+/// ```
+/// use xtask::demo::compare::decidable;
+/// assert!(!decidable(6, 8), "two-second legs");
+/// assert!(decidable(12, 16));
+/// ```
+pub fn decidable(n_d: usize, n_e: usize) -> bool {
+    n_d >= MIN_UNITS && n_e >= MIN_UNITS && SIGMAS * SIGMAS * (1.0 / n_d as f64 + 1.0 / n_e as f64) < 4.0
+}
+
+/// The bound on the difference of two shares `p_d` (of `n_d`) and `p_e` (of
+/// `n_e`): [`SIGMAS`] standard errors of the two-proportion test.
+///
+/// ```
+/// let b = xtask::demo::compare::share_bound(0.5, 40, 0.5, 40);
+/// assert!((b - 4.0 * (0.25f64 * 2.0 / 40.0).sqrt()).abs() < 1e-12);
+/// assert_eq!(xtask::demo::compare::share_bound(1.0, 16, 1.0, 16), 0.0);
+/// ```
+pub fn share_bound(p_d: f64, n_d: usize, p_e: f64, n_e: usize) -> f64 {
+    let (nd, ne) = (n_d as f64, n_e as f64);
+    let p = (p_d * nd + p_e * ne) / (nd + ne).max(1.0);
+    SIGMAS * (p * (1.0 - p) * (1.0 / nd.max(1.0) + 1.0 / ne.max(1.0))).max(0.0).sqrt()
+}
+
+/// The explicit worst-case difference between the live and the replayed
+/// sensor energy saved by clock gating, as a fraction of the live
+/// always-measuring energy `measuring_j` (module docs): per gateable sensor,
+/// its measuring power times (hold × legs after the first + probe window ×
+/// legs + (radar period + cycle) × gating changes seen in `w`).
+pub fn gating_bound(w: &Window, advisory: &AdvisoryConfig, measuring_j: f64) -> Option<f64> {
+    if measuring_j <= 0.0 {
+        return None;
+    }
+    let cs = w.cycles();
+    let mut legs: Vec<usize> = cs.iter().filter_map(|c| c.frame_leg.map(|(l, _)| l)).collect();
+    legs.sort_unstable();
+    legs.dedup();
+    let legs = legs.len().max(1) as f64;
+    let step_s = (Sensor::Radar.period_ns() as f64 + 100e6) * 1e-9;
+    let mut j = 0.0;
+    for s in Sensor::ALL.into_iter().filter(|s| s.gateable()) {
+        let changes = cs.windows(2).filter(|p| p[0].gated.contains(s) != p[1].gated.contains(s)).count() as f64;
+        let t = advisory.hold.as_secs_f64() * (legs - 1.0)
+            + advisory.probe_duration.as_secs_f64() * legs
+            + step_s * changes;
+        j += s.measuring_power_w() * t;
+    }
+    Some(j / measuring_j)
 }
 
 /// One row of the comparison.
@@ -73,10 +298,12 @@ pub struct Row {
     pub demo: String,
     /// Eval's value, formatted.
     pub eval: String,
-    /// |difference| and the tolerance, formatted; empty when not numeric.
+    /// |difference| and the bound, formatted (or "too few to decide"); empty when not numeric.
     pub diff: String,
     /// Beyond tolerance.
     pub flagged: bool,
+    /// |difference| over the bound, when decided (how close the row came).
+    pub ratio: Option<f64>,
 }
 
 /// The comparison.
@@ -86,6 +313,8 @@ pub struct Comparison {
     pub setting: String,
     /// The rows.
     pub rows: Vec<Row>,
+    /// Live cycles by [`Class`].
+    pub cycles: BTreeMap<Class, usize>,
 }
 
 impl Comparison {
@@ -94,15 +323,31 @@ impl Comparison {
         self.rows.iter().filter(|r| r.flagged).collect()
     }
 
+    /// Rows decided (not "too few to decide") with a bound.
+    pub fn decided(&self) -> Vec<&Row> {
+        self.rows.iter().filter(|r| r.ratio.is_some()).collect()
+    }
+
     /// The side-by-side table.
     pub fn table(&self) -> String {
         let mut s = String::new();
         let _ = writeln!(s, "demo vs ecofusion eval, same drive, {} (eval with clock gating replayed)", self.setting);
-        let _ = writeln!(s, "  {:<34} {:>40} {:>40}  {:<22}", "figure", "demo", "eval", "|diff| (tolerance)");
+        let all: usize = self.cycles.values().sum();
+        let left: Vec<String> = Class::EXCLUDED
+            .iter()
+            .filter_map(|c| self.cycles.get(c).filter(|&&n| n > 0).map(|n| format!("{n} {}", c.describe())))
+            .collect();
+        let _ = writeln!(
+            s,
+            "  live cycles compared: {} of {all}{}",
+            self.cycles.get(&Class::Compared).copied().unwrap_or(0),
+            if left.is_empty() { String::new() } else { format!(" (left out: {})", left.join(", ")) }
+        );
+        let _ = writeln!(s, "  {:<34} {:>40} {:>40}  {:<26}", "figure", "demo", "eval", "|diff| (bound)");
         for r in &self.rows {
             let _ = writeln!(
                 s,
-                "  {:<34} {:>40} {:>40}  {:<22}{}",
+                "  {:<34} {:>40} {:>40}  {:<26}{}",
                 r.figure,
                 r.demo,
                 r.eval,
@@ -113,23 +358,15 @@ impl Comparison {
         let n = self.flagged().len();
         let _ = writeln!(
             s,
-            "  {}. Tolerances: mAP {MAP_SIGMAS} standard errors of the difference (bootstrap over the demo's frames, \
-             floor {MAP_FLOOR}: the two score different frames of the same drive);",
-            if n == 0 { "All rows within tolerance".to_string() } else { format!("{n} rows beyond tolerance") },
+            "  {}. Bounds: {SIGMAS} standard errors of each difference over its sample (units: radar periods live, \
+             frames in eval; at most 6.3e-5 chance per test of flagging agreeing figures), decided only with at least \
+             {MIN_UNITS} units a side;",
+            if n == 0 { "All rows within their bounds".to_string() } else { format!("{n} rows beyond their bounds") },
         );
         let _ = writeln!(
             s,
-            "  energy / late fusion {:.0} pt overall, {:.0} pt per scene; most-chosen share {:.0} pt (live cycles are \
-             timed and each leg starts on the sensors that are back, eval is frame-synchronous);",
-            100.0 * ENERGY_TOLERANCE,
-            200.0 * ENERGY_TOLERANCE,
-            100.0 * SHARE_TOLERANCE
-        );
-        let _ = writeln!(
-            s,
-            "  sensor energy saved {:.0} pt (clock gating changes which frames exist: the live advisory is timed, eval \
-             replays it at radar timestamps).",
-            100.0 * GATING_TOLERANCE
+            "  sensor energy saved: the worst case of leg starts, probe phase and gating changes (clock gating is \
+             timed live and replayed per sequence at radar timestamps in eval)."
         );
         s
     }
@@ -143,38 +380,44 @@ fn f64_at(v: &Value, path: &[&str]) -> Option<f64> {
     x.as_f64()
 }
 
-/// The most-chosen configuration of a `chosen` map and its share.
-fn top(chosen: &Value) -> Option<(String, f64)> {
+/// A `chosen` map of eval as shares.
+fn eval_shares(chosen: &Value) -> Option<BTreeMap<String, f64>> {
     let m = chosen.as_object()?;
     let n: f64 = m.values().filter_map(Value::as_f64).sum();
-    let (name, k) = m.iter().filter_map(|(k, v)| Some((k, v.as_f64()?))).max_by(|a, b| a.1.total_cmp(&b.1))?;
-    (n > 0.0).then(|| (name.clone(), k / n))
+    (n > 0.0).then(|| m.iter().filter_map(|(k, v)| Some((k.clone(), v.as_f64()? / n))).collect())
 }
 
-fn share_of(chosen: &Value, name: &str) -> f64 {
-    let Some(m) = chosen.as_object() else { return 0.0 };
-    let n: f64 = m.values().filter_map(Value::as_f64).sum();
-    if n > 0.0 { m.get(name).and_then(Value::as_f64).unwrap_or(0.0) / n } else { 0.0 }
+fn top(m: &BTreeMap<String, f64>) -> Option<(String, f64)> {
+    m.iter().max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(a.0))).map(|(k, v)| (k.clone(), *v))
 }
 
-fn num_row(figure: String, demo: Option<f64>, eval: Option<f64>, tol: Option<f64>, pct: bool) -> Row {
+fn pct(v: f64) -> String {
+    format!("{:.1}%", if v.abs() < 5e-4 { 0.0 } else { 100.0 * v })
+}
+
+/// A numeric row: flagged when decided and |demo − eval| > bound.
+fn bounded_row(
+    figure: String,
+    (demo, eval): (Option<f64>, Option<f64>),
+    bound: Option<f64>,
+    decided: bool,
+    as_pct: bool,
+) -> Row {
     let fmt = |x: Option<f64>| match x {
-        Some(v) if pct => format!("{:.1}%", if v.abs() < 5e-4 { 0.0 } else { 100.0 * v }),
+        Some(v) if as_pct => pct(v),
         Some(v) => format!("{v:.3}"),
         None => "-".into(),
     };
-    let (diff, flagged) = match (demo, eval, tol) {
-        (Some(a), Some(b), Some(t)) => {
+    let show = |d: f64| if as_pct { format!("{:.1} pt", 100.0 * d) } else { format!("{d:.3}") };
+    let (diff, flagged, ratio) = match (demo, eval, bound) {
+        (Some(a), Some(b), Some(t)) if decided => {
             let d = (a - b).abs();
-            let s = if pct { format!("{:.1} pt ({:.1})", 100.0 * d, 100.0 * t) } else { format!("{d:.3} ({t:.3})") };
-            (s, d > t)
+            (format!("{} ({})", show(d), show(t).trim_end_matches(" pt")), d > t + 1e-9, Some(d / t.max(1e-12)))
         }
-        (Some(a), Some(b), None) => {
-            (if pct { format!("{:.1} pt", 100.0 * (a - b).abs()) } else { format!("{:.3}", (a - b).abs()) }, false)
-        }
-        _ => (String::new(), false),
+        (Some(a), Some(b), _) => (format!("{} (too few to decide)", show((a - b).abs())), false, None),
+        _ => (String::new(), false, None),
     };
-    Row { figure, demo: fmt(demo), eval: fmt(eval), diff, flagged }
+    Row { figure, demo: fmt(demo), eval: fmt(eval), diff, flagged, ratio }
 }
 
 /// Compares `demo` with eval's `report` (the parsed `report.json`).
@@ -214,59 +457,119 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
             })
             .and_then(|r| f64_at(r, &["metrics", "energy_px2_j"]))
     };
+    let classes = classified(demo.total);
+    let mut cycles: BTreeMap<Class, usize> = BTreeMap::new();
+    for (c, _) in &classes {
+        *cycles.entry(*c).or_default() += 1;
+    }
+    let compared = |scene: Option<SceneKind>| {
+        Sample::of(
+            classes
+                .iter()
+                .filter(|(k, c)| *k == Class::Compared && scene.is_none_or(|s| c.scene == Some(s)))
+                .map(|(_, c)| *c),
+        )
+    };
+    let eval_frames =
+        |e: Option<&Value>| e.and_then(|e| f64_at(e, &["clock_gating", "frames"])).unwrap_or(0.0) as usize;
+
     let mut rows = Vec::new();
-    rows.push(num_row("late fusion J/cycle (px2)".into(), demo.late_j, late_eval("overall"), Some(1e-3), false));
+    // The same profile on both sides: a difference is a different pack.
+    let late =
+        bounded_row("late fusion J/cycle (px2)".into(), (demo.late_j, late_eval("overall")), Some(1e-3), true, false);
+    rows.push(Row { ratio: None, ..late });
+
     let map_row = |name: String, scene: Option<SceneKind>, e: Option<&Value>| {
         let eval_map = e.and_then(|e| f64_at(e, &["clock_gating", "map"]));
-        let eval_n = e.and_then(|e| f64_at(e, &["clock_gating", "frames"])).unwrap_or(0.0);
-        let n = demo.map.count(scene) as f64;
-        let tol = demo.map.bootstrap_se(scene, BOOTSTRAP_REPS).filter(|_| eval_n > 0.0).map(|se| {
-            let se_eval = se * (n / eval_n).sqrt();
-            (MAP_SIGMAS * (se * se + se_eval * se_eval).sqrt()).max(MAP_FLOOR)
+        let n_e = eval_frames(e);
+        let n = demo.map.count(scene);
+        let n_eff = n.min(n_e);
+        let bound = demo.map.bootstrap_se(scene, BOOTSTRAP_REPS).filter(|_| n_e > 0).map(|se| {
+            let per_frame = se * (n as f64).sqrt();
+            let se_d = (per_frame / (n_eff.max(1) as f64).sqrt()).max(MAP_FLOOR);
+            let se_e = (per_frame / (n_e as f64).sqrt()).max(MAP_FLOOR);
+            SIGMAS * (se_d * se_d + se_e * se_e).sqrt()
         });
-        let mut r = num_row(name, demo.map.map(scene), eval_map, tol, false);
-        r.demo = format!("{} ({} fr)", r.demo, n);
-        r.eval = format!("{} ({} fr)", r.eval, eval_n);
+        let decided = decidable(n_eff, n_e) && bound.is_some_and(|b| b < 1.0);
+        let mut r = bounded_row(name, (demo.map.map(scene), eval_map), bound, decided, false);
+        r.demo = format!("{} ({n} fr)", r.demo);
+        r.eval = format!("{} ({n_e} fr)", r.eval);
         r
     };
-    let energy_row = |name: String, w: &Window, e: Option<&Value>, scene: &str, tol: f64| {
-        let d = demo.late_j.filter(|_| w.active() > 0).map(|l| w.energy_j() / w.active() as f64 / l);
+    let energy_row = |name: String, sample: &Sample<'_>, e: Option<&Value>, scene: &str| {
+        let late = demo.late_j.filter(|l| *l > 0.0);
+        let d = late.zip(sample.mean_energy_j()).map(|(l, m)| m / l);
         let ev = e.and_then(|e| f64_at(e, &["clock_gating", "energy_px2_j"])).zip(late_eval(scene)).map(|(a, l)| a / l);
-        num_row(name, d, ev, Some(tol), true)
-    };
-    let share_row = |name: String, w: &Window, e: Option<&Value>| {
-        let demo_counts = w.branch_counts();
-        let n = w.len().max(1) as f64;
-        let chosen = e.and_then(|e| e.get("clock_gating")).and_then(|g| g.get("chosen"));
-        let eval_top = chosen.and_then(top);
-        let demo_top = branch_names(w.usual_branches());
-        let demo_share_of = |k: &str| demo_counts.get(k).copied().unwrap_or(0) as f64 / n;
-        let (eval_s, flagged, diff) = match (&eval_top, chosen) {
-            (Some((k, s)), Some(ch)) => {
-                // Compare the shares of both sides' most-chosen configurations.
-                let d1 = (demo_share_of(k) - s).abs();
-                let d2 = (demo_share_of(&demo_top) - share_of(ch, &demo_top)).abs();
-                let d = d1.max(d2);
-                (
-                    format!("{k} {:.0}%", 100.0 * s),
-                    d > SHARE_TOLERANCE,
-                    format!("{:.0} pt ({:.0})", 100.0 * d, 100.0 * SHARE_TOLERANCE),
-                )
-            }
-            _ => ("-".to_string(), false, String::new()),
-        };
-        Row {
-            figure: name,
-            demo: format!("{demo_top} {:.0}%", 100.0 * demo_share_of(&demo_top)),
-            eval: eval_s,
-            diff,
-            flagged,
+        let (n_d, n_e) = (sample.n(), eval_frames(e));
+        // Pooled distribution of the configurations chosen on both sides, their px2 energy.
+        let mut pooled: BTreeMap<String, f64> = BTreeMap::new();
+        for (k, p) in sample.shares() {
+            *pooled.entry(k).or_default() += p * n_d as f64;
         }
+        if let Some(sh) = e.and_then(|e| e.get("clock_gating")).and_then(|g| g.get("chosen")).and_then(eval_shares) {
+            for (k, p) in sh {
+                *pooled.entry(k).or_default() += p * n_e as f64;
+            }
+        }
+        let total: f64 = pooled.values().sum();
+        let energies: Option<Vec<(f64, f64)>> = pooled
+            .iter()
+            .map(|(k, w)| {
+                let j = if k == "none" { Some(0.0) } else { demo.config_energy_j.get(k).copied() };
+                j.map(|j| (w / total.max(1e-12), j))
+            })
+            .collect();
+        let bound = energies.zip(late).map(|(v, l)| {
+            let mean: f64 = v.iter().map(|(p, j)| p * j).sum();
+            let var: f64 = v.iter().map(|(p, j)| p * (j - mean).powi(2)).sum();
+            SIGMAS * (var * (1.0 / n_d.max(1) as f64 + 1.0 / n_e.max(1) as f64)).sqrt() / l
+        });
+        bounded_row(name, (d, ev), bound, decidable(n_d, n_e), true)
+    };
+    let share_row = |name: String, sample: &Sample<'_>, e: Option<&Value>| {
+        let mine = sample.shares();
+        let (n_d, n_e) = (sample.n(), eval_frames(e));
+        let theirs = e.and_then(|e| e.get("clock_gating")).and_then(|g| g.get("chosen")).and_then(eval_shares);
+        let demo_top = top(&mine);
+        let demo_s = demo_top.as_ref().map_or("-".to_string(), |(k, p)| format!("{k} {:.0}%", 100.0 * p));
+        let Some(theirs) = theirs else {
+            return Row {
+                figure: name,
+                demo: demo_s,
+                eval: "-".into(),
+                diff: String::new(),
+                flagged: false,
+                ratio: None,
+            };
+        };
+        let eval_top = top(&theirs);
+        let eval_s = eval_top.as_ref().map_or("-".to_string(), |(k, p)| format!("{k} {:.0}%", 100.0 * p));
+        // Both sides' most-chosen configurations: the one nearest its bound speaks for the row.
+        let worst = [&eval_top, &demo_top]
+            .into_iter()
+            .flatten()
+            .map(|(k, _)| {
+                let (a, b) = (mine.get(k).copied().unwrap_or(0.0), theirs.get(k).copied().unwrap_or(0.0));
+                let t = share_bound(a, n_d, b, n_e);
+                ((a - b).abs(), t)
+            })
+            .max_by(|x, y| (x.0 / x.1.max(1e-12)).total_cmp(&(y.0 / y.1.max(1e-12))));
+        let Some((d, t)) = worst else {
+            return Row { figure: name, demo: demo_s, eval: eval_s, diff: String::new(), flagged: false, ratio: None };
+        };
+        let decided = decidable(n_d, n_e);
+        let (diff, flagged, ratio) = if decided {
+            (format!("{:.0} pt ({:.0})", 100.0 * d, 100.0 * t), d > t + 1e-9, Some(d / t.max(1e-12)))
+        } else {
+            (format!("{:.0} pt (too few to decide)", 100.0 * d), false, None)
+        };
+        Row { figure: name, demo: format!("{demo_s} /{n_d}"), eval: format!("{eval_s} /{n_e}"), diff, flagged, ratio }
     };
     let all = eval_of("overall");
+    let all_sample = compared(None);
     rows.push(map_row("mAP@0.5, all".into(), None, all));
-    rows.push(energy_row("energy / late fusion, all".into(), demo.total, all, "overall", ENERGY_TOLERANCE));
-    rows.push(share_row("most chosen, all".into(), demo.total, all));
+    rows.push(energy_row("energy / late fusion, all".into(), &all_sample, all, "overall"));
+    rows.push(share_row("most chosen, all".into(), &all_sample, all));
     let (used, measuring) = demo.sensors.energy_j();
     let demo_gating = (measuring > 0.0).then(|| (measuring - used) / measuring);
     let eval_gating = all.and_then(|e| {
@@ -274,20 +577,58 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
         let m = f64_at(e, &["clock_gating", "sensor_all_measuring_j"])?;
         (m > 0.0).then(|| (m - s) / m)
     });
-    rows.push(num_row(
-        "sensor energy saved (gating), all".into(),
-        demo_gating,
-        eval_gating,
-        Some(GATING_TOLERANCE),
-        true,
-    ));
-    for (scene, w) in demo.total.per_scene() {
+    let gb = gating_bound(demo.total, &AdvisoryConfig::default(), measuring);
+    rows.push(bounded_row("sensor energy saved (gating), all".into(), (demo_gating, eval_gating), gb, true, true));
+    for (scene, _) in demo.total.per_scene() {
         let e = eval_of(scene.name());
+        let sample = compared(Some(scene));
         rows.push(map_row(format!("mAP@0.5, {scene}"), Some(scene), e));
-        rows.push(energy_row(format!("energy / late fusion, {scene}"), &w, e, scene.name(), 2.0 * ENERGY_TOLERANCE));
-        rows.push(share_row(format!("most chosen, {scene}"), &w, e));
+        rows.push(energy_row(format!("energy / late fusion, {scene}"), &sample, e, scene.name()));
+        rows.push(share_row(format!("most chosen, {scene}"), &sample, e));
     }
-    Ok(Comparison { setting, rows })
+    Ok(Comparison { setting, rows, cycles })
+}
+
+/// A deliberately wrong copy of the live cycles, for the suite's negative
+/// check: every compared cycle is relabelled to run a configuration that
+/// eval's `report` chose least in its scene (never, where one exists), so a
+/// comparison of it must flag the most-chosen rows wherever they are decided.
+pub fn counterfeit(w: &Window, report: &Value, gate: &str, config_energy_j: &BTreeMap<String, f64>) -> Window {
+    let rows: Vec<&Value> =
+        report.get("per_scene").and_then(Value::as_array).map(|a| a.iter().collect()).unwrap_or_default();
+    let chosen_in = |scene: &str| -> BTreeMap<String, f64> {
+        rows.iter()
+            .find(|r| {
+                r.get("gate").and_then(Value::as_str) == Some(gate)
+                    && r.get("scene").and_then(Value::as_str) == Some(scene)
+                    && r.get("clock_gating").is_some_and(|g| !g.is_null())
+            })
+            .and_then(|r| r.get("clock_gating")?.get("chosen"))
+            .and_then(eval_shares)
+            .unwrap_or_default()
+    };
+    let mut out = Window::default();
+    let mut prev: Option<Cycle> = None;
+    for c in w.cycles() {
+        let mut fake = c.clone();
+        if classify(prev.as_ref(), c) == Class::Compared {
+            let chosen = chosen_in(c.scene.map_or("overall", SceneKind::name));
+            let least = config_energy_j
+                .keys()
+                .min_by(|a, b| {
+                    let (x, y) = (chosen.get(*a).copied().unwrap_or(0.0), chosen.get(*b).copied().unwrap_or(0.0));
+                    x.total_cmp(&y).then(a.cmp(b))
+                })
+                .cloned();
+            if let Some(name) = least {
+                let bs: ecofusion_types::BranchSet = name.split('+').filter_map(|b| b.parse().ok()).collect();
+                fake.branches = bs;
+            }
+        }
+        prev = Some(c.clone());
+        out.push(fake);
+    }
+    out
 }
 
 /// Reads `report.json` from eval's output folder.
@@ -299,71 +640,122 @@ pub fn read_report(dir: &Path) -> Result<Value> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::stats::Cycle;
     use super::super::truth::{FrameKey, Scored};
     use super::*;
     use ecofusion_service::fuse::BoxDet;
     use ecofusion_service::fuse::loss::GroundTruth;
-    use ecofusion_types::{BranchSet, Sensor, SensorSet};
+    use ecofusion_types::{Branch, BranchSet, SensorSet};
     use serde_json::json;
 
-    /// Eval's per-scene rows as `report.json` writes them, for one scene.
-    fn report(map: f64, energy: f64, chosen: Value) -> Value {
+    /// Eval's per-scene rows as `report.json` writes them, for fog, over `frames` frames.
+    fn report(map: f64, energy: f64, chosen: Value, frames: usize) -> Value {
         let eco = |scene: &str| {
             json!({"row": "knowledge λ_E=0.01", "gate": "knowledge", "lambda_e": 0.01, "scene": scene,
-                "metrics": {"map": map, "energy_px2_j": energy, "frames": 16, "chosen": chosen},
-                "clock_gating": {"map": map, "energy_px2_j": energy, "frames": 16, "chosen": chosen,
+                "metrics": {"map": map, "energy_px2_j": energy, "frames": frames, "chosen": chosen},
+                "clock_gating": {"map": map, "energy_px2_j": energy, "frames": frames, "chosen": chosen,
                     "sensor_j": 90.0, "sensor_all_measuring_j": 100.0}})
         };
         let late = |scene: &str| {
             json!({"row": "late fusion", "gate": null, "lambda_e": null, "scene": scene,
-                "metrics": {"map": 0.2, "energy_px2_j": 2.0, "frames": 16, "chosen": {}}, "clock_gating": null})
+                "metrics": {"map": 0.2, "energy_px2_j": 2.0, "frames": frames, "chosen": {}}, "clock_gating": null})
         };
         json!({"per_scene": [eco("fog"), eco("overall"), late("fog"), late("overall")]})
     }
 
-    /// 20 fog cycles on camera_right at 1 J (late fusion 2 J), each on a
-    /// frame whose single box it finds (a perfect mAP of 1).
-    fn demo_side() -> (Window, RunningMap) {
+    fn energies() -> BTreeMap<String, f64> {
+        [("camera_right", 1.0), ("radar", 0.9), ("radar+camera_right", 1.9)]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect()
+    }
+
+    /// `slots` radar periods of fog, `per_slot` cycles each, all on
+    /// `branches` at their px2 energy, each on a frame whose single box it
+    /// finds (a perfect mAP of 1); the first cycle has no frame and the
+    /// second still the previous context (both left out).
+    fn demo_side(slots: u64, per_slot: u64, branches: BranchSet) -> (Window, RunningMap) {
         let mut w = Window::default();
         let mut m = RunningMap::default();
         let g = GroundTruth { bbox: [0.0, 0.0, 10.0, 10.0], label: 1, difficult: false };
-        for i in 0..20 {
-            w.push(Cycle {
-                cycle: i,
-                scene: Some(SceneKind::Fog),
-                branches: BranchSet::EMPTY.with(ecofusion_types::Branch::CameraRight),
-                used: SensorSet::EMPTY.with(Sensor::CameraRight),
-                energy_j: Some(1.0),
-                deadline_met: true,
-                ..Default::default()
-            });
-            m.push_scored(Scored {
-                key: FrameKey { leg: 0, camera_index: i as u32 + 1 },
-                scene: SceneKind::Fog,
-                detections: vec![BoxDet { bbox: g.bbox, score: 0.9, label: 1 }],
-                ground_truth: vec![g],
-            });
+        let cam = SensorSet::EMPTY.with(Sensor::CameraRight);
+        let energy = energies()[&branches.to_string()];
+        let base = Cycle {
+            scene: Some(SceneKind::Fog),
+            branches,
+            used: branches.sensors(),
+            fresh: Some(SensorSet::ALL),
+            frame_leg: Some((0, SceneKind::Fog)),
+            energy_j: Some(energy),
+            deadline_met: true,
+            ..Default::default()
+        };
+        w.push(Cycle { cycle: 0, used: SensorSet::EMPTY, branches: BranchSet::EMPTY, energy_j: None, ..base.clone() });
+        w.push(Cycle { cycle: 1, scene: Some(SceneKind::City), ..base.clone() });
+        for i in 0..slots * per_slot {
+            let t = 1_000_000_000 + i / per_slot * SLOT_NS + i % per_slot;
+            w.push(Cycle { cycle: i + 2, source_time_ns: [0, t, 0, 0], used: base.used.union(cam), ..base.clone() });
+            if i % per_slot == 0 {
+                m.push_scored(Scored {
+                    key: FrameKey { leg: 0, camera_index: i as u32 + 1 },
+                    scene: SceneKind::Fog,
+                    detections: vec![BoxDet { bbox: g.bbox, score: 0.9, label: 1 }],
+                    ground_truth: vec![g],
+                });
+            }
         }
         (w, m)
     }
 
+    fn figures<'a>(
+        w: &'a Window,
+        m: &'a RunningMap,
+        s: &'a SensorLedger,
+        e: &'a BTreeMap<String, f64>,
+    ) -> DemoFigures<'a> {
+        DemoFigures {
+            total: w,
+            map: m,
+            sensors: s,
+            late_j: Some(2.0),
+            config_energy_j: e,
+            gate: "knowledge",
+            lambda_e: 0.01,
+        }
+    }
+
+    fn row(c: &Comparison, name: &str) -> Row {
+        c.rows.iter().find(|r| r.figure == name).cloned().unwrap_or_else(|| panic!("no row {name}"))
+    }
+
+    const CAM: BranchSet = BranchSet::EMPTY.with(Branch::CameraRight);
+
     #[test]
-    fn agreeing_figures_pass_and_a_disagreement_is_flagged() {
-        let (w, m) = demo_side();
-        let sensors = SensorLedger::default();
-        let demo =
-            DemoFigures { total: &w, map: &m, sensors: &sensors, late_j: Some(2.0), gate: "knowledge", lambda_e: 0.01 };
-        // Same figures: nothing flagged.
-        let ok = compare(&demo, &report(1.0, 1.0, json!({"camera_right": 16}))).unwrap();
+    fn agreeing_figures_pass_and_the_transition_cycles_are_left_out() {
+        let (w, m) = demo_side(16, 3, CAM);
+        let (s, e) = (SensorLedger::default(), energies());
+        let ok = compare(&figures(&w, &m, &s, &e), &report(1.0, 1.0, json!({"camera_right": 16}), 16)).unwrap();
         assert_eq!(ok.setting, "knowledge λ_E=0.01");
         assert!(ok.flagged().is_empty(), "{}", ok.table());
-        assert!(ok.table().contains("All rows within tolerance"), "{}", ok.table());
-        let row = |c: &Comparison, name: &str| c.rows.iter().find(|r| r.figure == name).cloned().unwrap();
+        assert!(ok.table().contains("All rows within their bounds"), "{}", ok.table());
+        assert_eq!(ok.cycles[&Class::Compared], 48);
+        assert_eq!((ok.cycles[&Class::NoFrame], ok.cycles[&Class::ContextPending]), (1, 1));
+        assert!(ok.table().contains("1 without a frame, 1 before the leg's context"), "{}", ok.table());
         assert_eq!(row(&ok, "energy / late fusion, all").demo, "50.0%");
-        assert_eq!(row(&ok, "most chosen, fog").eval, "camera_right 100%");
-        // Eval's mAP far lower, its energy higher and another configuration: flagged.
-        let bad = compare(&demo, &report(0.3, 1.6, json!({"radar": 12, "camera_right": 4}))).unwrap();
+        // 48 cycles in 16 radar periods: 16 units, as eval's 16 frames.
+        assert_eq!(row(&ok, "most chosen, fog").demo, "camera_right 100% /16");
+        assert_eq!(row(&ok, "most chosen, fog").eval, "camera_right 100% /16");
+        assert!(row(&ok, "most chosen, fog").ratio.is_some(), "decided");
+    }
+
+    /// The negative test: with samples large enough to decide, a wrong live
+    /// configuration, energy or mAP is flagged.
+    #[test]
+    fn a_real_disagreement_is_flagged() {
+        let radar = BranchSet::EMPTY.with(Branch::Radar);
+        let (w, m) = demo_side(40, 2, radar);
+        let (s, e) = (SensorLedger::default(), energies());
+        // Eval: camera_right in every frame, its energy 1.9 J, mAP 0.3.
+        let bad = compare(&figures(&w, &m, &s, &e), &report(0.3, 1.9, json!({"camera_right": 40}), 40)).unwrap();
         let flagged: Vec<&str> = bad.flagged().iter().map(|r| r.figure.as_str()).collect();
         for want in
             ["mAP@0.5, all", "energy / late fusion, all", "most chosen, all", "mAP@0.5, fog", "most chosen, fog"]
@@ -371,10 +763,61 @@ mod tests {
             assert!(flagged.contains(&want), "{want} not flagged:\n{}", bad.table());
         }
         assert!(bad.table().contains("DIFFERS"));
-        // A setting eval did not evaluate is an error that lists what it has.
-        let other = DemoFigures { gate: "attention", ..demo };
-        let e = compare(&other, &report(1.0, 1.0, json!({}))).unwrap_err().to_string();
-        assert!(e.contains("knowledge λ_E=0.01"), "{e}");
-        assert!(compare(&demo, &json!({})).is_err());
+        // A partial disagreement, 100% against 60% of 40: flagged as well.
+        let (w, m) = demo_side(40, 2, CAM);
+        let part =
+            compare(&figures(&w, &m, &s, &e), &report(1.0, 1.0, json!({"camera_right": 24, "radar": 16}), 40)).unwrap();
+        assert!(row(&part, "most chosen, fog").flagged, "{}", part.table());
+        // The relabelled copy of agreeing figures is flagged (the suite's negative check).
+        let rep = report(1.0, 1.0, json!({"camera_right": 40}), 40);
+        let fake = counterfeit(&w, &rep, "knowledge", &e);
+        let c = compare(&DemoFigures { total: &fake, ..figures(&w, &m, &s, &e) }, &rep).unwrap();
+        assert!(row(&c, "most chosen, fog").flagged, "{}", c.table());
+        assert!(compare(&figures(&w, &m, &s, &e), &rep).unwrap().flagged().is_empty());
+    }
+
+    #[test]
+    fn small_samples_are_too_few_to_decide() {
+        // Two-second legs: 8 radar periods, a few left out at the start.
+        let radar = BranchSet::EMPTY.with(Branch::Radar);
+        let (w, m) = demo_side(6, 2, radar);
+        let (s, e) = (SensorLedger::default(), energies());
+        let c = compare(&figures(&w, &m, &s, &e), &report(0.3, 1.9, json!({"camera_right": 8}), 8)).unwrap();
+        let r = row(&c, "most chosen, fog");
+        assert!(!r.flagged && r.ratio.is_none() && r.diff.contains("too few to decide"), "{}", c.table());
+        assert!(c.flagged().iter().all(|r| !r.figure.starts_with("most chosen")), "{}", c.table());
+    }
+
+    #[test]
+    fn cycles_are_classified_by_what_constrained_them() {
+        let cam = SensorSet::EMPTY.with(Sensor::CameraRight);
+        let radar = SensorSet::EMPTY.with(Sensor::Radar);
+        let c = Cycle {
+            scene: Some(SceneKind::Fog),
+            used: cam,
+            fresh: Some(SensorSet::ALL.without(Sensor::Radar)),
+            gated: radar,
+            frame_leg: Some((1, SceneKind::Fog)),
+            deadline_met: true,
+            ..Default::default()
+        };
+        let prev = Cycle { scene: Some(SceneKind::Fog), ..c.clone() };
+        assert_eq!(classify(Some(&prev), &c), Class::Compared, "gated, not stale");
+        let city = Cycle { scene: Some(SceneKind::City), ..c.clone() };
+        assert_eq!(classify(Some(&city), &c), Class::CarriedGating);
+        assert_eq!(classify(Some(&prev), &Cycle { gated: SensorSet::EMPTY, ..c.clone() }), Class::Stale);
+        assert_eq!(classify(Some(&prev), &city), Class::ContextPending);
+        assert_eq!(classify(Some(&prev), &Cycle { deadline_met: false, ..c.clone() }), Class::Overrun);
+        assert_eq!(classify(Some(&prev), &Cycle { fresh: None, ..c.clone() }), Class::Compared, "not said: not stale");
+    }
+
+    #[test]
+    fn errors_name_what_eval_has() {
+        let (w, m) = demo_side(2, 1, CAM);
+        let (s, e) = (SensorLedger::default(), energies());
+        let other = DemoFigures { gate: "attention", ..figures(&w, &m, &s, &e) };
+        let err = compare(&other, &report(1.0, 1.0, json!({}), 16)).unwrap_err().to_string();
+        assert!(err.contains("knowledge λ_E=0.01"), "{err}");
+        assert!(compare(&figures(&w, &m, &s, &e), &json!({})).is_err());
     }
 }

@@ -17,10 +17,12 @@ use crate::cmd::{self, say};
 use crate::{Error, Result, Workspace, io_err, setup};
 use drive::Leg;
 use ecofusion_client::{NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, Transport};
+use ecofusion_service::energy::CostModel;
 use ecofusion_service::gate::GateKind;
 use ecofusion_types::manifest::{Manifest, StemKind};
-use ecofusion_types::{Branch, SceneKind, Sensor};
+use ecofusion_types::{Branch, BranchSet, SceneKind, Sensor, monotonic_ns};
 use stats::{Cycle, SecondLine, SensorLedger, Status, Window};
+use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -47,9 +49,13 @@ pub struct DemoArgs {
     /// After the drive, run `ecofusion eval` on the same sequences and
     /// compare its figures with the demo's (default).
     pub eval: bool,
-    /// Fail when the comparison flags a figure beyond its tolerance (the
+    /// Fail when the comparison flags a figure beyond its bound (the
     /// suite's demo smoke); otherwise the flagged rows are only shown.
     pub require_agreement: bool,
+    /// Also compare a deliberately wrong copy of the live figures
+    /// ([`compare::counterfeit`]) with eval's and fail unless that is
+    /// flagged: the comparison must be able to fail (the suite's demo smoke).
+    pub negative_check: bool,
     /// The service's gate (`ecofusion serve --gate`).
     pub gate: GateKind,
     /// The service's λ_E (`ecofusion serve --lambda-e`).
@@ -77,6 +83,7 @@ impl Default for DemoArgs {
             build: true,
             eval: true,
             require_agreement: false,
+            negative_check: false,
             gate: GateKind::Knowledge,
             lambda_e: 0.01,
             live_dashboard: None,
@@ -142,6 +149,19 @@ pub fn late_fusion_energy_j(m: &Manifest, profile: &str) -> Option<f64> {
         .map(|b| p.branches.get(b).map(|c| c.energy_j))
         .sum::<Option<f64>>()?;
     Some(stems + branches)
+}
+
+/// Energy per cycle (J) of each configuration of the pack in `profile`, by
+/// name (`radar+lidar`); empty if the profile is missing.
+pub fn configuration_energy_j(m: &Manifest, profile: &str) -> BTreeMap<String, f64> {
+    let Some(model) = m.energy.get(profile).and_then(|p| CostModel::new(m, profile, p).ok()) else {
+        return BTreeMap::new();
+    };
+    m.configurations
+        .iter()
+        .map(|c| c.iter().filter_map(|&i| Branch::ALL.get(i).copied()).collect::<BranchSet>())
+        .map(|c| (c.to_string(), model.energy_j(c)))
+        .collect()
 }
 
 /// Builds the release binaries and checks each exists.
@@ -323,11 +343,13 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
         let out = evaluate(ws, &bins, &pack, &ort, &legs)?;
         say("demo", format_args!("ecofusion eval took {:.1}s", t.elapsed().as_secs_f64()));
         let report = compare::read_report(&out)?;
+        let energies = configuration_energy_j(&manifest, "px2");
         let figures = compare::DemoFigures {
             total: &live.total,
-            map: &live.map,
+            map: &live.compared_map,
             sensors: &live.sensors,
             late_j,
+            config_energy_j: &energies,
             gate: args.gate.name(),
             lambda_e: args.lambda_e,
         };
@@ -337,11 +359,40 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
         if args.require_agreement && !flagged.is_empty() {
             let names: Vec<&str> = flagged.iter().map(|r| r.figure.as_str()).collect();
             return Err(Error::Demo(format!(
-                "the demo's figures disagree with ecofusion eval's beyond tolerance: {}",
+                "the demo's figures disagree with ecofusion eval's beyond their bounds: {}",
                 names.join(", ")
             )));
         }
+        if args.negative_check {
+            negative_check(&figures, &report)?;
+        }
     }
+    Ok(())
+}
+
+/// The comparison must be able to fail: a copy of the live cycles that runs,
+/// in every compared cycle, a configuration eval chose least in its scene
+/// must be flagged, or the comparison checks nothing (e.g. a drive too short
+/// for any most-chosen row to be decided).
+fn negative_check(figures: &compare::DemoFigures<'_>, report: &serde_json::Value) -> Result<()> {
+    let fake = compare::counterfeit(figures.total, report, figures.gate, figures.config_energy_j);
+    let c = compare::compare(&compare::DemoFigures { total: &fake, ..*figures }, report)?;
+    let flagged: Vec<&str> = c.flagged().iter().map(|r| r.figure.as_str()).collect();
+    let shares = flagged.iter().filter(|f| f.starts_with("most chosen")).count();
+    if shares == 0 {
+        return Err(Error::Demo(format!(
+            "negative check: live figures relabelled to configurations eval did not choose were not flagged, \
+             so the comparison cannot fail:\n{}",
+            c.table()
+        )));
+    }
+    say(
+        "demo",
+        format_args!(
+            "negative check: the relabelled live figures are flagged as they must be ({})",
+            flagged.join(", ")
+        ),
+    );
     Ok(())
 }
 
@@ -488,6 +539,8 @@ impl Run<'_> {
         let mut first_frame = true;
         'legs: for (leg_index, leg) in legs.iter().enumerate() {
             say("demo", format_args!("scene {} ({})", leg.scene, leg.dir.display()));
+            // Frames captured from now on are this leg's (its drivers start below).
+            live.leg_starts.push((monotonic_ns(), leg_index, leg.scene));
             let mut ctx = self.command(&self.bins.driver);
             ctx.args(["--context", "--sequence"]).arg(&leg.dir).args(["--namespace", ns]);
             let mut drivers = vec![sup.spawn_logged("context", ctx, &self.log(&format!("{}-context", leg.scene)))?];
@@ -630,6 +683,10 @@ struct Live<'t> {
     sensors: SensorLedger,
     truth: &'t DriveTruth,
     map: RunningMap,
+    /// The map of the cycles the comparison with eval counts ([`compare::classify`]).
+    compared_map: RunningMap,
+    /// When each leg's drivers were started (`CLOCK_MONOTONIC` ns), its index and scene.
+    leg_starts: Vec<(u64, usize, SceneKind)>,
 }
 
 impl<'t> Live<'t> {
@@ -642,12 +699,21 @@ impl<'t> Live<'t> {
             sensors: SensorLedger::default(),
             truth,
             map: RunningMap::default(),
+            compared_map: RunningMap::default(),
+            leg_starts: Vec::new(),
         }
     }
 
     fn drain(&mut self) {
         while let Ok(line) = self.detections.try_recv() {
             if let Some(mut c) = Cycle::parse(&line) {
+                let captured = c.capture_time_ns.iter().copied().filter(|&t| t > 0).max();
+                c.frame_leg = captured.and_then(|t| {
+                    self.leg_starts.iter().rev().find(|(start, _, _)| *start <= t).map(|&(_, i, s)| (i, s))
+                });
+                if compare::classify(self.total.last(), &c) == compare::Class::Compared {
+                    self.compared_map.push(self.truth, &mut c.clone());
+                }
                 self.map.push(self.truth, &mut c);
                 self.total.push(c.clone());
                 self.second.push(c);

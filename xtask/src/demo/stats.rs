@@ -30,10 +30,22 @@ pub struct Cycle {
     pub detections: usize,
     /// Sensors whose frames the cycle used.
     pub used: SensorSet,
+    /// Sensors whose fresh frame the cycle was offered (`sensors_fresh`);
+    /// `None` when the service does not say (older binaries). A sensor
+    /// neither offered nor gated was stale or missing.
+    pub fresh: Option<SensorSet>,
+    /// The leg whose recording the used frames came from, and its scene
+    /// kind, as [`super::truth::DriveTruth::locate`] finds them (set by the
+    /// demo when it reads the cycle; `None` without a located frame).
+    pub frame_leg: Option<(usize, SceneKind)>,
     /// Recording time of each used sensor's frame (the replay driver sets
     /// it from the sequence's timestamp file), by [`Sensor::index`]; 0 where
     /// none was used. Finds the frame's ground truth ([`super::truth`]).
     pub source_time_ns: [u64; 4],
+    /// Capture time (`CLOCK_MONOTONIC` ns) of each used sensor's frame, by
+    /// [`Sensor::index`]; 0 where none was used. Tells which leg's drivers
+    /// measured it.
+    pub capture_time_ns: [u64; 4],
     /// The fused boxes (right-camera pixels), as the service published them.
     pub boxes: Vec<BoxDet>,
 }
@@ -108,12 +120,20 @@ impl Cycle {
             names.iter().filter_map(|n| n.parse::<Sensor>().ok()).collect()
         })
         .unwrap_or_default();
-        let mut source_time_ns = [0u64; 4];
-        if let Some(Value::Object(m)) = field(&v, &["source_time_ns"]) {
-            for s in Sensor::ALL {
-                source_time_ns[s.index()] = m.get(s.name()).and_then(Value::as_u64).unwrap_or(0);
+        let fresh = set_of(field(&v, &["sensors_fresh"]), SensorSet::from_bits, |names| {
+            names.iter().filter_map(|n| n.parse::<Sensor>().ok()).collect()
+        });
+        let per_sensor = |name: &str| {
+            let mut t = [0u64; 4];
+            if let Some(Value::Object(m)) = field(&v, &[name]) {
+                for s in Sensor::ALL {
+                    t[s.index()] = m.get(s.name()).and_then(Value::as_u64).filter(|&x| x != u64::MAX).unwrap_or(0);
+                }
             }
-        }
+            t
+        };
+        let source_time_ns = per_sensor("source_time_ns");
+        let capture_time_ns = per_sensor("capture_time_ns");
         Some(Cycle {
             cycle,
             scene,
@@ -125,7 +145,10 @@ impl Cycle {
             deadline_met,
             detections,
             used,
+            fresh,
+            frame_leg: None,
             source_time_ns,
+            capture_time_ns,
             boxes,
         })
     }
@@ -238,6 +261,10 @@ impl Window {
         let v: Vec<f64> = self.cycles.iter().filter_map(|c| c.predicted_loss).collect();
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
     }
+    /// The cycles, oldest first.
+    pub fn cycles(&self) -> &[Cycle] {
+        &self.cycles
+    }
     /// How often each branch set was run, by its name (`radar+lidar`, `none`).
     pub fn branch_counts(&self) -> BTreeMap<String, usize> {
         let mut n = BTreeMap::new();
@@ -325,6 +352,9 @@ mod tests {
                           {"box":[1.0,null,3.0,4.0],"score":0.5,"label":2}]}"#;
         let x = Cycle::parse(echo).unwrap();
         assert_eq!(sensor_names(x.used), "camera_right+radar");
+        assert_eq!(x.fresh, None, "not said: unknown");
+        let f = Cycle::parse(r#"{"cycle":5,"sensors_fresh":["camera_left","lidar"]}"#).unwrap();
+        assert_eq!(f.fresh.map(sensor_names).as_deref(), Some("camera_left+lidar"));
         assert_eq!(x.source_time_ns[Sensor::CameraRight.index()], 1574867689816666667);
         assert_eq!(x.source_time_ns[Sensor::Lidar.index()], 0);
         assert_eq!(x.detections, 2);
