@@ -80,6 +80,29 @@ pub enum MeasureDecision {
 }
 
 impl MeasureDecision {
+    /// What a driver of `sensor` does at `now_ns` given the last advisory it
+    /// read (`None`: none yet). Any advisory a peer can write is handled: a
+    /// camera is never gated, unknown bits name no sensor, a lease that
+    /// overflows saturates.
+    ///
+    /// ```
+    /// use ecofusion_client::MeasureDecision;
+    /// use ecofusion_types::{ClockGatingAdvisory, Sensor, SensorSet};
+    /// let a = ClockGatingAdvisory { issued_ns: 100, lease_ns: 50, gated: SensorSet::ALL.bits(), ..Default::default() };
+    /// assert_eq!(MeasureDecision::from_advisory(Sensor::Radar, Some(&a), 120), MeasureDecision::Gated);
+    /// assert_eq!(MeasureDecision::from_advisory(Sensor::Radar, Some(&a), 150), MeasureDecision::LeaseExpired);
+    /// assert_eq!(MeasureDecision::from_advisory(Sensor::CameraLeft, Some(&a), 120), MeasureDecision::NotGated);
+    /// assert_eq!(MeasureDecision::from_advisory(Sensor::Radar, None, 120), MeasureDecision::NoAdvisory);
+    /// ```
+    pub fn from_advisory(sensor: Sensor, advisory: Option<&ClockGatingAdvisory>, now_ns: u64) -> Self {
+        match advisory {
+            None => MeasureDecision::NoAdvisory,
+            Some(a) if !sensor.gateable() || !a.gated_set().contains(sensor) => MeasureDecision::NotGated,
+            Some(a) if now_ns >= a.expires_ns() => MeasureDecision::LeaseExpired,
+            Some(_) => MeasureDecision::Gated,
+        }
+    }
+
     /// Whether the sensor should measure.
     pub fn measure(self) -> bool {
         !matches!(self, MeasureDecision::Gated)
@@ -190,12 +213,7 @@ impl SensorPublisher {
 
     /// The decision at `now_ns` from the last advisory seen.
     pub fn decide(&self, now_ns: u64) -> MeasureDecision {
-        match &self.advisory {
-            None => MeasureDecision::NoAdvisory,
-            Some(a) if !self.sensor.gateable() || !a.gated_set().contains(self.sensor) => MeasureDecision::NotGated,
-            Some(a) if now_ns >= a.expires_ns() => MeasureDecision::LeaseExpired,
-            Some(_) => MeasureDecision::Gated,
-        }
+        MeasureDecision::from_advisory(self.sensor, self.advisory.as_ref(), now_ns)
     }
 
     /// The last advisory seen.
