@@ -9,11 +9,10 @@ ground truth in both branch frames:
   rotated box's footprint (:func:`geometry.bev_aabb`), clipped to the
   1152 x 1152 image (boxes left with no area are dropped); ``difficult`` as
   the reader says (``radar_difficult``).
-- ``camera_right`` (right-camera pixels): the simulator's camera ground truth
-  for the synchronised right-camera frame when the sequence has it; otherwise
-  (real RADIATE) each BEV box projected with :func:`geometry.bev_box_to_camera`
-  (class height, as HydraFusion does), ``difficult`` if the radar box is or
-  the projected box is lower than :data:`CAMERA_DIFFICULT_HEIGHT_PX`.
+- ``camera_right`` (right-camera pixels): RADIATE's camera ground truth, the
+  radar frame's annotations projected with the pseudo-3D box and class
+  heights; the simulator's sensor truth only adds ``difficult``
+  (:mod:`ecofusion_models.groundtruth`, the one definition every stage uses).
 
 Labels are 1..8 (``geometry.CLASS_NAMES``). A sensor without frames in a
 sequence gives a zero image and ``present[sensor] = False``.
@@ -48,7 +47,7 @@ from typing import Any, Iterable, Iterator, Sequence
 import numpy as np
 import torch
 
-from . import geometry, preprocess, raster
+from . import geometry, groundtruth, preprocess, raster
 
 log = logging.getLogger(__name__)
 
@@ -64,10 +63,8 @@ INPUTS: dict[str, str] = {
 }
 #: The branch frames ground truth is given in.
 FRAMES: tuple[str, ...] = ("bev", "camera_right")
-#: A projected camera box lower than this (px) is ``difficult`` (the simulator's camera rule).
-CAMERA_DIFFICULT_HEIGHT_PX = 10.0
-#: Cache layout version; part of the fingerprint.
-CACHE_VERSION = 1
+#: Cache layout and ground-truth definition version; part of the fingerprint.
+CACHE_VERSION = 2
 
 
 class DatasetError(RuntimeError):
@@ -216,32 +213,10 @@ def bev_target(objects: Iterable) -> Target:
     return Target.build(boxes, labels, diff)
 
 
-def project_bev_objects(objects: Iterable) -> Target:
-    """BEV annotations (rotated, radar px) -> right-camera boxes by the pseudo-3D projection (HydraFusion's way)."""
-    boxes, labels, diff = [], [], []
-    for o in objects:
-        lab = _label(o)
-        pos = [float(v) for v in _get(o, "position")]
-        rot = float(_get(o, "rotation_deg", "rotation"))
-        b = geometry.bev_box_to_camera(pos, rot, geometry.CLASS_HEIGHT_M[lab], geometry.Camera.RIGHT)
-        if b is None:
-            continue
-        boxes.append(list(b))
-        labels.append(lab)
-        diff.append(bool(_get(o, "difficult", default=False)) or (b[3] - b[1]) < CAMERA_DIFFICULT_HEIGHT_PX)
-    return Target.build(boxes, labels, diff)
-
-
-def _camera_target(seq, right_frame, objects: list) -> Target:
-    if right_frame is not None:
-        boxes = seq.camera_boxes("camera_right", int(_get(right_frame, "index")))
-        if boxes is not None:
-            return Target.build(
-                [[float(v) for v in _get(b, "bbox")] for b in boxes],
-                [_label(b) for b in boxes],
-                [bool(_get(b, "difficult", default=False)) for b in boxes],
-            )
-    return project_bev_objects(objects)
+def camera_target(seq, radar_index: int) -> Target:
+    """The right-camera ground truth of radar frame ``radar_index`` (:func:`groundtruth.sequence_camera_truth`)."""
+    boxes, _, _ = groundtruth.sequence_camera_truth(seq, radar_index)
+    return Target.build([b["bbox"] for b in boxes], [b["label"] for b in boxes], [b["difficult"] for b in boxes])
 
 
 def load_sample(seq, radar_index: int, raster_params: raster.LidarRaster = raster.DEFAULT) -> Sample:
@@ -273,7 +248,7 @@ def load_sample(seq, radar_index: int, raster_params: raster.LidarRaster = raste
         images["lidar_forward"] = np.zeros(preprocess.NATIVE_SHAPE["lidar_forward"], np.uint8)
     objects = list(seq.radar_objects(radar_index))
     bev = bev_target(objects)
-    cam_t = _camera_target(seq, synced["camera_right"], objects)
+    cam_t = camera_target(seq, radar_index)
     return Sample(name, scene, radar_index, images, {"bev": bev, "camera_right": cam_t}, present, frame_index)
 
 

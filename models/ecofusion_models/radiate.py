@@ -572,6 +572,28 @@ class Sequence:
             out.append(RadarObject(t.id, t.class_name, pos, float(np.float32(b.rotation)), radar_difficult(pos, vis)))
         return out
 
+    def annotated_objects(self, radar_index: int) -> list[dict]:
+        """Objects annotated in radar frame ``radar_index`` at the file's precision (as Rust's ``annotated_objects``).
+
+        Dicts ``{"id", "class_name", "position", "rotation"}``, in annotation order;
+        the input of :func:`groundtruth.camera_ground_truth`.
+        """
+        if self._tracks is None:
+            raise ReadError(self._annotations_path, "no annotations in this sequence")
+        if radar_index < 1:
+            raise ReadError(self.dir, f"radar has no frame {radar_index} in this sequence")
+        slot = radar_index - 1
+        out = []
+        for t in self._tracks:
+            b = t.bboxes[slot] if slot < len(t.bboxes) else None
+            if b is not None:
+                out.append({"id": t.id, "class_name": t.class_name, "position": [float(v) for v in b.position], "rotation": float(b.rotation)})
+        return out
+
+    def has_sensor_truth(self) -> bool:
+        """Whether the sequence has the simulator's sensor truth file (real RADIATE has not)."""
+        return self._truth is not None
+
     def camera_boxes(self, camera: str, index: int) -> Optional[list[CameraBox]]:
         """The simulator's boxes for one camera frame; None for real RADIATE or an unlisted frame."""
         return self._camera_boxes.get((_sensor_name(camera), int(index)))

@@ -1,9 +1,11 @@
 """Shared test vectors: ``python -m ecofusion_models.testvectors [OUT_DIR]``.
 
-Writes ``wbf.json``, ``fusion_loss.json``, ``lidar_raster.json`` and
-``projection.json`` (default folder ``models/testvectors``) from the Python
-reference implementations. The Rust service tests its own WBF, fusion loss,
-lidar rasteriser and BEV -> camera projection against these files;
+Writes ``wbf.json``, ``fusion_loss.json``, ``lidar_raster.json``,
+``projection.json`` and ``camera_truth.json`` (default folder
+``models/testvectors``) from the Python reference implementations. The Rust
+service tests its own WBF, fusion loss, lidar rasteriser and BEV -> camera
+projection against these files, and the Rust RADIATE reader its camera
+ground truth;
 ``tests/test_testvectors.py`` checks that the committed files equal a fresh
 regeneration. Every case is deterministic (fixed seeds, exact inputs), and
 JSON floats are written with Python's shortest round-trip repr.
@@ -21,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import fusion, geometry, raster
+from . import fusion, geometry, groundtruth, raster
 
 log = logging.getLogger(__name__)
 
@@ -561,12 +563,79 @@ def projection_vectors() -> dict:
     }
 
 
+def _annotated(oid: int, class_name: str, x_m: float, y_m: float, w_m: float, l_m: float, rot: float = 0.0) -> dict:
+    return {"id": oid, "class_name": class_name, "position": _place(x_m, y_m, w_m, l_m), "rotation": rot}
+
+
+def _seen(a: dict, visible_fraction: float) -> dict:
+    """The camera truth of annotated object ``a`` as the simulator writes it (its box projected, float32)."""
+    label = geometry.CLASS_NAMES.index(a["class_name"]) + 1
+    b = geometry.bev_box_to_camera(a["position"], a["rotation"], groundtruth.class_height_m(label), geometry.Camera.RIGHT)
+    assert b is not None, a
+    return {"id": a["id"], "class_name": a["class_name"], "bbox": [float(np.float32(v)) for v in b], "visible_fraction": visible_fraction}
+
+
+def camera_truth_vectors() -> dict:
+    """RADIATE's right-camera ground truth (:mod:`groundtruth`): annotated objects, camera truth, expected boxes."""
+    car = _annotated(1, "car", 0.0, 20.0, 1.8, 4.5)
+    van = _annotated(2, "van", -3.5, 14.0, 2.0, 5.2, 10.0)
+    # A car straight behind the first one, in its radar shadow: the camera sees its roof, the radar does not.
+    shadowed = _annotated(3, "car", 0.3, 32.0, 1.8, 4.5)
+    # A truck beyond the radar's range (100 m): not annotated, but the camera sees it.
+    beyond = _annotated(4, "truck", 2.0, 104.0, 2.5, 9.0)
+    far_ped = _annotated(5, "pedestrian", 1.0, 70.0, 0.6, 0.6)
+    behind = _annotated(6, "bus", 0.0, -15.0, 2.6, 11.0)
+    bike = _annotated(7, "bicycle", -2.0, 9.0, 0.6, 1.8, 90.0)
+    cases = [
+        ("real_radiate_no_sensor_truth", [car, van, far_ped, behind], None),
+        ("all_seen_unoccluded", [car, van, bike], [_seen(car, 1.0), _seen(van, 0.93), _seen(bike, 0.6)]),
+        ("radar_shadowed_object_is_difficult", [car, van], [_seen(car, 1.0), _seen(van, 1.0), _seen(shadowed, 0.35)]),
+        ("object_beyond_radar_range_is_difficult", [car], [_seen(car, 1.0), _seen(beyond, 1.0)]),
+        # Fog hides the van from the camera image, not from the geometry: the camera truth still lists it
+        # unoccluded, and it stays a counted box (missing it is the camera's loss).
+        ("fog_hidden_object_stays_counted", [car, van], [_seen(car, 1.0), _seen(van, 1.0)]),
+        ("mostly_occluded_annotated_object_is_difficult", [car, van], [_seen(car, 1.0), _seen(van, 0.3)]),
+        ("visible_fraction_exactly_half_is_counted", [car, van], [_seen(car, 1.0), _seen(van, 0.5)]),
+        ("annotated_object_the_camera_does_not_see_is_difficult", [car, van], [_seen(car, 1.0)]),
+        ("tiny_projected_box_is_difficult", [far_ped, car], [_seen(far_ped, 1.0), _seen(car, 1.0)]),
+        ("behind_the_camera_is_dropped", [behind, car], [_seen(car, 1.0)]),
+        ("empty_frame", [], []),
+    ]
+    out = []
+    for name, annotated, truth in cases:
+        expected = groundtruth.camera_ground_truth(annotated, truth)
+        out.append({"name": name, "annotated": annotated, "camera_truth": truth, "expected": expected})
+    by_name = {c["name"]: c["expected"] for c in out}
+    # The generator's own preconditions: each case shows the rule it is named for.
+    assert [b["difficult"] for b in by_name["radar_shadowed_object_is_difficult"]] == [False, False, True]
+    assert [b["difficult"] for b in by_name["object_beyond_radar_range_is_difficult"]] == [False, True]
+    assert [b["difficult"] for b in by_name["fog_hidden_object_stays_counted"]] == [False, False]
+    assert [b["difficult"] for b in by_name["mostly_occluded_annotated_object_is_difficult"]] == [False, True]
+    assert [b["difficult"] for b in by_name["annotated_object_the_camera_does_not_see_is_difficult"]] == [False, True]
+    assert [b["difficult"] for b in by_name["tiny_projected_box_is_difficult"]] == [True, False]
+    assert [b["id"] for b in by_name["behind_the_camera_is_dropped"]] == [1]
+    assert [b["difficult"] for b in by_name["real_radiate_no_sensor_truth"]] == [False, False, True]
+    return {
+        "description": (
+            "RADIATE's right-camera ground truth (models/ecofusion_models/groundtruth.py, "
+            "drivers/src/radiate/ground_truth.rs). annotated: one radar frame's annotations (position [x, y, w, h] "
+            "radar px, rotation degrees); camera_truth: the synchronised right-camera frame's sensor truth (bbox "
+            "[x1, y1, x2, y2] px, visible_fraction), null for real RADIATE; expected: boxes in order (annotated "
+            "objects projected with the class height, then objects only the camera truth holds), label 1..8, "
+            "difficult as the definition says."
+        ),
+        "tolerance_px": 1e-3,
+        "cases": out,
+    }
+
+
 #: Each vector file and the function that builds it.
 BUILDERS: dict[str, Callable[[], dict]] = {
     "wbf.json": wbf_vectors,
     "fusion_loss.json": fusion_loss_vectors,
     "lidar_raster.json": lidar_raster_vectors,
     "projection.json": projection_vectors,
+    "camera_truth.json": camera_truth_vectors,
 }
 
 

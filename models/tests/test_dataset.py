@@ -18,6 +18,7 @@ import torch
 
 from ecofusion_models import dataset as ds
 from ecofusion_models import geometry as g
+from ecofusion_models import groundtruth as gt
 from ecofusion_models import preprocess as pp
 from ecofusion_models import raster
 
@@ -56,7 +57,8 @@ class FakeSequence:
         edge = {"id": 3, "class_name": "bus", "position": [1140.0, 10.0, 40.0, 20.0], "rotation_deg": 0.0, "difficult": False}
         behind = {"id": 4, "class_name": "van", "position": [570.0, 700.0, 11.0, 30.0], "rotation_deg": 0.0, "difficult": False}
         self.objects = {1: [car, ped, edge, behind], 2: [car]}
-        self.truth = {("camera_right", 5): [{"class_name": "truck", "bbox": [10.0, 20.0, 110.0, 90.0], "difficult": False}]} if with_truth else {}
+        self.with_truth = with_truth
+        self.truth = {("camera_right", 5): [{"id": 7, "class_name": "truck", "bbox": [10.0, 20.0, 110.0, 90.0], "visible_fraction": 1.0}]} if with_truth else {}
 
     def frames(self, sensor):
         return self._frames[sensor]
@@ -70,7 +72,13 @@ class FakeSequence:
     def radar_objects(self, radar_index):
         return [dict(o) for o in self.objects[radar_index]]
 
-    def camera_boxes(self, sensor, index):
+    def annotated_objects(self, radar_index):
+        return [{"id": o["id"], "class_name": o["class_name"], "position": o["position"], "rotation": o["rotation_deg"]} for o in self.objects[radar_index]]
+
+    def has_sensor_truth(self):
+        return self.with_truth
+
+    def sensor_truth(self, sensor, index):
         return self.truth.get((sensor, index))
 
     def sync(self, radar_index):
@@ -143,22 +151,33 @@ def test_camera_targets_projected_without_truth():
     assert np.all(t.boxes[:, 2] > t.boxes[:, 0])
 
 
-def test_camera_targets_from_simulator_truth():
+def test_camera_targets_with_simulator_truth_are_the_projection_plus_difficult():
     seq = FakeSequence()
     seq._frames["camera_right"].append(Frame(9, 1000))  # the frame sync picks for radar frame 2 (t-250 = 1000)
     seq.data[("camera_right", 9)] = np.zeros((376, 672, 3), np.uint8)
-    seq.truth[("camera_right", 9)] = [{"class_name": "truck", "bbox": [10.0, 20.0, 110.0, 90.0], "difficult": True}]
+    car = seq.objects[2][0]
+    car_box = g.bev_box_to_camera(car["position"], 30.0, 1.5, g.Camera.RIGHT)
+    # The camera sees the annotated car unoccluded and a truck the annotations lack (radar shadow).
+    seq.truth[("camera_right", 9)] = [
+        {"id": 1, "class_name": "car", "bbox": list(car_box), "visible_fraction": 0.9},
+        {"id": 7, "class_name": "truck", "bbox": [10.0, 20.0, 110.0, 90.0], "visible_fraction": 1.0},
+    ]
     s = ds.load_sample(seq, 2)
     assert s.frame_index["camera_right"] == 9
     t = s.targets["camera_right"]
-    assert t.labels.tolist() == [3] and t.boxes.tolist() == [[10.0, 20.0, 110.0, 90.0]] and t.difficult.tolist() == [True]
+    assert t.labels.tolist() == [1, 3] and t.difficult.tolist() == [False, True]
+    np.testing.assert_allclose(t.boxes[0], car_box, rtol=1e-6)
+    assert t.boxes[1].tolist() == [10.0, 20.0, 110.0, 90.0]
+    # Mostly occluded in the camera: still there, difficult.
+    seq.truth[("camera_right", 9)][0]["visible_fraction"] = 0.2
+    assert ds.load_sample(seq, 2).targets["camera_right"].difficult.tolist() == [True, True]
 
 
 def test_projected_small_boxes_are_difficult():
-    far = {"id": 9, "class_name": "pedestrian", "position": list(np.array(g.radar_m_to_px((0.0, 80.0))) - 1.5) + [3.0, 3.0], "rotation_deg": 0.0, "difficult": False}
-    t = ds.project_bev_objects([far])
-    assert len(t.labels) == 1 and t.difficult.tolist() == [True]
-    assert t.boxes[0, 3] - t.boxes[0, 1] < ds.CAMERA_DIFFICULT_HEIGHT_PX
+    far = {"id": 9, "class_name": "pedestrian", "position": list(np.array(g.radar_m_to_px((0.0, 80.0))) - 1.5) + [3.0, 3.0], "rotation": 0.0}
+    boxes = gt.camera_ground_truth([far], None)
+    assert len(boxes) == 1 and boxes[0]["difficult"] is True
+    assert boxes[0]["bbox"][3] - boxes[0]["bbox"][1] < gt.CAMERA_DIFFICULT_HEIGHT_PX
 
 
 def test_missing_lidar_gives_zeros():
@@ -273,9 +292,9 @@ def test_fixture_sequence_through_the_reader():
         assert bev.difficult.tolist() == [o.difficult for o in objs]
         # Real-RADIATE-like: no camera truth, so camera targets are the projections.
         cam = s.targets["camera_right"]
-        ref = ds.project_bev_objects(objs)
-        np.testing.assert_array_equal(cam.boxes, ref.boxes)
-        assert cam.labels.tolist() == ref.labels.tolist()
+        ref = gt.camera_ground_truth(seq.annotated_objects(s.radar_index), None)
+        np.testing.assert_array_equal(cam.boxes, np.array([b["bbox"] for b in ref], np.float32).reshape(-1, 4))
+        assert cam.labels.tolist() == [b["label"] for b in ref]
 
 
 def _simulator() -> list[str] | None:
@@ -300,21 +319,20 @@ def sim_data(tmp_path_factory):
     return root
 
 
-def test_simulated_sequence_uses_camera_truth(sim_data):
+def test_simulated_sequence_uses_radiate_camera_truth(sim_data):
     from ecofusion_models import radiate
 
     d = sim_data / "fog_1_0"
     seq = radiate.Sequence(d)
     n_boxes = 0
     for s in ds.iter_samples(d):
-        right = seq.sync(s.radar_index).get("camera_right")
-        truth = seq.camera_boxes("camera_right", right.index)
-        assert truth is not None
+        boxes, source, cam_index = gt.sequence_camera_truth(seq, s.radar_index)
+        assert source == gt.SOURCE_WITH_SENSOR_TRUTH and cam_index == s.frame_index["camera_right"]
         cam = s.targets["camera_right"]
-        assert cam.labels.tolist() == [b.label for b in truth]
-        np.testing.assert_array_equal(cam.boxes, np.array([b.bbox for b in truth], np.float32).reshape(-1, 4))
-        assert cam.difficult.tolist() == [b.difficult for b in truth]
-        n_boxes += len(truth)
+        assert cam.labels.tolist() == [b["label"] for b in boxes]
+        np.testing.assert_array_equal(cam.boxes, np.array([b["bbox"] for b in boxes], np.float32).reshape(-1, 4))
+        assert cam.difficult.tolist() == [b["difficult"] for b in boxes]
+        n_boxes += len(boxes)
         assert all(s.present.values())
     assert n_boxes > 0
 

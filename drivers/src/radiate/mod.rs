@@ -23,12 +23,14 @@
 mod annotations;
 mod decode;
 mod error;
+mod ground_truth;
 mod timestamps;
 mod truth;
 
 pub use annotations::{BevBox, Track, annotations_to_json, parse_annotations, read_annotations};
 pub use decode::{decode_lidar_csv, decode_png_into};
 pub use error::ReadError;
+pub use ground_truth::{AnnotatedObject, CameraGroundTruth, TruthSource, camera_ground_truth};
 pub use timestamps::{Stamp, format_time_ns, parse_time_ns, parse_timestamps, read_timestamps};
 pub use truth::*;
 

@@ -1,0 +1,128 @@
+"""RADIATE's right-camera ground truth (:mod:`ecofusion_models.groundtruth`).
+
+The shared vectors pin the rules; on simulated sequences of every scene kind
+the annotations themselves, taken as a perfect BEV detector (axis-aligned box,
+right class, score 1, projected as the service projects BEV branches), must
+score at least 0.95 mAP: no BEV branch is capped by the evaluation. A sequence
+without the simulator's sensor truth (real RADIATE) gets the projections alone.
+"""
+
+from __future__ import annotations
+
+import doctest
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ecofusion_models import dataset as ds
+from ecofusion_models import evaluate, fusion, geometry, groundtruth, radiate, testvectors
+
+REPO = Path(__file__).resolve().parents[2]
+SCENES = ("city", "fog", "junction", "motorway", "night", "rain", "rural", "snow")
+
+
+def test_doctests():
+    res = doctest.testmod(groundtruth)
+    assert res.attempted > 0 and res.failed == 0
+
+
+def test_shared_vectors_pass():
+    doc = json.loads((testvectors.DEFAULT_DIR / "camera_truth.json").read_text())
+    names = {c["name"] for c in doc["cases"]}
+    for want in ("radar_shadowed_object_is_difficult", "object_beyond_radar_range_is_difficult", "fog_hidden_object_stays_counted"):
+        assert want in names
+    for c in doc["cases"]:
+        got = groundtruth.camera_ground_truth(c["annotated"], c["camera_truth"])
+        assert [(b["id"], b["label"], b["difficult"]) for b in got] == [(b["id"], b["label"], b["difficult"]) for b in c["expected"]], c["name"]
+        for g, e in zip(got, c["expected"]):
+            np.testing.assert_allclose(g["bbox"], e["bbox"], atol=doc["tolerance_px"])
+
+
+def test_sensor_truth_only_adds_difficult():
+    car = {"id": 1, "class_name": "car", "position": [570.0, 430.0, 11.0, 25.0], "rotation": 0.0}
+    alone = groundtruth.camera_ground_truth([car], None)
+    seen = groundtruth.camera_ground_truth([car], [{"id": 1, "class_name": "car", "bbox": alone[0]["bbox"], "visible_fraction": 1.0}])
+    assert alone == seen
+    other = {"id": 9, "class_name": "bus", "bbox": [1.0, 2.0, 30.0, 40.0], "visible_fraction": 1.0}
+    more = groundtruth.camera_ground_truth([car], [{"id": 1, "class_name": "car", "bbox": alone[0]["bbox"], "visible_fraction": 1.0}, other])
+    assert more[:1] == alone and more[1] == {"id": 9, "label": 4, "bbox": other["bbox"], "difficult": True}
+
+
+def _simulator() -> list[str] | None:
+    if os.environ.get("ECOFUSION_SIM"):
+        return os.environ["ECOFUSION_SIM"].split()
+    for p in (REPO / "target" / "release" / "ecofusion-sim", REPO / "target" / "debug" / "ecofusion-sim"):
+        if p.is_file() and os.access(p, os.X_OK):
+            return [str(p)]
+    return None
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory) -> Path:
+    sim = _simulator()
+    if sim is None:
+        pytest.skip("no ecofusion-sim binary (cargo build --release -p ecofusion-drivers, or set ECOFUSION_SIM)")
+    root = tmp_path_factory.mktemp("gt")
+    for i, scene in enumerate(SCENES):
+        out = root / f"{scene}_{40 + i}_0"
+        r = subprocess.run(
+            [*sim, "generate", "--scene", scene, "--seconds", "3", "--seed", str(40 + i), "--out", str(out), "--threads", "2"],
+            capture_output=True,
+            text=True,
+        )
+        assert r.returncode == 0, r.stderr
+    return root
+
+
+def _perfect_bev_map(seq_dir: Path) -> tuple[float, int]:
+    """mAP@0.5 of the annotations taken as BEV detections, scored against the camera ground truth."""
+    seq = radiate.Sequence(seq_dir)
+    dets, gts = [], []
+    for f in seq.frames("radar"):
+        objs = seq.annotated_objects(f.index)
+        boxes = [list(geometry.bev_aabb(o["position"], o["rotation"])) for o in objs]
+        labels = [geometry.CLASS_NAMES.index(o["class_name"]) + 1 for o in objs]
+        d = fusion.branch_to_camera("bev", fusion.Detections(np.array(boxes).reshape(-1, 4), np.ones(len(boxes)), np.array(labels, np.int64)))
+        t = ds.camera_target(seq, f.index)
+        dets.append((d.boxes, d.scores, d.labels))
+        gts.append((t.boxes, t.labels, t.difficult))
+    r = evaluate.voc_map(dets, gts)
+    return r["map"], int(sum(r["n_gt"].values()))
+
+
+def test_annotations_as_bev_detections_score_at_least_095_in_every_scene(scenes):
+    got = {}
+    for d in sorted(scenes.iterdir()):
+        m, n = _perfect_bev_map(d)
+        got[radiate.Sequence(d).meta.scene] = (m, n)
+    assert sorted(got) == sorted(SCENES)
+    for scene, (m, n) in got.items():
+        assert n > 0, f"{scene}: no counted ground truth"
+        assert m >= 0.95, f"{scene}: a perfect BEV detector scores {m:.3f} ({got})"
+
+
+def test_sequence_without_sensor_truth_uses_the_projection_alone(scenes, tmp_path):
+    src = sorted(scenes.iterdir())[0]
+    real = tmp_path / src.name
+    shutil.copytree(src, real)
+    (real / radiate.SENSOR_TRUTH_FILE).unlink()
+    sim, bare = radiate.Sequence(src), radiate.Sequence(real)
+    assert sim.has_sensor_truth() and not bare.has_sensor_truth()
+    n_extra = 0
+    for f in bare.frames("radar"):
+        boxes, source, cam = groundtruth.sequence_camera_truth(bare, f.index)
+        assert source == groundtruth.SOURCE_ANNOTATIONS and cam is not None
+        with_truth, source_sim, _ = groundtruth.sequence_camera_truth(sim, f.index)
+        assert source_sim == groundtruth.SOURCE_WITH_SENSOR_TRUTH
+        # The same projected boxes, in the same order; sensor truth only adds difficult ones.
+        assert [b["bbox"] for b in boxes] == [b["bbox"] for b in with_truth[: len(boxes)]]
+        assert all(b["difficult"] for b in with_truth[len(boxes) :])
+        n_extra += len(with_truth) - len(boxes)
+        for b in boxes:
+            assert b["difficult"] == (b["bbox"][3] - b["bbox"][1] < groundtruth.CAMERA_DIFFICULT_HEIGHT_PX)
+    assert n_extra > 0, "the city sequence has no object the camera sees beyond the annotations"
