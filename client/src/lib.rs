@@ -42,7 +42,7 @@ pub use messages::{
     DetectionSubscriber, MessagePublisher, StatusPublisher, StatusSubscriber, Subscription, Topic,
 };
 pub use sensor::{EnergyMeter, MeasureDecision, SensorPublisher};
-pub use transport::{Ipc, NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, Transport};
+pub use transport::{ACCESS_ENV, Ipc, NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, SegmentAccess, Transport};
 
 /// What can go wrong talking to the shared-memory bus.
 #[derive(Debug, thiserror::Error)]
@@ -74,6 +74,15 @@ pub enum ClientError {
         len: usize,
         /// Largest allowed.
         max: usize,
+    },
+    /// A shared-memory file of this system that another user owns or that
+    /// could not be made owner-only (see [`SegmentAccess`]).
+    #[error("{}: {why}", path.display())]
+    Segment {
+        /// The file under `/dev/shm`.
+        path: std::path::PathBuf,
+        /// What is wrong with it.
+        why: String,
     },
     /// A per-sensor topic opened without naming the sensor.
     #[error("the {what} topic is per sensor: name the sensor")]
