@@ -1,4 +1,5 @@
-"""``python -m ecofusion_models.cli train --profile smoke|full --data DIR --out DIR``.
+"""``python -m ecofusion_models.cli train --profile smoke|full --data DIR --out DIR``, and
+``python -m ecofusion_models.cli rescore --pack DIR --data DIR`` (:mod:`ecofusion_models.rescore`).
 
 Rebuilds a model pack from nothing: if ``--data`` holds no sequence, it is generated with
 the project's simulator (``$ECOFUSION_SIM`` if set, else ``cargo run --release -p
@@ -80,13 +81,17 @@ def _target(t: ds.Target, keep_difficult: bool) -> dict[str, torch.Tensor]:
 def to_frame(item: ds.CachedItem, train: bool) -> Frame:
     """A cached sample as a :class:`~ecofusion_models.train.Frame`.
 
-    Training frames leave ``difficult`` boxes out of the detector targets (as VOC training
-    does); evaluation frames keep them and carry the flags, which the loss and mAP ignore.
+    Training frames leave ``difficult`` BEV boxes out of the detector targets (as VOC
+    training does) but keep every camera box: a camera-frame ``difficult`` box is an object
+    the camera does see (mostly occluded, tiny, or one the radar annotations lack), and
+    leaving it out would teach the camera branches to call it background. Every frame
+    carries the camera boxes' flags, so the fusion loss (gate targets, calibration) and the
+    mAP ignore difficult boxes on training frames as on evaluation frames.
     """
     cam = item.targets["camera_right"]
-    targets = {"bev": _target(item.targets["bev"], keep_difficult=not train), "camera_right": _target(cam, keep_difficult=not train)}
+    targets = {"bev": _target(item.targets["bev"], keep_difficult=not train), "camera_right": _target(cam, keep_difficult=True)}
     inputs = {k: item.inputs[k].to(torch.float16) for k in FEATURES}
-    return Frame(inputs, targets, item.scene, item.sequence, item.radar_index, None if train else cam.difficult.copy())
+    return Frame(inputs, targets, item.scene, item.sequence, item.radar_index, cam.difficult.copy())
 
 
 def split_sequences(cache: Path) -> dict[str, list[str]]:
@@ -206,15 +211,35 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--budget-s", type=float, help="override the profile's detector training budget, seconds")
     t.add_argument("--det-workers", type=int, help="override the profile's data-parallel detector processes (each takes its own batch)")
     t.add_argument("--calibrate-scores", action="store_true", help="fit each branch's score map on the validation frames (see ecofusion_models.calibration)")
+    r = sub.add_parser("rescore", help="re-score an exported pack on the test split with its ONNX files (rewrites SCENES.md and rescore.json)")
+    r.add_argument("--pack", type=Path, required=True, help="pack folder (manifest.json and its ONNX files)")
+    r.add_argument("--data", type=Path, required=True, help="RADIATE-layout data folder holding the test sequences")
+    r.add_argument("--split", default="test", help="meta.json set to score (default test)")
+    r.add_argument("--threads", type=int, help="ONNX Runtime intra-op threads (default: the machine's cores, at most 2)")
+    r.add_argument("--max-frames", type=int, default=0, help="only the first N radar frames of each sequence (0: all)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    from .rescore import RescoreError
+
     try:
         if args.command == "train":
             return cmd_train(args)
-    except (TrainError, ds.DatasetError) as e:
+        if args.command == "rescore":
+            return cmd_rescore(args)
+    except (TrainError, ds.DatasetError, RescoreError) as e:
         log.error("%s", e)
         return 1
     return 2
+
+
+def cmd_rescore(args) -> int:
+    """``rescore``: the pack's figures on the test split under the current evaluation."""
+    from . import rescore
+
+    metrics = rescore.rescore(args.pack, args.data, args.split, args.threads, args.max_frames)
+    rescore.write(args.pack, metrics)
+    log.info("rescore: late fusion mAP %.3f, branches %s; wrote %s", metrics["map_late_fusion"], {k: round(v, 3) for k, v in metrics["map_branch"].items()}, args.pack / "SCENES.md")
+    return 0
 
 
 if __name__ == "__main__":

@@ -493,12 +493,17 @@ def select(pred: np.ndarray, energy: np.ndarray, gamma: float = 0.5, lambda_e: f
     return out
 
 
-def selection_metrics(net: EcoFusionNet, t: Targets, phi: list[list[int]], gamma: float = 0.5, lambda_e: float = 0.01) -> dict:
-    """What EcoFusion would run on the test frames with each gate: mAP, true loss, energy."""
+def gate_predictions(net: EcoFusionNet, t: Targets) -> dict[str, np.ndarray]:
+    """Both learned gates' predicted losses ``[N, |Φ|]`` for every frame of ``t``."""
+    return {kind: predict_losses(net, t, kind) for kind in ("deep", "attention")}
+
+
+def selection_metrics(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]], gamma: float = 0.5, lambda_e: float = 0.01) -> dict:
+    """What EcoFusion would run on the test frames with each gate (its predicted losses in ``gates``): mAP, true loss, energy."""
     energy = np.array([configuration_energy(c) for c in phi])
     preds = {
-        "attention": predict_losses(net, t, "attention"),
-        "deep": predict_losses(net, t, "deep"),
+        "attention": gates["attention"],
+        "deep": gates["deep"],
         "loss_based": t.losses,
     }
     out = {"gamma": gamma, "lambda_e": lambda_e, "energy_note": "px2 J per frame: stems the chosen branches need + the branches"}
@@ -519,8 +524,12 @@ def selection_metrics(net: EcoFusionNet, t: Targets, phi: list[list[int]], gamma
     return out
 
 
-def evaluate_split(net: EcoFusionNet, t: Targets, phi: list[list[int]]) -> dict:
-    """Test-split metrics: mAP per branch and late fusion, per scene, gate correlation."""
+def evaluate_split(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]]) -> dict:
+    """Test-split metrics: mAP per branch and late fusion, per scene, gate correlation.
+
+    ``gates``: each learned gate's predicted losses on ``t`` (:func:`gate_predictions`, or
+    the exported gates' outputs when a pack is re-scored).
+    """
     late = mf.LATE_FUSION
     singles = {b: [i] for i, b in enumerate(BRANCHES)}
     metrics: dict = {"map_implementation": evaluate.IMPLEMENTATION, "frames": len(t.dets)}
@@ -545,9 +554,9 @@ def evaluate_split(net: EcoFusionNet, t: Targets, phi: list[list[int]]) -> dict:
         per_scene[s] = {"frames": len(idx), "map": row, "mean_loss": loss, "best_configuration": phi[best], "best_branch_by_map": max(singles, key=lambda b: (row[b] if not math.isnan(row[b]) else -1))}
     metrics["per_scene"] = per_scene
     for kind in ("deep", "attention"):
-        metrics[f"gate_{kind}_spearman"] = spearman(predict_losses(net, t, kind), t.losses)
+        metrics[f"gate_{kind}_spearman"] = spearman(gates[kind], t.losses)
     if len(t.losses):
-        metrics["ecofusion_selection"] = selection_metrics(net, t, phi)
+        metrics["ecofusion_selection"] = selection_metrics(gates, t, phi)
     metrics["loss_late_fusion_mean"] = float(t.losses[:, li].mean()) if len(t.losses) else float("nan")
     metrics["loss_oracle_mean"] = float(t.losses.min(axis=1).mean()) if len(t.losses) else float("nan")
     return metrics
@@ -698,7 +707,7 @@ def run_pipeline(
         net = train_gates(net, gate_train, phi, profile, work)
     knowledge, knowledge_losses = knowledge_table(targets["val"], targets["train"])
     test = targets["test"] if len(targets["test"].dets) else targets["val"]
-    metrics = evaluate_split(net, test, phi)
+    metrics = evaluate_split(gate_predictions(net, test), test, phi)
     metrics["split_frames"] = {k: len(v) for k, v in splits.items()}
     metrics["timing_s"] = {**times.as_dict(), "this_run_before_export": round(time.monotonic() - t0, 1)}
     metrics["det_steps"] = ck["step"]

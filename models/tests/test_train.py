@@ -75,7 +75,7 @@ def test_evaluation_reports_ap_per_class_and_the_scene_table():
     for b in net.branches.values():
         b.roi_heads.score_thresh = 0.0
     t = compute_targets(net, _frames(2), phi, "test")
-    m = train.evaluate_split(net, t, phi)
+    m = train.evaluate_split(train.gate_predictions(net, t), t, phi)
     per_class = m["ap_late_fusion_per_class"]
     assert list(per_class) == mf.CLASSES
     assert per_class["car"]["n_gt"] == 2 and per_class["truck"]["n_gt"] == 2 and per_class["bus"]["n_gt"] == 0
