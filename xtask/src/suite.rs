@@ -110,6 +110,8 @@ pub struct TestArgs {
     /// Skip the steps before this one (the setup steps always run), to
     /// resume after a failure that has been fixed.
     pub from: Option<String>,
+    /// The demo smoke uses the release binaries as last built.
+    pub no_build: bool,
 }
 
 /// The step names of `cargo xtask test`, in order.
@@ -230,6 +232,7 @@ fn demo_smoke(ws: &Workspace, args: &TestArgs) -> Result<Option<String>> {
         pack: Some(pack),
         scenes: vec![ecofusion_types::SceneKind::Fog, ecofusion_types::SceneKind::Motorway],
         seconds: 4.0,
+        build: !args.no_build,
         // Its figures must agree with `ecofusion eval` on the same drive,
         // and the comparison must flag figures that do not.
         eval: true,

@@ -94,6 +94,9 @@ pub const MIN_UNITS: usize = 8;
 pub const MAP_FLOOR: f64 = 0.01;
 /// Bootstrap resamples for the mAP standard error.
 pub const BOOTSTRAP_REPS: usize = 300;
+/// Added to every bound: the service publishes energy as `f32` (relative
+/// resolution 6e-8), so equal figures may differ in the seventh digit.
+const FLOAT_SLACK: f64 = 1e-6;
 /// A slot: one radar period of the recording.
 const SLOT_NS: u64 = Sensor::Radar.period_ns();
 
@@ -412,7 +415,7 @@ fn bounded_row(
     let (diff, flagged, ratio) = match (demo, eval, bound) {
         (Some(a), Some(b), Some(t)) if decided => {
             let d = (a - b).abs();
-            (format!("{} ({})", show(d), show(t).trim_end_matches(" pt")), d > t + 1e-9, Some(d / t.max(1e-12)))
+            (format!("{} ({})", show(d), show(t).trim_end_matches(" pt")), d > t + FLOAT_SLACK, Some(d / t.max(1e-12)))
         }
         (Some(a), Some(b), _) => (format!("{} (too few to decide)", show((a - b).abs())), false, None),
         _ => (String::new(), false, None),
@@ -559,7 +562,7 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
         };
         let decided = decidable(n_d, n_e);
         let (diff, flagged, ratio) = if decided {
-            (format!("{:.0} pt ({:.0})", 100.0 * d, 100.0 * t), d > t + 1e-9, Some(d / t.max(1e-12)))
+            (format!("{:.0} pt ({:.0})", 100.0 * d, 100.0 * t), d > t + FLOAT_SLACK, Some(d / t.max(1e-12)))
         } else {
             (format!("{:.0} pt (too few to decide)", 100.0 * d), false, None)
         };
