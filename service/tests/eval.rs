@@ -382,6 +382,36 @@ fn ecofusion_eval_end_to_end_on_simulated_sequences() {
         }
     }
     assert_eq!(report["table4"], again["table4"]);
+    assert!(report["data"]["ground_truth"].as_str().unwrap().contains("sensor truth"), "{}", report["data"]);
+    // Real RADIATE has no sensor truth file: eval runs on the annotations alone and says so.
+    for k in ["city", "fog"] {
+        let d = std::fs::read_dir(&data)
+            .unwrap()
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .find(|p| p.file_name().unwrap().to_string_lossy().starts_with(k))
+            .unwrap();
+        std::fs::remove_file(d.join(ecofusion_drivers::radiate::SENSOR_TRUTH_FILE)).unwrap();
+    }
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_ecofusion"))
+        .args(["eval", "--data"])
+        .arg(&data)
+        .arg("--pack")
+        .arg(tiny_pack())
+        .arg("--out")
+        .arg(dir.join("out3"))
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let bare: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("out3/report.json")).unwrap()).unwrap();
+    assert_eq!(bare["data"]["frames"], report["data"]["frames"], "the same radar frames are scored");
+    let source = bare["data"]["ground_truth"].as_str().unwrap();
+    assert!(source.contains("no sensor truth"), "{source}");
+    let md = std::fs::read_to_string(dir.join("out3/report.md")).unwrap();
+    assert!(md.contains("no sensor truth"), "{md}");
+    // Sensor truth only adds difficult boxes: the counted boxes are the same.
+    assert!(bare["data"]["difficult_boxes"].as_u64() <= report["data"]["difficult_boxes"].as_u64());
     let _ = std::fs::remove_dir_all(&dir);
 }
 

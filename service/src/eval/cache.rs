@@ -51,24 +51,28 @@ impl Timings {
     }
 }
 
-/// The ground truth evaluation scores right-camera frame `camera_index` of
-/// `seq` against: the simulator's camera boxes with their VOC `difficult`
-/// flag, as [`crate::eval::map::voc_map`] takes them. `None` when the
-/// sequence has no camera truth for that frame (real RADIATE). The demo's
+/// The ground truth evaluation scores radar frame `radar_index` of `seq`
+/// against, in the right camera frame that RADIATE's sync pairs with it:
+/// RADIATE's definition (the frame's annotations projected with the
+/// pseudo-3D box; the simulator's sensor truth only adds `difficult`,
+/// [`ecofusion_drivers::radiate::camera_ground_truth`]), as
+/// [`crate::eval::map::voc_map`] takes it. `None` when the sequence has no
+/// annotations, no such radar frame or no right-camera frame. The demo's
 /// running mAP reads ground truth through this function too.
 ///
 /// ```no_run
 /// use ecofusion_drivers::radiate::Sequence;
 /// use ecofusion_types::Sensor;
 /// let seq = Sequence::open("target/demo/drive/00_city".as_ref()).unwrap();
-/// let first = seq.frames(Sensor::CameraRight)[0].index;
+/// let first = seq.frames(Sensor::Radar)[0].index;
 /// let gt = ecofusion_service::eval::cache::camera_ground_truth(&seq, first);
 /// assert!(gt.is_some_and(|g| g.iter().all(|b| (1..=8).contains(&b.label))));
 /// ```
-pub fn camera_ground_truth(seq: &Sequence, camera_index: u32) -> Option<Vec<GroundTruth>> {
-    let boxes = seq.camera_boxes(Sensor::CameraRight, camera_index)?;
+pub fn camera_ground_truth(seq: &Sequence, radar_index: u32) -> Option<Vec<GroundTruth>> {
+    let gt = seq.camera_ground_truth(radar_index).ok()?;
+    gt.camera_index?;
     Some(
-        boxes
+        gt.boxes
             .iter()
             .map(|b| GroundTruth { bbox: b.bbox.map(|v| v as f64), label: b.class.label(), difficult: b.difficult })
             .collect(),
@@ -164,13 +168,12 @@ impl<'p> FrameCache<'p> {
     }
 
     /// Caches radar frame `radar_index` of `seq`; `None` when the frame has
-    /// no right-camera ground truth.
+    /// no right-camera ground truth ([`camera_ground_truth`]).
     #[tracing::instrument(name = "eval_frame", level = "debug", skip_all, fields(seq = %seq.meta().name, radar = radar_index))]
     pub fn frame(&mut self, seq: &Sequence, radar_index: u32) -> Result<Option<FrameRecord>, EvalError> {
         let m = self.pack.manifest();
         let synced = seq.sync(radar_index);
-        let Some(right) = synced.get(Sensor::CameraRight) else { return Ok(None) };
-        let Some(ground_truth) = camera_ground_truth(seq, right.index) else { return Ok(None) };
+        let Some(ground_truth) = camera_ground_truth(seq, radar_index) else { return Ok(None) };
         let headers = self.frames.load(seq, &synced)?;
         let available = Sensor::ALL.into_iter().filter(|s| headers[s.index()].is_some()).collect();
         let buffers = &self.frames.buffers;

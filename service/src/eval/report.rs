@@ -440,7 +440,9 @@ pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
     }
     if frames.is_empty() {
         return Err(EvalError::Data(
-            "no frame has right-camera ground truth (the simulator's sensor truth file)".into(),
+            "no radar frame has right-camera ground truth: the sequences need annotations/annotations.json \
+             and right-camera frames (zed_right/)"
+                .into(),
         ));
     }
     let gate_stems = [&m.gates.deep, &m.gates.attention].map(|g| {
@@ -481,6 +483,9 @@ pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
     }
     let n_gt: usize = frames.iter().map(|f| f.ground_truth.iter().filter(|g| !g.difficult).count()).sum();
     let n_diff: usize = frames.iter().map(|f| f.ground_truth.iter().filter(|g| g.difficult).count()).sum();
+    let mut sources: Vec<&str> = seqs.iter().map(|s| s.truth_source().describe()).collect();
+    sources.sort();
+    sources.dedup();
     let report = Report {
         format: REPORT_FORMAT.into(),
         version: REPORT_VERSION,
@@ -492,6 +497,7 @@ pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
             "frames": frames.len(),
             "ground_truth_boxes": n_gt,
             "difficult_boxes": n_diff,
+            "ground_truth": sources.join("; "),
         }),
         pack: serde_json::json!({
             "dir": args.pack.display().to_string(),
@@ -503,7 +509,8 @@ pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
         machine: machine(),
         method: serde_json::json!({
             "map": "mAP@0.5, right-camera frame, PASCAL VOC all-point interpolation (VOC2010+), difficult ground truth ignored, mean over classes with ground truth",
-            "difficult": "camera boxes lower than 10 px (5 px at the models' input) or less than the simulator's visible-fraction threshold",
+            "ground_truth": "RADIATE's definition (docs/ground-truth.md): the radar frame's annotations projected into the synchronised right-camera frame with the pseudo-3D box and class heights",
+            "difficult": "projected boxes lower than 10 px (5 px at the models' input); with the simulator's sensor truth also annotated objects mostly occluded in the camera (visible fraction below 0.5) and, added as difficult boxes, objects the camera sees that the annotations lack (radar shadow, beyond range)",
             "loss": "DESIGN.md §5 fusion loss of the fused detections, mean per frame",
             "energy": "compute energy per frame from the pack's px2 profile (stems that ran + chosen branches; a learned gate first runs every available stem)",
             "latency_px2_ms": "profiled (px2) latency of the stems and branches run, sequential",
@@ -583,13 +590,14 @@ pub fn markdown(r: &Report) -> String {
     let _ = writeln!(s, "Command: `{}`\n", r.command);
     let _ = writeln!(
         s,
-        "Data: `{}`, split `{}`: {} sequences, {} frames (one per radar frame), {} ground-truth boxes (+{} difficult, ignored).\n",
+        "Data: `{}`, split `{}`: {} sequences, {} frames (one per radar frame), {} ground-truth boxes (+{} difficult, ignored). Ground truth: {}.\n",
         r.data["dir"].as_str().unwrap_or(""),
         r.data["split"].as_str().unwrap_or(""),
         r.data["sequences"].as_array().map(|a| a.len()).unwrap_or(0),
         r.data["frames"],
         r.data["ground_truth_boxes"],
         r.data["difficult_boxes"],
+        r.data["ground_truth"].as_str().unwrap_or("not recorded"),
     );
     let _ = writeln!(
         s,

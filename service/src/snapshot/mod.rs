@@ -209,6 +209,9 @@ pub struct SnapshotSummary {
     pub bev_boxes_drawn: usize,
     /// Ground-truth boxes drawn (camera and radar).
     pub truth_drawn: usize,
+    /// Which ground truth the camera boxes are
+    /// ([`ecofusion_drivers::radiate::TruthSource::describe`]).
+    pub ground_truth: String,
     /// Radar crop `[x0, y0, side]`, radar pixels.
     pub bev_crop: [f64; 3],
     /// Where the camera panel is in the image `[x, y, w, h]`.
@@ -400,10 +403,11 @@ pub fn run(args: &SnapshotArgs) -> Result<SnapshotSummary, SnapshotError> {
             })
         })
         .collect();
-    let camera_truth = synced
-        .get(Sensor::CameraRight)
-        .and_then(|f| seq.camera_boxes(Sensor::CameraRight, f.index))
-        .unwrap_or(&[])
+    // RADIATE's camera ground truth of this radar frame (eval's definition).
+    let camera_truth = seq
+        .camera_ground_truth(args.frame)
+        .map(|g| g.boxes)
+        .unwrap_or_default()
         .iter()
         .map(|b| CameraTruth { bbox: b.bbox.map(f64::from), difficult: b.difficult })
         .collect();
@@ -499,6 +503,7 @@ pub fn run(args: &SnapshotArgs) -> Result<SnapshotSummary, SnapshotError> {
         detections_drawn: r.detections_drawn,
         bev_boxes_drawn: r.bev_boxes_drawn,
         truth_drawn: r.truth_drawn,
+        ground_truth: seq.truth_source().describe().into(),
         bev_crop: [r.crop.x0, r.crop.y0, r.crop.side],
         camera_panel: rect(r.layout.camera),
         bev_panel: rect(r.layout.bev),

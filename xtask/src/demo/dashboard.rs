@@ -22,7 +22,7 @@ pub struct Dashboard<'a> {
     pub second: &'a Window,
     /// Sensor energy from the drivers.
     pub sensors: &'a SensorLedger,
-    /// Detections scored against the simulator's ground truth.
+    /// Detections scored against RADIATE's camera ground truth (eval's).
     pub map: &'a RunningMap,
     /// Late fusion's energy per cycle (px2 profile), if the pack has it.
     pub late_j: Option<f64>,
@@ -101,7 +101,7 @@ impl fmt::Display for Dashboard<'_> {
         )?;
         writeln!(
             f,
-            "mAP@0.5          {} over {} frames (simulator ground truth, VOC all-point, difficult ignored)",
+            "mAP@0.5          {} over {} frames (RADIATE ground truth, VOC all-point, difficult ignored)",
             opt(self.map.map(None), 3),
             self.map.count(None)
         )?;
@@ -244,7 +244,7 @@ energy / cycle   0.500 J (last 1 s) against late fusion 2.000 J: 25.0% of it
 energy saved     compute 6.0 of 10.0 J (60.0%)   sensor 10.8 of 24.0 J (45.0%, clock gating)
 latency          p50 40.0 ms  p99 120.0 ms (drive)   p50 30.0 p99 32.0 (last 1 s)
 deadline misses  1 of 5 (20.0%)   0 in the last second
-mAP@0.5          0.500 over 2 frames (simulator ground truth, VOC all-point, difficult ignored)
+mAP@0.5          0.500 over 2 frames (RADIATE ground truth, VOC all-point, difficult ignored)
 
 scene     cycles usual branches                                J/cycle   saved  p50 ms  p99 ms misses  mAP@0.5 frames
 city           2 camera_right                                    0.500   75.0%    30.0    32.0      0    1.000      1

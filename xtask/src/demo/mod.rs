@@ -767,11 +767,12 @@ fn summary(total: &Window, sensors: &SensorLedger, map: &RunningMap, late_j: Opt
         );
     }
     println!(
-        "  mAP@0.5 {} over {} frames against the simulator's ground truth ({} cycles on a frame already scored, {} without a frame)",
+        "  mAP@0.5 {} over {} frames against RADIATE's camera ground truth ({} cycles on a frame already scored, {} on a camera frame between radar frames, {} without a frame)",
         map.map(None).map_or("-".to_string(), |m| format!("{m:.3}")),
         map.count(None),
         map.repeats,
-        map.unmatched + map.no_truth
+        map.no_truth,
+        map.unmatched
     );
     let (used, all) = sensors.energy_j();
     if all > 0.0 {

@@ -1,9 +1,12 @@
 //! The running mAP of the demo: each published cycle matched to the frame
-//! its detections were computed from, scored against the simulator's
-//! camera-frame ground truth with the service's own VOC mAP
+//! its detections were computed from, scored against RADIATE's camera-frame
+//! ground truth with the service's own VOC mAP
 //! ([`ecofusion_service::eval::map::voc_map`]). Ground truth is read as
-//! `ecofusion eval` reads it ([`camera_ground_truth`]: the RADIATE reader,
-//! the simulator's camera boxes with their `difficult` flag).
+//! `ecofusion eval` reads it ([`camera_ground_truth`]: a radar frame's
+//! annotations projected into the right-camera frame RADIATE's sync pairs
+//! with it; the simulator's sensor truth only adds `difficult`), so only
+//! camera frames that pair with a radar frame have ground truth, as in
+//! RADIATE: the demo scores the frames eval scores.
 //!
 //! Which camera frame a cycle is scored on: the right camera's frame when
 //! the cycle used it (the detections are in its image); otherwise the
@@ -39,6 +42,9 @@ struct LegTruth {
     seq: Sequence,
     /// Per sensor: recording time -> RADIATE frame index.
     by_time: [HashMap<u64, u32>; 4],
+    /// Right-camera frame -> the radar frame RADIATE's sync pairs it with
+    /// (the first in time), whose annotations are its ground truth.
+    radar_of_camera: HashMap<u32, u32>,
 }
 
 /// Where a cycle's detections are scored.
@@ -59,7 +65,13 @@ impl DriveTruth {
                 .map_err(|e| Error::Demo(format!("ground truth of {}: {e}", leg.dir.display())))?;
             let by_time =
                 std::array::from_fn(|i| seq.frames(Sensor::ALL[i]).iter().map(|f| (f.timestamp_ns, f.index)).collect());
-            out.push(LegTruth { scene: leg.scene, seq, by_time });
+            let mut radar_of_camera = HashMap::new();
+            for r in seq.frames(Sensor::Radar) {
+                if let Some(c) = seq.sync(r.index).get(Sensor::CameraRight) {
+                    radar_of_camera.entry(c.index).or_insert(r.index);
+                }
+            }
+            out.push(LegTruth { scene: leg.scene, seq, by_time, radar_of_camera });
         }
         Ok(DriveTruth { legs: out })
     }
@@ -95,9 +107,12 @@ impl DriveTruth {
         None
     }
 
-    /// The ground truth of a frame, as eval reads it.
+    /// The ground truth of a right-camera frame, as eval reads it: that of
+    /// the radar frame it pairs with; `None` for a camera frame between radar
+    /// frames (RADIATE annotates radar frames only).
     pub fn ground_truth(&self, k: FrameKey) -> Option<Vec<GroundTruth>> {
-        camera_ground_truth(&self.legs.get(k.leg)?.seq, k.camera_index)
+        let leg = self.legs.get(k.leg)?;
+        camera_ground_truth(&leg.seq, *leg.radar_of_camera.get(&k.camera_index)?)
     }
 }
 
@@ -129,7 +144,8 @@ pub struct RunningMap {
     pub unmatched: usize,
     /// Cycles on a frame already scored (a radar frame reused): not scored again.
     pub repeats: usize,
-    /// Cycles on a frame without camera ground truth: not scored.
+    /// Cycles on a camera frame without ground truth (one that pairs with no
+    /// radar frame): not scored.
     pub no_truth: usize,
 }
 
@@ -282,15 +298,23 @@ mod tests {
         let truth = DriveTruth::open(&legs).unwrap();
         let leg = 1;
         let seq = Sequence::open(&legs[leg].dir).unwrap();
-        // A camera_right cycle: its own frame.
-        let cam = &seq.frames(Sensor::CameraRight)[5];
+        // A camera_right cycle: its own frame (one RADIATE's sync pairs with radar frame 3).
+        let paired = seq.sync(seq.frames(Sensor::Radar)[2].index).get(Sensor::CameraRight).unwrap().index;
+        let cam = seq.frame(Sensor::CameraRight, paired).unwrap();
         let mut t = [0u64; 4];
         t[Sensor::CameraRight.index()] = cam.timestamp_ns;
         let c = cycle(SceneKind::City, &[Sensor::CameraRight], t, Vec::new());
         assert_eq!(truth.locate(&c), Some(FrameKey { leg, camera_index: cam.index }));
-        // Its ground truth is eval's.
+        // Its ground truth is eval's for that radar frame.
         let gt = truth.ground_truth(FrameKey { leg, camera_index: cam.index }).unwrap();
-        assert_eq!(Some(gt), camera_ground_truth(&seq, cam.index));
+        assert_eq!(Some(gt), camera_ground_truth(&seq, seq.frames(Sensor::Radar)[2].index));
+        // A camera frame between radar frames has none (RADIATE annotates radar frames).
+        let unpaired = seq
+            .frames(Sensor::CameraRight)
+            .iter()
+            .find(|f| seq.frames(Sensor::Radar).iter().all(|r| seq.sync(r.index).get(Sensor::CameraRight) != Some(f)))
+            .unwrap();
+        assert_eq!(truth.ground_truth(FrameKey { leg, camera_index: unpaired.index }), None);
         // A radar-only cycle: the camera frame RADIATE's sync pairs with it (eval's frame).
         let radar = &seq.frames(Sensor::Radar)[2];
         let mut t = [0u64; 4];
