@@ -64,6 +64,15 @@
 //!   live frames show may be placed up to one radar period and one cycle
 //!   apart.
 //! * Late fusion's energy per cycle is the same profile on both sides (1 mJ).
+//! * *All scenes* (energy and most chosen): the live cycles left out are not
+//!   spread evenly over the scenes (under load the slow configurations of one
+//!   scene miss their deadline far more often), so pooling the compared
+//!   cycles would weight the scenes differently from eval's equal frames per
+//!   sequence and flag a scene mix, not a disagreement. These rows are
+//!   post-stratified: each scene both sides sampled weighs its share of
+//!   eval's frames, on both sides, and the variance is the weighted sum of
+//!   the scenes' (`Σ w²·var`). The mAP row pools frames (mAP does not
+//!   decompose by scene) and its bootstrap bound is correspondingly wide.
 //!
 //! At [`SIGMAS`] = 4 the chance that a row of agreeing figures is flagged is
 //! at most 6.3e-5 per test under the normal approximation (two tests per
@@ -499,43 +508,94 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
         r.eval = format!("{} ({n_e} fr)", r.eval);
         r
     };
-    let energy_row = |name: String, sample: &Sample<'_>, e: Option<&Value>, scene: &str| {
+    // One stratum per scene kind: the compared live cycles of that scene and eval's row for it.
+    // A row over several scenes weights each scene by eval's frames in it (post-stratification),
+    // so scenes whose live cycles were left out more often (slow configurations missing their
+    // deadline under load) do not tilt the live figure away from eval's scene mix.
+    let strata = |scenes: &[SceneKind]| -> Vec<(f64, Sample<'_>, Option<&Value>, &'static str)> {
+        let parts: Vec<(Sample<'_>, Option<&Value>, &'static str)> =
+            scenes.iter().map(|&sc| (compared(Some(sc)), eval_of(sc.name()), sc.name())).collect();
+        let total: f64 = parts.iter().filter(|(d, _, _)| d.n() > 0).map(|(_, e, _)| eval_frames(*e) as f64).sum();
+        parts
+            .into_iter()
+            .filter(|(d, e, _)| d.n() > 0 && eval_frames(*e) > 0)
+            .map(|(d, e, sc)| (eval_frames(e) as f64 / total.max(1.0), d, e, sc))
+            .collect()
+    };
+    let energy_row = |name: String, strata: &[(f64, Sample<'_>, Option<&Value>, &'static str)]| {
         let late = demo.late_j.filter(|l| *l > 0.0);
-        let d = late.zip(sample.mean_energy_j()).map(|(l, m)| m / l);
-        let ev = e.and_then(|e| f64_at(e, &["clock_gating", "energy_px2_j"])).zip(late_eval(scene)).map(|(a, l)| a / l);
-        let (n_d, n_e) = (sample.n(), eval_frames(e));
-        // Pooled distribution of the configurations chosen on both sides, their px2 energy.
-        let mut pooled: BTreeMap<String, f64> = BTreeMap::new();
-        for (k, p) in sample.shares() {
-            *pooled.entry(k).or_default() += p * n_d as f64;
-        }
-        if let Some(sh) = e.and_then(|e| e.get("clock_gating")).and_then(|g| g.get("chosen")).and_then(eval_shares) {
-            for (k, p) in sh {
-                *pooled.entry(k).or_default() += p * n_e as f64;
+        let (mut d_sum, mut e_sum, mut var_sum, mut ok) = (0.0, 0.0, 0.0, !strata.is_empty());
+        let (mut n_d_all, mut n_e_all) = (0, 0);
+        for (w, sample, e, scene) in strata {
+            let d = late.zip(sample.mean_energy_j()).map(|(l, m)| m / l);
+            let ev =
+                e.and_then(|e| f64_at(e, &["clock_gating", "energy_px2_j"])).zip(late_eval(scene)).map(|(a, l)| a / l);
+            let (n_d, n_e) = (sample.n(), eval_frames(*e));
+            n_d_all += n_d;
+            n_e_all += n_e;
+            // Pooled distribution of the configurations chosen on both sides, their px2 energy.
+            let mut pooled: BTreeMap<String, f64> = BTreeMap::new();
+            for (k, p) in sample.shares() {
+                *pooled.entry(k).or_default() += p * n_d as f64;
+            }
+            if let Some(sh) = e.and_then(|e| e.get("clock_gating")).and_then(|g| g.get("chosen")).and_then(eval_shares)
+            {
+                for (k, p) in sh {
+                    *pooled.entry(k).or_default() += p * n_e as f64;
+                }
+            }
+            let total: f64 = pooled.values().sum();
+            let energies: Option<Vec<(f64, f64)>> = pooled
+                .iter()
+                .map(|(k, wt)| {
+                    let j = if k == "none" { Some(0.0) } else { demo.config_energy_j.get(k).copied() };
+                    j.map(|j| (wt / total.max(1e-12), j))
+                })
+                .collect();
+            let var = energies.zip(late).map(|(v, l)| {
+                let mean: f64 = v.iter().map(|(p, j)| p * j).sum();
+                let var: f64 = v.iter().map(|(p, j)| p * (j - mean).powi(2)).sum();
+                var * (1.0 / n_d.max(1) as f64 + 1.0 / n_e.max(1) as f64) / (l * l)
+            });
+            match (d, ev, var) {
+                (Some(d), Some(ev), Some(var)) => {
+                    d_sum += w * d;
+                    e_sum += w * ev;
+                    var_sum += w * w * var;
+                }
+                _ => ok = false,
             }
         }
-        let total: f64 = pooled.values().sum();
-        let energies: Option<Vec<(f64, f64)>> = pooled
-            .iter()
-            .map(|(k, w)| {
-                let j = if k == "none" { Some(0.0) } else { demo.config_energy_j.get(k).copied() };
-                j.map(|j| (w / total.max(1e-12), j))
-            })
-            .collect();
-        let bound = energies.zip(late).map(|(v, l)| {
-            let mean: f64 = v.iter().map(|(p, j)| p * j).sum();
-            let var: f64 = v.iter().map(|(p, j)| p * (j - mean).powi(2)).sum();
-            SIGMAS * (var * (1.0 / n_d.max(1) as f64 + 1.0 / n_e.max(1) as f64)).sqrt() / l
-        });
-        bounded_row(name, (d, ev), bound, decidable(n_d, n_e), true)
+        let (d, ev, bound) =
+            if ok { (Some(d_sum), Some(e_sum), Some(SIGMAS * var_sum.sqrt())) } else { (None, None, None) };
+        bounded_row(name, (d, ev), bound, decidable(n_d_all, n_e_all), true)
     };
-    let share_row = |name: String, sample: &Sample<'_>, e: Option<&Value>| {
-        let mine = sample.shares();
-        let (n_d, n_e) = (sample.n(), eval_frames(e));
-        let theirs = e.and_then(|e| e.get("clock_gating")).and_then(|g| g.get("chosen")).and_then(eval_shares);
+    let share_row = |name: String, strata: &[(f64, Sample<'_>, Option<&Value>, &'static str)]| {
+        // Weighted shares per configuration on both sides, and each side's units per stratum.
+        let mut mine: BTreeMap<String, f64> = BTreeMap::new();
+        let mut theirs: BTreeMap<String, f64> = BTreeMap::new();
+        let mut parts = Vec::new();
+        let (mut n_d_all, mut n_e_all) = (0, 0);
+        for (w, sample, e, _) in strata {
+            let Some(sh) = e.and_then(|e| e.get("clock_gating")).and_then(|g| g.get("chosen")).and_then(eval_shares)
+            else {
+                continue;
+            };
+            let m = sample.shares();
+            for (k, p) in &m {
+                *mine.entry(k.clone()).or_default() += w * p;
+            }
+            for (k, p) in &sh {
+                *theirs.entry(k.clone()).or_default() += w * p;
+            }
+            let (n_d, n_e) = (sample.n(), eval_frames(*e));
+            n_d_all += n_d;
+            n_e_all += n_e;
+            parts.push((*w, m, sh, n_d, n_e));
+        }
         let demo_top = top(&mine);
         let demo_s = demo_top.as_ref().map_or("-".to_string(), |(k, p)| format!("{k} {:.0}%", 100.0 * p));
-        let Some(theirs) = theirs else {
+        if parts.is_empty() {
             return Row {
                 figure: name,
                 demo: demo_s,
@@ -544,7 +604,7 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
                 flagged: false,
                 ratio: None,
             };
-        };
+        }
         let eval_top = top(&theirs);
         let eval_s = eval_top.as_ref().map_or("-".to_string(), |(k, p)| format!("{k} {:.0}%", 100.0 * p));
         // Both sides' most-chosen configurations: the one nearest its bound speaks for the row.
@@ -553,26 +613,46 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
             .flatten()
             .map(|(k, _)| {
                 let (a, b) = (mine.get(k).copied().unwrap_or(0.0), theirs.get(k).copied().unwrap_or(0.0));
-                let t = share_bound(a, n_d, b, n_e);
-                ((a - b).abs(), t)
+                // Σ w² · (the two-proportion test's variance in each stratum).
+                let var: f64 = parts
+                    .iter()
+                    .map(|(w, m, sh, n_d, n_e)| {
+                        let t = share_bound(
+                            m.get(k).copied().unwrap_or(0.0),
+                            *n_d,
+                            sh.get(k).copied().unwrap_or(0.0),
+                            *n_e,
+                        ) / SIGMAS;
+                        w * w * t * t
+                    })
+                    .sum();
+                ((a - b).abs(), SIGMAS * var.sqrt())
             })
             .max_by(|x, y| (x.0 / x.1.max(1e-12)).total_cmp(&(y.0 / y.1.max(1e-12))));
         let Some((d, t)) = worst else {
             return Row { figure: name, demo: demo_s, eval: eval_s, diff: String::new(), flagged: false, ratio: None };
         };
-        let decided = decidable(n_d, n_e);
+        let decided = decidable(n_d_all, n_e_all);
         let (diff, flagged, ratio) = if decided {
             (format!("{:.0} pt ({:.0})", 100.0 * d, 100.0 * t), d > t + FLOAT_SLACK, Some(d / t.max(1e-12)))
         } else {
             (format!("{:.0} pt (too few to decide)", 100.0 * d), false, None)
         };
-        Row { figure: name, demo: format!("{demo_s} /{n_d}"), eval: format!("{eval_s} /{n_e}"), diff, flagged, ratio }
+        Row {
+            figure: name,
+            demo: format!("{demo_s} /{n_d_all}"),
+            eval: format!("{eval_s} /{n_e_all}"),
+            diff,
+            flagged,
+            ratio,
+        }
     };
     let all = eval_of("overall");
-    let all_sample = compared(None);
+    let scenes: Vec<SceneKind> = demo.total.per_scene().into_iter().map(|(s, _)| s).collect();
+    let all_strata = strata(&scenes);
     rows.push(map_row("mAP@0.5, all".into(), None, all));
-    rows.push(energy_row("energy / late fusion, all".into(), &all_sample, all, "overall"));
-    rows.push(share_row("most chosen, all".into(), &all_sample, all));
+    rows.push(energy_row("energy / late fusion, all".into(), &all_strata));
+    rows.push(share_row("most chosen, all".into(), &all_strata));
     let (used, measuring) = demo.sensors.energy_j();
     let demo_gating = (measuring > 0.0).then(|| (measuring - used) / measuring);
     let eval_gating = all.and_then(|e| {
@@ -582,12 +662,12 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
     });
     let gb = gating_bound(demo.total, &AdvisoryConfig::default(), measuring);
     rows.push(bounded_row("sensor energy saved (gating), all".into(), (demo_gating, eval_gating), gb, true, true));
-    for (scene, _) in demo.total.per_scene() {
+    for &scene in &scenes {
         let e = eval_of(scene.name());
-        let sample = compared(Some(scene));
+        let one = strata(&[scene]);
         rows.push(map_row(format!("mAP@0.5, {scene}"), Some(scene), e));
-        rows.push(energy_row(format!("energy / late fusion, {scene}"), &sample, e, scene.name()));
-        rows.push(share_row(format!("most chosen, {scene}"), &sample, e));
+        rows.push(energy_row(format!("energy / late fusion, {scene}"), &one));
+        rows.push(share_row(format!("most chosen, {scene}"), &one));
     }
     Ok(Comparison { setting, rows, cycles })
 }
@@ -777,6 +857,72 @@ mod tests {
         let c = compare(&DemoFigures { total: &fake, ..figures(&w, &m, &s, &e) }, &rep).unwrap();
         assert!(row(&c, "most chosen, fog").flagged, "{}", c.table());
         assert!(compare(&figures(&w, &m, &s, &e), &rep).unwrap().flagged().is_empty());
+    }
+
+    /// Two scenes whose live cycles were left out unevenly (city's slow
+    /// configuration missed most deadlines): the all-scenes rows weight each
+    /// scene as eval does and agree; pooled, the share would have been 91%
+    /// against 50%, beyond its bound.
+    #[test]
+    fn all_scenes_rows_weight_the_scenes_as_eval() {
+        let rc = BranchSet::EMPTY.with(Branch::Radar).with(Branch::CameraRight);
+        let (fog, m) = demo_side(80, 2, CAM);
+        let (city, _) = demo_side(8, 2, rc);
+        let mut w = Window::default();
+        for c in fog.cycles() {
+            w.push(c.clone());
+        }
+        for c in city.cycles().iter().skip(2) {
+            let t = c.source_time_ns[1] + 100 * SLOT_NS;
+            w.push(Cycle {
+                scene: Some(SceneKind::City),
+                frame_leg: Some((1, SceneKind::City)),
+                source_time_ns: [0, t, 0, 0],
+                cycle: c.cycle + 1000,
+                ..c.clone()
+            });
+        }
+        let eco = |scene: &str, energy: f64, chosen: Value| {
+            json!({"row": "knowledge λ_E=0.01", "gate": "knowledge", "lambda_e": 0.01, "scene": scene,
+                "metrics": {"map": 1.0, "energy_px2_j": energy, "frames": 80, "chosen": chosen},
+                "clock_gating": {"map": 1.0, "energy_px2_j": energy, "frames": 80, "chosen": chosen,
+                    "sensor_j": 90.0, "sensor_all_measuring_j": 100.0}})
+        };
+        let late = |scene: &str| {
+            json!({"row": "late fusion", "gate": null, "lambda_e": null, "scene": scene,
+                "metrics": {"map": 0.2, "energy_px2_j": 2.0, "frames": 80, "chosen": {}}, "clock_gating": null})
+        };
+        let rep = json!({"per_scene": [
+            eco("fog", 1.0, json!({"camera_right": 80})),
+            eco("city", 1.9, json!({"radar+camera_right": 80})),
+            eco("overall", 1.45, json!({"camera_right": 80, "radar+camera_right": 80})),
+            late("fog"), late("city"), late("overall")]});
+        let (s, e) = (SensorLedger::default(), energies());
+        let c = compare(&figures(&w, &m, &s, &e), &rep).unwrap();
+        let share = row(&c, "most chosen, all");
+        assert!(!share.flagged && share.ratio.is_some(), "{}", c.table());
+        assert!(share.demo.contains("50%") && share.demo.ends_with("/88"), "{}", c.table());
+        // Pooled as before, the same cycles would have been flagged: 80 + 0 of 88 slots on camera_right.
+        let pooled = (80.0 / 88.0 - 0.5f64).abs();
+        assert!(pooled > share_bound(80.0 / 88.0, 88, 0.5, 160), "pooling would not have shown the bias");
+        let energy = row(&c, "energy / late fusion, all");
+        assert_eq!((energy.demo.as_str(), energy.eval.as_str()), ("72.5%", "72.5%"), "{}", c.table());
+        assert!(!energy.flagged, "{}", c.table());
+        // The same drive with city on the wrong configuration is still flagged, scene and all.
+        let wrong: Window = {
+            let mut x = Window::default();
+            for c in w.cycles() {
+                let mut c = c.clone();
+                if c.scene == Some(SceneKind::City) && c.frame_leg.is_some() {
+                    c.branches = CAM;
+                    c.energy_j = Some(1.0);
+                }
+                x.push(c);
+            }
+            x
+        };
+        let bad = compare(&DemoFigures { total: &wrong, ..figures(&w, &m, &s, &e) }, &rep).unwrap();
+        assert!(row(&bad, "most chosen, all").flagged, "{}", bad.table());
     }
 
     #[test]
