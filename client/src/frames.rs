@@ -156,13 +156,19 @@ impl FrameLoan<'_> {
     /// header's sequence number. The publisher's next sequence becomes one
     /// above the sent one.
     pub fn send(self) -> Result<u64, ClientError> {
+        self.send_counted().map(|(seq, _)| seq)
+    }
+
+    /// As [`FrameLoan::send`], also returning how many subscribers the frame
+    /// reached (0: nobody was subscribed, such as no service being up).
+    pub fn send_counted(self) -> Result<(u64, usize), ClientError> {
         let seq = self.sample.user_header().sequence;
         // SAFETY: see `payload_mut`: every byte of shared memory is a valid u8.
         let sample = unsafe { self.sample.assume_init() };
-        sample.send().map_err(iox(format!("send frame on `{}`", self.owner.service_name)))?;
+        let reached = sample.send().map_err(iox(format!("send frame on `{}`", self.owner.service_name)))?;
         self.owner.next_sequence.set(seq.wrapping_add(1));
         self.owner.notifier.notify().map_err(iox(format!("notify `{}`", self.owner.service_name)))?;
-        Ok(seq)
+        Ok((seq, reached))
     }
 }
 

@@ -29,6 +29,7 @@
 //! ```
 
 pub mod channels;
+pub mod counters;
 pub mod frames;
 pub mod messages;
 #[cfg(feature = "mcap")]
@@ -42,6 +43,7 @@ pub use messages::{
     DetectionSubscriber, MessagePublisher, StatusPublisher, StatusSubscriber, Subscription, Topic,
 };
 pub use sensor::{EnergyMeter, MeasureDecision, SensorPublisher};
+pub use counters::{CounterFile, read_counters};
 pub use transport::{ACCESS_ENV, Ipc, NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, SegmentAccess, Transport};
 
 /// What can go wrong talking to the shared-memory bus.
@@ -82,6 +84,14 @@ pub enum ClientError {
         /// The file under `/dev/shm`.
         path: std::path::PathBuf,
         /// What is wrong with it.
+        why: String,
+    },
+    /// A counter file that could not be created, mapped or read.
+    #[error("counter file {}: {why}", path.display())]
+    Counters {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What failed.
         why: String,
     },
     /// A per-sensor topic opened without naming the sensor.

@@ -1,6 +1,8 @@
 //! The driver side of one sensor: frames out, advisory in, status out.
 
 use crate::ClientError;
+use crate::counters::CounterFile;
+use ecofusion_types::counters::DriverCounters;
 use crate::frames::{FrameLoan, FramePublisher};
 use crate::messages::{AdvisorySubscriber, StatusPublisher};
 use crate::transport::{Ipc, Transport};
@@ -140,6 +142,8 @@ pub struct SensorPublisher {
     frames_sent: u64,
     last_sequence: u64,
     measuring: bool,
+    counts: DriverCounters,
+    counter_file: Option<CounterFile<DriverCounters>>,
     _node: Node<Ipc>,
 }
 
@@ -174,8 +178,48 @@ impl SensorPublisher {
             frames_sent: 0,
             last_sequence: 0,
             measuring: true,
+            counts: DriverCounters { pid: std::process::id(), sensor: sensor as u32, ..Default::default() },
+            counter_file: None,
             _node: node,
         })
+    }
+
+    /// Keeps this driver's [`DriverCounters`] in the counter file `path`
+    /// (created owner-only), updated every frame period and every frame, so
+    /// they survive even `kill -9`.
+    pub fn with_counters(mut self, path: &std::path::Path) -> Result<Self, ClientError> {
+        let mut f = CounterFile::create(path)?;
+        f.write(&self.counts);
+        self.counter_file = Some(f);
+        Ok(self)
+    }
+
+    /// The frame counts so far.
+    pub fn counters(&self) -> &DriverCounters {
+        &self.counts
+    }
+
+    /// Records a frame sent with [`crate::FrameLoan::send_counted`]: its
+    /// sequence and how many subscribers it reached.
+    pub fn record_delivery(&mut self, sequence: u64, reached: usize) {
+        self.record_sent(sequence);
+        if reached > 0 {
+            self.counts.delivered += 1;
+        } else {
+            self.counts.undelivered += 1;
+        }
+        self.store_counters();
+    }
+
+    /// Records a frame read but not sent.
+    pub fn record_skipped(&mut self) {
+        self.counts.skipped += 1;
+    }
+
+    fn store_counters(&mut self) {
+        if let Some(f) = self.counter_file.as_mut() {
+            f.write(&self.counts);
+        }
     }
 
     /// The sensor.
@@ -249,6 +293,9 @@ impl SensorPublisher {
     /// publishes the status.
     pub fn finish_period(&mut self, measured: bool) -> Result<(), ClientError> {
         self.meter.period(measured);
+        self.counts.periods += 1;
+        self.counts.suppressed += u64::from(!measured);
+        self.store_counters();
         if measured != self.measuring {
             tracing::info!(sensor = self.sensor.name(), measuring = measured, "measuring state changed");
         }

@@ -23,6 +23,7 @@
 pub mod branch;
 pub mod calib;
 pub mod class;
+pub mod counters;
 pub mod manifest;
 pub mod names;
 pub mod scene;

@@ -37,6 +37,9 @@ struct Cli {
     /// Stop after this many frame periods (or context messages).
     #[arg(long)]
     max_periods: Option<u64>,
+    /// Keep the frame counts in this file (memory-mapped; survives kill -9; read by `cargo xtask soak`).
+    #[arg(long)]
+    counters: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -58,6 +61,7 @@ fn main() -> ExitCode {
                 looping: cli.looping,
                 max_periods: cli.max_periods,
                 transport,
+                counters: cli.counters,
             },
             &stop,
         )

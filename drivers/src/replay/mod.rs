@@ -53,6 +53,9 @@ pub struct ReplayConfig {
     pub max_periods: Option<u64>,
     /// Namespace and iceoryx2 configuration.
     pub transport: Transport,
+    /// Keep the driver's frame counts in this counter file (see
+    /// [`ecofusion_client::CounterFile`]); they survive `kill -9`.
+    pub counters: Option<PathBuf>,
 }
 
 /// What a replay did.
@@ -105,6 +108,9 @@ pub fn replay_sensor(cfg: &ReplayConfig, stop: &AtomicBool) -> Result<ReplayRepo
     let times: Vec<u64> = frames.iter().map(|f| f.timestamp_ns).collect();
     let (offsets, loop_span) = schedule(&times, cfg.sensor, cfg.speed);
     let mut publisher = SensorPublisher::new(&cfg.transport, cfg.sensor)?;
+    if let Some(path) = &cfg.counters {
+        publisher = publisher.with_counters(path)?;
+    }
     let max_len = cfg.sensor.geometry().max_payload_bytes();
     // Lidar frames are CSV text: the point count is only known after
     // parsing, and a sample's length is fixed at loan, so points are parsed
@@ -153,10 +159,14 @@ pub fn replay_sensor(cfg: &ReplayConfig, stop: &AtomicBool) -> Result<ReplayRepo
         if measure {
             match publish_frame(&seq, frame, &mut publisher, &mut scratch, max_len) {
                 Ok(true) => report.sent += 1,
-                Ok(false) => report.skipped += 1,
+                Ok(false) => {
+                    report.skipped += 1;
+                    publisher.record_skipped();
+                }
                 Err(ReplayError::Read(e)) => {
                     tracing::warn!("frame skipped: {e}");
                     report.skipped += 1;
+                    publisher.record_skipped();
                 }
                 Err(e) => return Err(e),
             }
@@ -199,7 +209,7 @@ fn publish_frame(
         h.point_count = count;
         h.source_time_ns = frame.timestamp_ns;
         h.source_index = frame.index;
-        loan.send()?
+        loan.send_counted()?
     } else {
         let mut loan = publisher.loan(max_len)?;
         let shape = seq.load_into(frame, loan.payload_mut())?;
@@ -216,9 +226,9 @@ fn publish_frame(
         h.stride = stride;
         h.source_time_ns = frame.timestamp_ns;
         h.source_index = frame.index;
-        loan.send()?
+        loan.send_counted()?
     };
-    publisher.record_sent(sent);
+    publisher.record_delivery(sent.0, sent.1);
     Ok(true)
 }
 

@@ -89,6 +89,9 @@ struct ServeArgs {
     /// Never gate sensors.
     #[arg(long)]
     no_gating: bool,
+    /// Keep the frame and cycle counts in this file (memory-mapped; survives kill -9; read by `cargo xtask soak`).
+    #[arg(long)]
+    counters: Option<PathBuf>,
     #[command(flatten)]
     pipeline: ecofusion_service::ecofusion::cli::PipelineArgs,
 }
@@ -137,6 +140,7 @@ fn serve_config(a: &ServeArgs) -> ServeConfig {
         renew_before: Duration::from_millis(a.lease_ms / 2),
         enabled: !a.no_gating,
     };
+    cfg.counters = a.counters.clone();
     cfg
 }
 

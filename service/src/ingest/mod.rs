@@ -26,6 +26,8 @@ pub enum DropReason {
     SequenceBackwards,
 }
 
+const _: () = assert!(DropReason::ALL.len() == ecofusion_types::counters::DROP_REASONS);
+
 impl DropReason {
     /// Every reason, in counter order.
     pub const ALL: [DropReason; 7] = [
@@ -108,6 +110,12 @@ pub struct FrameCounters {
     dropped: [[u64; DropReason::ALL.len()]; 4],
     /// Frames replaced by a newer one before any cycle used them.
     superseded: [u64; 4],
+    /// Accepted frames a cycle used (each frame once).
+    used: [u64; 4],
+    /// Accepted frames released unused when they grew too old.
+    expired: [u64; 4],
+    /// Frames missing from a publisher's sequence (overwritten in the queue).
+    overflowed: [u64; 4],
 }
 
 impl FrameCounters {
@@ -131,6 +139,23 @@ impl FrameCounters {
     pub fn superseded(&self, s: Sensor) -> u64 {
         self.superseded[s.index()]
     }
+    /// Accepted frames of `s` that a cycle used.
+    pub fn used(&self, s: Sensor) -> u64 {
+        self.used[s.index()]
+    }
+    /// Accepted frames of `s` released unused because they grew too old.
+    pub fn expired(&self, s: Sensor) -> u64 {
+        self.expired[s.index()]
+    }
+    /// Frames of `s` a publisher sent that never arrived here: the gaps in
+    /// its sequence numbers (overwritten in a full queue, safe overflow).
+    pub fn overflowed(&self, s: Sensor) -> u64 {
+        self.overflowed[s.index()]
+    }
+    /// Frames of `s` taken out of shared memory (accepted or dropped).
+    pub fn received(&self, s: Sensor) -> u64 {
+        self.accepted(s) + self.dropped_total(s)
+    }
     /// As JSON, for reports: `{sensor: {accepted, superseded, dropped: {reason: n}}}`.
     pub fn to_json(&self) -> serde_json::Value {
         let mut m = serde_json::Map::new();
@@ -141,7 +166,7 @@ impl FrameCounters {
             }
             m.insert(
                 s.name().into(),
-                serde_json::json!({"accepted": self.accepted(s), "superseded": self.superseded(s), "dropped": d}),
+                serde_json::json!({"accepted": self.accepted(s), "used": self.used(s), "superseded": self.superseded(s), "expired": self.expired(s), "overflowed": self.overflowed(s), "dropped": d}),
             );
         }
         serde_json::Value::Object(m)
@@ -172,9 +197,22 @@ impl HeldFrame {
 #[derive(Debug, Default)]
 pub struct IngestState {
     held: [Option<HeldFrame>; 4],
-    last: [Option<(UniquePublisherId, u64)>; 4],
+    /// Last accepted sequence per publisher, per sensor (publishers of a
+    /// sensor are few: its driver, a restarted one, a test peer).
+    last: [Vec<PublisherSeen>; 4],
     counters: FrameCounters,
 }
+
+/// What the ingest remembers of one publisher of one sensor.
+#[derive(Debug, Clone, Copy)]
+struct PublisherSeen {
+    origin: UniquePublisherId,
+    max_seen: u64,
+    accepted: Option<u64>,
+}
+
+/// Publishers remembered per sensor; the oldest is forgotten beyond this.
+const PUBLISHERS_KEPT: usize = 8;
 
 impl IngestState {
     /// Validates `sample` (from `sensor`'s service) and keeps it as the
@@ -182,16 +220,33 @@ impl IngestState {
     pub fn offer(&mut self, sensor: Sensor, sample: FrameSample) -> Result<(), DropReason> {
         let i = sensor.index();
         let h = *sample.user_header();
-        let r = validate(sensor, &h, sample.payload().len()).and_then(|()| {
-            let origin = sample.origin();
-            match self.last[i] {
-                Some((o, seq)) if o == origin && h.sequence <= seq => Err(DropReason::SequenceBackwards),
-                _ => Ok(origin),
+        let origin = sample.origin();
+        // Per publisher: the highest sequence seen (any frame) finds the gaps
+        // of overwritten frames; the last accepted one orders the frames.
+        let k = match self.last[i].iter().position(|p| p.origin == origin) {
+            Some(k) => {
+                let p = &mut self.last[i][k];
+                if h.sequence > p.max_seen {
+                    self.counters.overflowed[i] += h.sequence - p.max_seen - 1;
+                    p.max_seen = h.sequence;
+                }
+                k
             }
+            None => {
+                if self.last[i].len() == PUBLISHERS_KEPT {
+                    self.last[i].remove(0);
+                }
+                self.last[i].push(PublisherSeen { origin, max_seen: h.sequence, accepted: None });
+                self.last[i].len() - 1
+            }
+        };
+        let r = validate(sensor, &h, sample.payload().len()).and_then(|()| match self.last[i][k].accepted {
+            Some(seq) if h.sequence <= seq => Err(DropReason::SequenceBackwards),
+            _ => Ok(()),
         });
         match r {
-            Ok(origin) => {
-                self.last[i] = Some((origin, h.sequence));
+            Ok(()) => {
+                self.last[i][k].accepted = Some(h.sequence);
                 self.counters.accepted[i] += 1;
                 if let Some(old) = self.held[i].replace(HeldFrame { sample, used: false })
                     && !old.used
@@ -231,9 +286,17 @@ impl IngestState {
 
     /// Marks the held frame of `s` as used by a cycle.
     pub fn mark_used(&mut self, s: Sensor) {
-        if let Some(f) = self.held[s.index()].as_mut() {
+        if let Some(f) = self.held[s.index()].as_mut()
+            && !f.used
+        {
             f.used = true;
+            self.counters.used[s.index()] += 1;
         }
+    }
+
+    /// Accepted frames of `s` held now that no cycle has used yet (0 or 1).
+    pub fn held_unused(&self, s: Sensor) -> u64 {
+        self.held[s.index()].as_ref().is_some_and(|f| !f.used) as u64
     }
 
     /// Releases held frames older than `max_age_ns[s]`, so a dead or gated
@@ -243,8 +306,10 @@ impl IngestState {
             let stale = self.held[s.index()]
                 .as_ref()
                 .is_some_and(|f| now_ns.saturating_sub(f.header().capture_time_ns) > max_age_ns[s.index()]);
-            if stale {
-                self.held[s.index()] = None;
+            if stale && let Some(f) = self.held[s.index()].take()
+                && !f.used
+            {
+                self.counters.expired[s.index()] += 1;
             }
         }
     }

@@ -5,7 +5,9 @@
 //! clean up dead nodes.
 
 use crate::advisory::{AdvisoryConfig, AdvisoryPolicy};
-use crate::ingest::{FrameCounters, FrameInputs, IngestState};
+use crate::ingest::{DropReason, FrameCounters, FrameInputs, IngestState};
+use ecofusion_client::CounterFile;
+use ecofusion_types::counters::ServiceCounters;
 use crate::pipeline::{CycleInput, CycleOutput, Pipeline, SensorView};
 use ecofusion_client::{AdvisoryPublisher, ClientError, ContextSubscriber, DetectionPublisher, Ipc, Transport};
 use ecofusion_types::wire::NO_FRAME;
@@ -37,6 +39,9 @@ pub struct ServeConfig {
     pub max_cycles: Option<u64>,
     /// Log a counter summary this often (default 10 s).
     pub log_every: Duration,
+    /// Keep [`ServiceCounters`] in this counter file, rewritten on every
+    /// wake-up (see [`ecofusion_client::CounterFile`]); they survive `kill -9`.
+    pub counters: Option<std::path::PathBuf>,
 }
 
 impl ServeConfig {
@@ -52,6 +57,7 @@ impl ServeConfig {
             cleanup_every: Duration::from_millis(500),
             max_cycles: None,
             log_every: Duration::from_secs(10),
+            counters: None,
         }
     }
 
@@ -83,6 +89,28 @@ pub struct ServeReport {
 }
 
 impl ServeReport {
+    /// The typed counters of this report with `state`'s frame counts.
+    pub fn counters(&self, state: &IngestState) -> ServiceCounters {
+        let f = state.counters();
+        let per = |g: &dyn Fn(Sensor) -> u64| Sensor::ALL.map(g);
+        ServiceCounters {
+            pid: std::process::id(),
+            reserved: 0,
+            cycles: self.cycles,
+            published: self.published,
+            pipeline_errors: self.pipeline_errors,
+            late_cycles: self.late_cycles,
+            received: per(&|s| f.received(s)),
+            accepted: per(&|s| f.accepted(s)),
+            used: per(&|s| f.used(s)),
+            superseded: per(&|s| f.superseded(s)),
+            expired: per(&|s| f.expired(s)),
+            held: per(&|s| state.held_unused(s)),
+            overflowed: per(&|s| f.overflowed(s)),
+            dropped: Sensor::ALL.map(|s| DropReason::ALL.map(|r| f.dropped(s, r))),
+        }
+    }
+
     /// As JSON.
     pub fn to_json(&self) -> serde_json::Value {
         serde_json::json!({
@@ -163,6 +191,10 @@ pub fn serve<P: Pipeline>(cfg: &ServeConfig, pipeline: &mut P, stop: &AtomicBool
     let mut last_cleanup = Instant::now();
     let mut last_log = Instant::now();
     let max_age: [u64; 4] = Sensor::ALL.map(|s| cfg.max_age_ns(s));
+    let mut counter_file = match &cfg.counters {
+        Some(p) => Some(CounterFile::<ServiceCounters>::create(p)?),
+        None => None,
+    };
     tracing::info!(cycle_ms = cfg.cycle.as_millis() as u64, "service loop up");
 
     while !stop.load(Ordering::Relaxed) {
@@ -172,6 +204,9 @@ pub fn serve<P: Pipeline>(cfg: &ServeConfig, pipeline: &mut P, stop: &AtomicBool
             .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
             .map_err(ws_err("wait"))?;
         inputs.poll(&mut state)?;
+        if let Some(f) = counter_file.as_mut() {
+            f.write(&report.counters(&state));
+        }
         context.drain_events()?;
         if let Some(c) = context.try_latest()? {
             match c.scene() {
@@ -193,6 +228,9 @@ pub fn serve<P: Pipeline>(cfg: &ServeConfig, pipeline: &mut P, stop: &AtomicBool
             // within a cycle, not at the next change.
             advisory.update_connections()?;
             state.release_stale(monotonic_ns(), max_age);
+            if let Some(f) = counter_file.as_mut() {
+                f.write(&report.counters(&state));
+            }
             if cfg.max_cycles.is_some_and(|m| report.cycles >= m) {
                 break;
             }
@@ -215,6 +253,9 @@ pub fn serve<P: Pipeline>(cfg: &ServeConfig, pipeline: &mut P, stop: &AtomicBool
         }
     }
     report.frames = state.counters().clone();
+    if let Some(f) = counter_file.as_mut() {
+        f.write(&report.counters(&state));
+    }
     tracing::info!(cycles = report.cycles, published = report.published, "service loop stopped");
     Ok(report)
 }

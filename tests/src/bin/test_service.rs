@@ -54,6 +54,10 @@ fn main() -> ExitCode {
                 cfg.advisory.renew_before = d / 2;
             }),
             "--cleanup-ms" => ms().map(|d| cfg.cleanup_every = d),
+            "--counters" => {
+                cfg.counters = Some(v.clone().into());
+                Ok(())
+            }
             "--max-cycles" => v.parse().map(|n| cfg.max_cycles = Some(n)).map_err(|e| format!("--max-cycles: {e}")),
             other => Err(format!("unknown argument {other}")),
         };
