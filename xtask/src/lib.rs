@@ -19,6 +19,7 @@ pub mod bench_check;
 pub mod cmd;
 pub mod demo;
 pub mod setup;
+pub mod soak;
 pub mod suite;
 pub mod train;
 
@@ -81,6 +82,8 @@ pub enum Error {
     #[error("demo: {0}")]
     Demo(String),
     /// `cargo xtask bench-check`: a limit was exceeded or a run gave no figures.
+    #[error("soak: {0}")]
+    Soak(String),
     #[error("bench-check: {0}")]
     BenchCheck(String),
     /// Ctrl-C (or SIGTERM) arrived.

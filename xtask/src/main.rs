@@ -66,6 +66,23 @@ enum Cmd {
         #[arg(long, value_delimiter = ',')]
         only: Vec<String>,
     },
+    /// The system under faults on purpose (kill -9, SIGSTOP, floods, malformed
+    /// frames, silent sensors) for minutes; accounts for every frame, checks
+    /// recovery bounds and leaks, prints one JSON summary.
+    Soak {
+        /// Minutes to run.
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        /// Seed of the fault schedule (the same seed replays the same faults).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Use the release binaries as they are instead of building them.
+        #[arg(long)]
+        no_build: bool,
+        /// Instead: the decoders' property tests with 100 000 cases each.
+        #[arg(long)]
+        fuzz: bool,
+    },
     /// A simulated drive through every scene kind, served live.
     Demo {
         /// Model pack to serve (default models/pack).
@@ -123,6 +140,13 @@ fn main() -> ExitCode {
             &ws,
             &xtask::bench_check::BenchCheckArgs { pack, cycles, only, ..Default::default() },
         ),
+        Cmd::Soak { minutes, seed, no_build, fuzz } => {
+            if fuzz {
+                xtask::soak::fuzz(&ws, 100_000)
+            } else {
+                xtask::soak::soak(&ws, &xtask::soak::SoakArgs { minutes, seed, build: !no_build })
+            }
+        }
         Cmd::Demo { pack, scenes, seconds, speed, seed, no_build, no_eval, gate, lambda_e, dashboard, no_record } => {
             let mut args = DemoArgs {
                 pack,

@@ -115,8 +115,8 @@ pub struct TestArgs {
 }
 
 /// The step names of `cargo xtask test`, in order.
-pub const STEPS: [&str; 6] =
-    ["setup onnxruntime", "setup python", "rust tests", "python tests", "training smoke", "demo smoke"];
+pub const STEPS: [&str; 7] =
+    ["setup onnxruntime", "setup python", "rust tests", "python tests", "training smoke", "demo smoke", "soak smoke"];
 
 /// Runs the whole suite and prints the summary; `Err` if any step failed
 /// (the first failure, already printed).
@@ -129,6 +129,7 @@ pub fn test(ws: &Workspace, args: &TestArgs) -> Result<()> {
         ("python tests", Box::new(|| python_tests(ws))),
         ("training smoke", Box::new(move || training_smoke(ws, args))),
         ("demo smoke", Box::new(move || demo_smoke(ws, args))),
+        ("soak smoke", Box::new(move || crate::soak::smoke(ws, !args.no_build))),
     ];
     if let Some(from) = &args.from
         && !STEPS.contains(&from.as_str())

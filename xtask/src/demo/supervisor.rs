@@ -73,6 +73,12 @@ impl Supervisor {
         self.start(name, cmd, Some(log.to_path_buf())).map(|(id, _)| id)
     }
 
+    /// Starts `cmd` as `name` with the output it was given (the caller set
+    /// its stdout and stderr).
+    pub fn spawn_with_output(&mut self, name: &str, cmd: Command) -> Result<ChildId> {
+        self.start(name, cmd, None).map(|(id, _)| id)
+    }
+
     /// Starts `cmd` as `name` with stderr appended to `log` and stdout read
     /// line by line into the returned channel (closed when the child's
     /// stdout closes).
