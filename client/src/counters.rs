@@ -88,7 +88,8 @@ impl<T: bytemuck::Pod> Drop for CounterFile<T> {
 /// Reads the last complete snapshot of a counter file, typed.
 pub fn read_counters<T: bytemuck::Pod>(path: &Path) -> Result<T, ClientError> {
     let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
-    CounterSlots::<T>::from_bytes(&bytes)
-        .map(|s| s.read())
-        .ok_or_else(|| ClientError::Counters { path: path.to_owned(), why: format!("{} bytes: not a counter file of this type", bytes.len()) })
+    CounterSlots::<T>::from_bytes(&bytes).map(|s| s.read()).ok_or_else(|| ClientError::Counters {
+        path: path.to_owned(),
+        why: format!("{} bytes: not a counter file of this type", bytes.len()),
+    })
 }

@@ -2,10 +2,10 @@
 
 use crate::ClientError;
 use crate::counters::CounterFile;
-use ecofusion_types::counters::DriverCounters;
 use crate::frames::{FrameLoan, FramePublisher};
 use crate::messages::{AdvisorySubscriber, StatusPublisher};
 use crate::transport::{Ipc, Transport};
+use ecofusion_types::counters::DriverCounters;
 use ecofusion_types::{ClockGatingAdvisory, Sensor, SensorStatus, monotonic_ns};
 use iceoryx2::node::Node;
 

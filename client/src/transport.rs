@@ -235,10 +235,7 @@ impl Transport {
         let prefix = self.prefix.clone().unwrap_or_else(|| "iox2_".to_owned());
         std::fs::read_dir(SHM_DIR)
             .map(|d| {
-                d.flatten()
-                    .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-                    .map(|e| e.path())
-                    .collect()
+                d.flatten().filter(|e| e.file_name().to_string_lossy().starts_with(&prefix)).map(|e| e.path()).collect()
             })
             .unwrap_or_default()
     }

@@ -6,10 +6,10 @@
 //! Cases: proptest's default (256 per property) in `cargo xtask test`; the
 //! long run sets `PROPTEST_CASES=100000` (see docs/trust.md).
 
+use ecofusion_drivers::radiate::FrameShape;
 use ecofusion_drivers::radiate::{
     ReadError, decode_lidar_csv, decode_png_into, format_time_ns, parse_annotations, parse_time_ns, parse_timestamps,
 };
-use ecofusion_drivers::radiate::FrameShape;
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -75,8 +75,8 @@ fn png_bytes(w: u32, h: u32, color: png::ColorType, depth: png::BitDepth) -> Vec
 
 /// A file of this test thread's own, rewritten per case.
 fn scratch_file(bytes: &[u8]) -> PathBuf {
-    let name = format!("ecofusion-props-{}-{:?}.png", std::process::id(), std::thread::current().id())
-        .replace(['(', ')'], "");
+    let name =
+        format!("ecofusion-props-{}-{:?}.png", std::process::id(), std::thread::current().id()).replace(['(', ')'], "");
     let p = std::env::temp_dir().join(name);
     std::fs::write(&p, bytes).unwrap();
     p

@@ -59,8 +59,7 @@ fn a_running_system_is_owner_only() {
     assert!(!iox.is_empty());
     // Files: nobody else reads or writes them. Folders: nobody else may enter or
     // write; the group may list them (iceoryx2's 0750).
-    let loose: Vec<_> =
-        iox.iter().filter(|(_, m, dir)| if *dir { m & 0o027 != 0 } else { m & 0o077 != 0 }).collect();
+    let loose: Vec<_> = iox.iter().filter(|(_, m, dir)| if *dir { m & 0o027 != 0 } else { m & 0o077 != 0 }).collect();
     assert!(loose.is_empty(), "files under the iceoryx2 root other users can open: {loose:?}");
     for (n, m) in &shm {
         ecofusion_tests::note(&format!("{m:04o} /dev/shm/{n}"));
@@ -75,7 +74,10 @@ fn a_foreign_management_segment_is_refused_and_sharing_is_explicit() {
     let shared = sys.transport.clone().with_access(SegmentAccess::Iceoryx2);
     drop(shared.node("shared").unwrap());
     let mgmt = wait_for(Duration::from_secs(2), || {
-        sys.shm_entries().into_iter().find(|n| n.ends_with(".global_mgmt")).map(|n| PathBuf::from(format!("/dev/shm/{n}")))
+        sys.shm_entries()
+            .into_iter()
+            .find(|n| n.ends_with(".global_mgmt"))
+            .map(|n| PathBuf::from(format!("/dev/shm/{n}")))
     })
     .expect("management segment");
     assert_eq!(std::fs::metadata(&mgmt).unwrap().mode() & 0o777, 0o666);

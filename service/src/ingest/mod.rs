@@ -306,7 +306,8 @@ impl IngestState {
             let stale = self.held[s.index()]
                 .as_ref()
                 .is_some_and(|f| now_ns.saturating_sub(f.header().capture_time_ns) > max_age_ns[s.index()]);
-            if stale && let Some(f) = self.held[s.index()].take()
+            if stale
+                && let Some(f) = self.held[s.index()].take()
                 && !f.used
             {
                 self.counters.expired[s.index()] += 1;

@@ -6,10 +6,10 @@
 
 use crate::advisory::{AdvisoryConfig, AdvisoryPolicy};
 use crate::ingest::{DropReason, FrameCounters, FrameInputs, IngestState};
-use ecofusion_client::CounterFile;
-use ecofusion_types::counters::ServiceCounters;
 use crate::pipeline::{CycleInput, CycleOutput, Pipeline, SensorView};
+use ecofusion_client::CounterFile;
 use ecofusion_client::{AdvisoryPublisher, ClientError, ContextSubscriber, DetectionPublisher, Ipc, Transport};
+use ecofusion_types::counters::ServiceCounters;
 use ecofusion_types::wire::NO_FRAME;
 use ecofusion_types::{DetectionFrame, MAX_DETECTIONS, SceneKind, Sensor, SensorSet, monotonic_ns};
 use iceoryx2::node::{Node, NodeState};

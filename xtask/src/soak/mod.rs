@@ -329,10 +329,7 @@ impl Monitor {
     /// The first detection that used a frame of `s` captured at or after `t`:
     /// (publish time, capture time).
     fn first_use_after(&self, s: Sensor, t: u64) -> Option<(u64, u64)> {
-        self.dets
-            .iter()
-            .find(|(_, c)| c[s.index()] != u64::MAX && c[s.index()] >= t)
-            .map(|(p, c)| (*p, c[s.index()]))
+        self.dets.iter().find(|(_, c)| c[s.index()] != u64::MAX && c[s.index()] >= t).map(|(p, c)| (*p, c[s.index()]))
     }
 
     fn first_status_after(&self, s: Sensor, t: u64, measuring: Option<bool>) -> Option<u64> {
@@ -489,7 +486,11 @@ impl Soak {
         if WANTED.contains(&s) {
             let r = self.wait_for(Duration::from_secs(6), |m| m.first_use_after(s, t));
             self.record(kind.name(), r.map(|(p, c)| (p.saturating_sub(c)) as f64 / MS as f64), b.frame_used_ms);
-            self.record("driver_back_to_frame_used", r.map(|(p, _)| (p.saturating_sub(t)) as f64 / MS as f64), b.driver_up_ms);
+            self.record(
+                "driver_back_to_frame_used",
+                r.map(|(p, _)| (p.saturating_sub(t)) as f64 / MS as f64),
+                b.driver_up_ms,
+            );
         } else {
             let r = self.wait_for(Duration::from_secs(6), |m| m.first_status_after(s, t, None));
             let what = format!("{}_unwanted_sensor_heard", kind.name());
@@ -532,7 +533,11 @@ impl Soak {
                 for s in gated {
                     let r = self.wait_for(Duration::from_secs(5), |m| m.first_status_after(s, t0, Some(true)));
                     let bound = b.lease_ms + s.period_ns() / MS;
-                    self.record("gated_driver_measures_after_service_kill", r.map(|x| (x - t0) as f64 / MS as f64), bound);
+                    self.record(
+                        "gated_driver_measures_after_service_kill",
+                        r.map(|x| (x - t0) as f64 / MS as f64),
+                        bound,
+                    );
                 }
                 self.cleanup_dead();
                 let t1 = monotonic_ns();
@@ -880,7 +885,10 @@ fn finish(
             0
         };
         if f.lost != 0 {
-            failures.push(format!("{x}: {} frames lost (in queue at kill {}, bound {lower}..={})", f.lost, f.in_queue_at_kill, f.in_queue_bound));
+            failures.push(format!(
+                "{x}: {} frames lost (in queue at kill {}, bound {lower}..={})",
+                f.lost, f.in_queue_at_kill, f.in_queue_bound
+            ));
         }
         for (r, n) in &s.injected_drops[i] {
             let got = f.dropped.get(*r).copied().unwrap_or(0);
@@ -900,7 +908,10 @@ fn finish(
     cycles.insert("seen_by_monitor", s.monitor.seen);
     for c in &services {
         if c.cycles != c.published + c.pipeline_errors {
-            failures.push(format!("a service life ran {} cycles, published {} and missed {}", c.cycles, c.published, c.pipeline_errors));
+            failures.push(format!(
+                "a service life ran {} cycles, published {} and missed {}",
+                c.cycles, c.published, c.pipeline_errors
+            ));
         }
     }
     if s.monitor.backwards > 0 {
@@ -916,9 +927,15 @@ fn finish(
         let worst = ms.iter().cloned().fold(0.0, f64::max);
         let median = percentile_median(&mut ms);
         if broken > 0 {
-            failures.push(format!("{k}: {broken} of {} recoveries broke the bound (worst {worst:.0} ms, bound {bound:.0} ms)", v.len()));
+            failures.push(format!(
+                "{k}: {broken} of {} recoveries broke the bound (worst {worst:.0} ms, bound {bound:.0} ms)",
+                v.len()
+            ));
         }
-        recovery.insert(k.clone(), RecoveryStats { count: v.len(), worst_ms: worst, median_ms: median, bound_ms: bound, broken });
+        recovery.insert(
+            k.clone(),
+            RecoveryStats { count: v.len(), worst_ms: worst, median_ms: median, bound_ms: bound, broken },
+        );
     }
 
     let mut by_kind = BTreeMap::new();
@@ -998,10 +1015,14 @@ pub fn fuzz(ws: &Workspace, cases: u64) -> Result<()> {
     ] {
         cmd::run(
             "soak fuzz",
-            cmd::cargo()
-                .current_dir(ws.root())
-                .env("PROPTEST_CASES", cases.to_string())
-                .args(["test", "--release", "-p", pkg, "--test", test]),
+            cmd::cargo().current_dir(ws.root()).env("PROPTEST_CASES", cases.to_string()).args([
+                "test",
+                "--release",
+                "-p",
+                pkg,
+                "--test",
+                test,
+            ]),
         )?;
     }
     Ok(())
