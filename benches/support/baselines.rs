@@ -2,7 +2,7 @@
 //! flags, and the configurations EcoFusion picks most on a pack's test split.
 //!
 //! Early fusion "C_L + C_R + L" has no single branch in the seven-branch
-//! topology (DESIGN.md §4): it is `camera_both + camera_lidar`, the two
+//! topology (docs/design.md §4): it is `camera_both + camera_lidar`, the two
 //! early-fusion branches whose inputs are exactly both cameras and lidar
 //! (one branch more than the paper's single early-fusion network).
 

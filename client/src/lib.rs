@@ -1,4 +1,4 @@
-//! The API EcoFusion processes link (DESIGN.md §3).
+//! The API EcoFusion processes link (docs/design.md §3).
 //!
 //! * Driver processes use [`SensorPublisher`]: it loans a shared-memory
 //!   sample sized to the sensor's largest frame, lets the driver decode into

@@ -9,7 +9,7 @@ use ecofusion_types::counters::DriverCounters;
 use ecofusion_types::{ClockGatingAdvisory, Sensor, SensorStatus, monotonic_ns};
 use iceoryx2::node::Node;
 
-/// Energy and frame accounting of one sensor (DESIGN.md §6): each frame
+/// Energy and frame accounting of one sensor (docs/design.md §6): each frame
 /// period costs `(P_meas + P_motor) / f` when measuring and `P_motor / f`
 /// when gated.
 ///

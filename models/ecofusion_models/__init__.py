@@ -1,4 +1,4 @@
-"""EcoFusion training pipeline (DESIGN.md §4, §5, §7, §8).
+"""EcoFusion training pipeline (docs/design.md §4, §5, §7, §8).
 
 Modules:
 
@@ -6,7 +6,7 @@ Modules:
   transforms, pinhole + k1/k2 projection, pseudo-3D BEV box -> camera box
   (a port of ``shared-types/src/calib.rs``).
 - ``raster``: lidar points -> BEV and forward images, bit-exact with the Rust port.
-- ``fusion``: weighted boxes fusion (``ensemble_boxes``, DESIGN.md parameters),
+- ``fusion``: weighted boxes fusion (``ensemble_boxes``, docs/design.md §5 parameters),
   BEV -> camera conversion of branch outputs, and the fusion loss.
 - ``preprocess``: the stems' in-graph resize and normalisation, shared by the
   dataset cache and the exported stem graphs.

@@ -4,7 +4,7 @@ Faster R-CNN's class scores come from a softmax trained on sampled RoIs (a quart
 them positive), so at test time, where most proposals are background, they are
 overconfident: on the validation frames of the reference pack's first run a branch's
 mean score was 0.25 to 0.33 while only 6 to 10 % of its detections were correct. The
-fusion loss (DESIGN.md §5) charges ``-ln(1 - s)`` per false positive and ``-ln(s)`` per
+fusion loss (docs/design.md §5) charges ``-ln(1 - s)`` per false positive and ``-ln(s)`` per
 true positive, which a calibrated score minimises, and weighted boxes fusion averages
 the scores of different branches, which only makes sense when a score means the same
 thing in every branch. Calibration makes both hold.

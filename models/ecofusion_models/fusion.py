@@ -1,11 +1,11 @@
-"""Late fusion of branch outputs and the fusion loss (DESIGN.md §5).
+"""Late fusion of branch outputs and the fusion loss (docs/design.md §5).
 
 Three things live here, each mirrored by the Rust service and checked against
 the shared test vectors (``models/testvectors/wbf.json`` and
 ``fusion_loss.json``):
 
 - :func:`weighted_boxes_fusion`: ``ensemble_boxes.weighted_boxes_fusion`` with
-  DESIGN.md's parameters (``iou_thr`` 0.4, ``skip_box_thr`` 0.01, ``conf_type``
+  the parameters of docs/design.md §5 (``iou_thr`` 0.4, ``skip_box_thr`` 0.01, ``conf_type``
   ``'avg'``), on boxes in right-camera pixels normalised by the right camera's
   image size (672 x 376) and returned in pixels.
 - :func:`branch_to_camera`: a branch's output in its own frame -> the
@@ -13,7 +13,7 @@ the shared test vectors (``models/testvectors/wbf.json`` and
   :func:`ecofusion_models.geometry.bev_box_to_camera`).
 - :func:`fusion_loss`: the score of a fused output against ground truth.
 
-Fusion loss, exactly (DESIGN.md §5 plus the choices it leaves open):
+Fusion loss, exactly (docs/design.md §5 states the same rules):
 
 1. Detections are visited by descending score (ties: lower index first). Each
    is matched to the not-yet-matched ground-truth box of highest IoU (ties:
@@ -189,7 +189,7 @@ def weighted_boxes_fusion(
 
 
 def branch_to_camera(frame: str, detections: Detections) -> Detections:
-    """A branch's output in its own frame -> right-camera pixels (DESIGN.md §5 step 6).
+    """A branch's output in its own frame -> right-camera pixels (docs/design.md §5 step 6).
 
     ``frame`` is the branch frame (``camera_right``: returned as is; ``bev``:
     each axis-aligned radar-pixel box becomes the camera box of its pseudo-3D

@@ -136,7 +136,7 @@ class Camera(enum.Enum):
         return CAMERA_LEFT_INTRINSICS if self is Camera.LEFT else CAMERA_RIGHT_INTRINSICS
 
 
-#: Assumed object height (m) per class label 1..8 for the pseudo-3D projection (HydraFusion's, DESIGN.md §5).
+#: Assumed object height (m) per class label 1..8 for the pseudo-3D projection (HydraFusion's, docs/design.md §5).
 CLASS_HEIGHT_M: dict[int, float] = {1: 1.5, 2: 2.0, 3: 2.5, 4: 3.0, 5: 1.5, 6: 1.5, 7: 1.8, 8: 1.8}
 #: RADIATE class names by label 1..8.
 CLASS_NAMES: tuple[str, ...] = (

@@ -1,4 +1,4 @@
-"""``manifest.json``: the model-pack contract (``shared-types/src/manifest.rs``, DESIGN.md §4).
+"""``manifest.json``: the model-pack contract (``shared-types/src/manifest.rs``, docs/design.md §4).
 
 :func:`build_manifest` assembles the JSON from the export specs; :func:`validate` repeats
 the Rust ``Manifest::validate`` checks (plus key sets, so a renamed field fails here, not in
@@ -66,7 +66,7 @@ def configuration_sensors(config: list[int]) -> set[str]:
 
 
 def px2_energy() -> dict:
-    """The ``px2`` profile (DESIGN.md §6, solved from the paper's Table 2).
+    """The ``px2`` profile (docs/design.md §6, solved from the paper's Table 2).
 
     ``lidar_forward`` has no row in the paper (HydraFusion's camera_lidar branch feeds it);
     it is costed as the lidar stem (0.226 J / 5.2 ms), the same topology on the same sensor.
@@ -83,7 +83,7 @@ def px2_energy() -> dict:
 
 
 def calibration() -> dict:
-    """RADIATE's ``default-calib.yaml`` (DESIGN.md §8), from :mod:`ecofusion_models.geometry`."""
+    """RADIATE's ``default-calib.yaml`` (docs/design.md §8), from :mod:`ecofusion_models.geometry`."""
     from . import geometry
 
     return geometry.calibration_json()

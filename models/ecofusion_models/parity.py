@@ -11,7 +11,7 @@ service, then
    measured largest differences in ``parity.json["export_parity"]``;
 2. **pipeline reference** (issue 5): runs the Python pipeline (BEV->camera projection of
    :func:`ecofusion_models.fusion.branch_to_camera`, weighted boxes fusion via
-   ``ensemble_boxes`` with DESIGN.md's parameters) on the *ONNX Runtime* branch outputs, for
+   ``ensemble_boxes`` with the parameters of docs/design.md §5) on the *ONNX Runtime* branch outputs, for
    every configuration of the manifest's Φ, and writes them to
    ``parity.json["pipeline"]``: the reference the Rust service's own projection and fusion
    must equal within 1e-4 px (boxes) and 1e-5 (scores), same labels, count and order. Both

@@ -1,4 +1,4 @@
-"""The stems' input preprocessing, in one place (DESIGN.md §3, §8).
+"""The stems' input preprocessing, in one place (docs/design.md §3, §8).
 
 Stems take ``uint8`` NHWC at the sensor's native resolution; resizing and
 normalisation happen inside the exported stem graph. The training cache
@@ -61,7 +61,7 @@ STEM_SIZE: dict[str, tuple[int, int]] = {
 }
 
 #: Per-channel mean on the 0..255 scale. Camera, radar and lidar_bev are
-#: HydraFusion's (DESIGN.md §8). HydraFusion has no forward lidar image; its
+#: HydraFusion's (docs/design.md §8). HydraFusion has no forward lidar image; its
 #: value is measured: the mean and standard deviation of
 #: ``resize_for_stem("lidar_forward", ...)`` over every radar frame of one
 #: simulated 2-second sequence per scene kind (``ecofusion-sim generate

@@ -2,7 +2,7 @@
 output), with the same semantics as the Rust reader
 (``drivers/src/radiate/``): numpy and pillow only.
 
-Layout (DESIGN.md §7): ``Navtech_Cartesian/%06d.png`` (1152x1152 Gray8),
+Layout (docs/design.md §7): ``Navtech_Cartesian/%06d.png`` (1152x1152 Gray8),
 ``zed_left/`` and ``zed_right/`` (672x376 RGB8), ``velo_lidar/%06d.csv``
 (``x,y,z,intensity,ring``, no header), one ``<folder>.txt`` timestamp file per
 sensor (``Frame: 000001 Time: 1574859771.744660272``),

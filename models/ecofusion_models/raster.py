@@ -1,4 +1,4 @@
-"""Lidar points -> the lidar stems' input images (DESIGN.md §3, §8).
+"""Lidar points -> the lidar stems' input images (docs/design.md §3, §8).
 
 The service rasterises every lidar frame with a Rust port of this module and
 is tested bit for bit against ``models/testvectors/lidar_raster.json``. The
@@ -98,7 +98,7 @@ class LidarRaster:
             raise RasterError(f"lidar_raster: missing field {e.args[0]!r}") from None
 
 
-#: The reference parameters (DESIGN.md §8).
+#: The reference parameters (docs/design.md §8).
 DEFAULT = LidarRaster()
 
 

@@ -1,7 +1,7 @@
 """Gate training targets: every branch on every frame, every configuration fused and scored.
 
 For one frame: run the seven branches, bring their boxes into the right camera's frame
-(BEV branches through the pseudo-3D projection with class heights, DESIGN.md §5 step 6),
+(BEV branches through the pseudo-3D projection with class heights, docs/design.md §5 step 6),
 fuse each configuration of Φ with weighted boxes fusion and score the result with the
 fusion loss against the frame's right-camera ground truth. The result, ``[|Φ|]`` losses
 per frame, is what the deep and attention gates learn to predict, what the knowledge
@@ -59,7 +59,7 @@ def run_branches(net: EcoFusionNet, feats: dict[str, torch.Tensor]) -> list[dict
 
 
 def fuse(dets: dict[str, Detections], config: Sequence[int]) -> Detections:
-    """Weighted boxes fusion of the branches of one configuration (DESIGN.md parameters)."""
+    """Weighted boxes fusion of the branches of one configuration (docs/design.md §5 parameters)."""
     return fusion.weighted_boxes_fusion([dets[BRANCHES[b]] for b in config])
 
 

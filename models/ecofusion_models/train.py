@@ -484,7 +484,7 @@ def configuration_energy(config: list[int], profile: dict | None = None) -> floa
 
 
 def select(pred: np.ndarray, energy: np.ndarray, gamma: float = 0.5, lambda_e: float = 0.01) -> np.ndarray:
-    """Per frame, φ* (DESIGN.md §5 steps 4-5): among configurations whose predicted loss is
+    """Per frame, φ* (docs/design.md §5 steps 4-5): among configurations whose predicted loss is
     within ``gamma`` of the lowest, the one minimising (1 - λ_E)·L + λ_E·E."""
     out = np.empty(len(pred), dtype=np.int64)
     for i, row in enumerate(pred):

@@ -1,5 +1,5 @@
 //! RADIATE's default calibration (the SDK's `config/default-calib.yaml`,
-//! DESIGN.md §8) as constants and pure functions.
+//! docs/design.md §8) as constants and pure functions.
 //!
 //! # Frames and conventions
 //!
@@ -389,7 +389,7 @@ fn mat3_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
 }
 
 impl Calibration {
-    /// RADIATE's `default-calib.yaml` (DESIGN.md §8): the rig the simulator
+    /// RADIATE's `default-calib.yaml` (docs/design.md §8): the rig the simulator
     /// renders and the model pack is trained for.
     ///
     /// ```

@@ -66,7 +66,7 @@ impl ObjectClass {
     }
 
     /// Assumed object height in metres for the pseudo-3D BEV-to-camera
-    /// projection (HydraFusion's values, DESIGN.md §5).
+    /// projection (HydraFusion's values, docs/design.md §5).
     pub const fn height_m(self) -> f32 {
         match self {
             ObjectClass::Car => 1.5,

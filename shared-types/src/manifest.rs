@@ -1,4 +1,4 @@
-//! The model-pack manifest (`models/pack/manifest.json`, DESIGN.md §4): the
+//! The model-pack manifest (`models/pack/manifest.json`, docs/design.md §4): the
 //! only contract between training (Python, which writes it) and serving
 //! (Rust, which reads it and checks every ONNX file against it).
 //!
@@ -214,7 +214,7 @@ pub struct RadarGrid {
     pub size_px: [u32; 2],
 }
 
-/// The rig's calibration (RADIATE `default-calib.yaml`, DESIGN.md §8).
+/// The rig's calibration (RADIATE `default-calib.yaml`, docs/design.md §8).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Calibration {
     /// Radar image geometry.

@@ -1,4 +1,4 @@
-//! iceoryx2 service names under a namespace (DESIGN.md §3).
+//! iceoryx2 service names under a namespace (docs/design.md §3).
 
 use crate::Sensor;
 

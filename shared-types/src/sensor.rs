@@ -167,7 +167,7 @@ impl Sensor {
     }
 
     /// Power drawn while measuring, excluding the motor, in watts
-    /// (DESIGN.md §6: Navtech 24 W total with a 2.4 W motor, HDL-32E 12 W with
+    /// (docs/design.md §6: Navtech 24 W total with a 2.4 W motor, HDL-32E 12 W with
     /// a 2.4 W motor, ZED 1.9 W for the stereo pair, split evenly per eye).
     pub const fn measuring_power_w(self) -> f64 {
         match self {

@@ -1,4 +1,4 @@
-//! Messages that travel through iceoryx2 shared memory (DESIGN.md §3).
+//! Messages that travel through iceoryx2 shared memory (docs/design.md §3).
 //!
 //! Every type is `#[repr(C)]`, has no padding, is bytemuck [`Pod`] and
 //! iceoryx2 `ZeroCopySend` with an explicit, stable `type_name`, so any

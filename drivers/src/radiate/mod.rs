@@ -1,4 +1,4 @@
-//! Reader for sequences in the RADIATE layout (DESIGN.md §7): real RADIATE
+//! Reader for sequences in the RADIATE layout (docs/design.md §7): real RADIATE
 //! sequences and the simulator's output alike.
 //!
 //! A [`Sequence`] lists each sensor's frames in time order (only those whose

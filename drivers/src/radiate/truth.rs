@@ -1,6 +1,6 @@
 //! The simulator's per-sensor ground truth, `annotations/sensor_truth.json`,
 //! which RADIATE itself lacks (schema in `docs/simulator.md`), and the
-//! `difficult` rule (DESIGN.md §7) shared by the simulator and the reader.
+//! `difficult` rule (docs/design.md §7) shared by the simulator and the reader.
 
 use super::annotations::BevBox;
 use ecofusion_types::ObjectClass;

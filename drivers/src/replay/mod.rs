@@ -5,7 +5,7 @@
 //!
 //! A gated sensor stops *measuring*: its frame periods pass without a frame
 //! being decoded or published, its status says the motor still runs, and
-//! the period is accounted at motor power only (DESIGN.md §6). It measures
+//! the period is accounted at motor power only (docs/design.md §6). It measures
 //! again at the first frame period after the advisory ungates it or its
 //! lease runs out.
 

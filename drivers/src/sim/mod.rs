@@ -1,6 +1,6 @@
 //! The simulator: a synthetic multimodal driving world written as RADIATE
-//! sequences (DESIGN.md §7), every sensor rendered from the same world with
-//! RADIATE's default calibration (DESIGN.md §8).
+//! sequences (docs/design.md §7), every sensor rendered from the same world with
+//! RADIATE's default calibration (docs/design.md §8).
 //!
 //! * [`world`]: road layouts per scene kind, the ego, traffic of all eight
 //!   classes, scenery.

@@ -1,4 +1,4 @@
-//! The clock-gating advisory policy (DESIGN.md §6).
+//! The clock-gating advisory policy (docs/design.md §6).
 //!
 //! A gateable sensor (radar, lidar) is gated once no cycle has wanted it for
 //! the hold window; it is ungated the first cycle that wants it again, and

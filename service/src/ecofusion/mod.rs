@@ -1,4 +1,4 @@
-//! The EcoFusion pipeline (paper Alg. 1, DESIGN.md §5): the
+//! The EcoFusion pipeline (paper Alg. 1, docs/design.md §5): the
 //! [`Pipeline`] the serve loop runs each cycle.
 //!
 //! Per cycle: arm the deadline watchdog; gate (the learned gates first run
@@ -50,7 +50,7 @@ pub struct EcoFusionConfig {
 }
 
 impl EcoFusionConfig {
-    /// Defaults (DESIGN.md §5) for the pack at `pack`: knowledge gate, γ 0.5,
+    /// Defaults (docs/design.md §5) for the pack at `pack`: knowledge gate, γ 0.5,
     /// λ_E 0.01, CPU, the `px2` profile.
     pub fn new(pack: impl Into<PathBuf>) -> Self {
         EcoFusionConfig {

@@ -1,4 +1,4 @@
-//! The energy and latency model E(φ) (DESIGN.md §6) from one of the pack's
+//! The energy and latency model E(φ) (docs/design.md §6) from one of the pack's
 //! energy profiles (`px2`, the paper's Table 2, or `host`, measured by
 //! [`profile`]).
 //!
@@ -118,7 +118,7 @@ pub(crate) mod tests {
     use ecofusion_types::manifest::{BranchSpec, FeatureInput, TensorSpec};
     use std::collections::BTreeMap;
 
-    /// The paper's Table 2 per-model figures (DESIGN.md §6).
+    /// The paper's Table 2 per-model figures (docs/design.md §6).
     pub(crate) fn px2() -> EnergyProfile {
         let cam = Cost { latency_ms: 4.9, energy_j: 0.217 };
         let other = Cost { latency_ms: 5.2, energy_j: 0.226 };

@@ -11,7 +11,7 @@
 //! ([`plot`], PNG and SVG).
 //!
 //! Metrics: mAP@0.5 in the right-camera frame, PASCAL VOC all-point, difficult
-//! boxes ignored ([`map`]); mean fusion loss (DESIGN.md §5,
+//! boxes ignored ([`map`]); mean fusion loss (docs/design.md §5,
 //! [`crate::fuse::loss`]); compute energy from the pack's `px2` profile (and
 //! `host`, if the pack has one); latency both profiled (px2) and measured on
 //! this host during the run (median per model).

@@ -30,7 +30,7 @@ pub const TABLE3_LAMBDAS: [f64; 3] = [0.0, 0.01, 0.1];
 pub const SWEEP_LAMBDAS: [f64; 12] = [0.0, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0];
 /// The gates of Table 3 and Figure 4.
 pub const GATES: [GateKind; 4] = [GateKind::Knowledge, GateKind::Deep, GateKind::Attention, GateKind::LossBased];
-/// Cycle deadline, ms (DESIGN.md §5).
+/// Cycle deadline, ms (docs/design.md §5).
 pub const DEADLINE_MS: f64 = 100.0;
 
 /// One row of Table 2 or 3.

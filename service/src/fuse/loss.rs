@@ -1,4 +1,4 @@
-//! The fusion loss (DESIGN.md §5; exact rules as
+//! The fusion loss (docs/design.md §5; exact rules as
 //! `models/ecofusion_models/fusion.py::fusion_loss`, tested against
 //! `models/testvectors/fusion_loss.json`).
 //!

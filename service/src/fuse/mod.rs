@@ -1,4 +1,4 @@
-//! Fusion of branch outputs (DESIGN.md §5 step 6) and the fusion loss:
+//! Fusion of branch outputs (docs/design.md §5 step 6) and the fusion loss:
 //!
 //! * [`wbf`]: weighted boxes fusion, equal to `ensemble_boxes` 1.0.9 (tested
 //!   against `models/testvectors/wbf.json`);

@@ -1,4 +1,4 @@
-//! Branch outputs into the `camera_right` frame (DESIGN.md §5 step 6).
+//! Branch outputs into the `camera_right` frame (docs/design.md §5 step 6).
 //!
 //! Camera-frame branches already are in it (scaled if the branch's
 //! `frame_size` differs from the camera image). BEV branches' boxes are in
@@ -48,7 +48,7 @@ pub fn to_camera_right(dets: &[BoxDet], frame: BranchFrame, frame_size: [u32; 2]
     }
 }
 
-/// The class height (DESIGN.md §5) in f64: `ObjectClass::height_m` is f32,
+/// The class height (docs/design.md §5) in f64: `ObjectClass::height_m` is f32,
 /// and 1.8f32 widened is not 1.8 (a few µpx off the Python reference).
 /// Unknown labels take the car's 1.5 m.
 pub fn class_height_m(label: u32) -> f64 {

@@ -1,6 +1,6 @@
 //! Weighted boxes fusion, a port of `ensemble_boxes.weighted_boxes_fusion`
 //! (v1.0.9, `conf_type = "avg"`, `allows_overflow = False`) with the
-//! parameters DESIGN.md §5 fixes, wrapped as `models/ecofusion_models/fusion.py`
+//! parameters docs/design.md §5 fixes, wrapped as `models/ecofusion_models/fusion.py`
 //! wraps it: pixel boxes divided by the image size, fused, multiplied back.
 //!
 //! Quirks reproduced: the skip threshold applies to the unweighted score;
@@ -38,7 +38,7 @@ pub struct WbfParams {
 }
 
 impl Default for WbfParams {
-    /// DESIGN.md §5: iou_thr 0.4, skip_box_thr 0.01, the right camera's 672x376.
+    /// docs/design.md §5: iou_thr 0.4, skip_box_thr 0.01, the right camera's 672x376.
     fn default() -> Self {
         Self { iou_thr: 0.4, skip_box_thr: 0.01, image_size: [672.0, 376.0] }
     }

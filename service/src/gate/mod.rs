@@ -1,5 +1,5 @@
 //! Gates: the predicted fusion loss L(φ) of every configuration
-//! (DESIGN.md §5 step 3).
+//! (docs/design.md §5 step 3).
 //!
 //! * knowledge: the manifest's `knowledge_losses` row of the scene kind (a
 //!   scene the table lacks, or no context at all, gets the mean over the

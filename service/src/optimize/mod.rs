@@ -1,4 +1,4 @@
-//! The joint energy-loss optimization, DESIGN.md §5 steps 4-5.
+//! The joint energy-loss optimization, docs/design.md §5 steps 4-5.
 //!
 //! 1. A configuration is *feasible* unless it needs a gated sensor, a stale
 //!    sensor (no fresh frame and not gated), has no finite predicted loss, or
@@ -40,7 +40,7 @@ pub struct OptimizeParams {
 }
 
 impl Default for OptimizeParams {
-    /// DESIGN.md §5: γ = 0.5, λ_E = 0.01.
+    /// docs/design.md §5: γ = 0.5, λ_E = 0.01.
     fn default() -> Self {
         Self { gamma: 0.5, lambda_e: 0.01 }
     }

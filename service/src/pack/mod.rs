@@ -1,4 +1,4 @@
-//! The model pack (DESIGN.md §4): `manifest.json` read into
+//! The model pack (docs/design.md §4): `manifest.json` read into
 //! [`Manifest`], validated, and every ONNX file opened and checked against it
 //! (input and output names, element types, shapes), each mismatch reported
 //! by file and tensor name.

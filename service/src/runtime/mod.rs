@@ -2,7 +2,7 @@
 //! process-wide environment (a global intra-op thread pool sized to the cores,
 //! spinning off) and sessions on the chosen execution provider.
 //!
-//! The library is looked up in this order (DESIGN.md §2, issue 5):
+//! The library is looked up in this order (docs/design.md §2, issue 5):
 //! 1. `ORT_DYLIB_PATH` (a file);
 //! 2. `ECOFUSION_ORT_CACHE` (a file, or a folder holding [`LIBRARY_NAME`]);
 //! 3. the cache `cargo xtask setup` fills, `target/onnxruntime/` + [`LIBRARY_NAME`],

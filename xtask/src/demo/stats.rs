@@ -497,7 +497,7 @@ impl SensorLedger {
     }
     /// `(used, always-measuring)` sensor energy in joules: what the drivers
     /// report, and what the same frame periods would have cost measuring
-    /// every one (DESIGN.md §6: (P_meas + P_motor) / f per period).
+    /// every one (docs/design.md §6: (P_meas + P_motor) / f per period).
     pub fn energy_j(&self) -> (f64, f64) {
         let t = self.totals();
         let used = t.iter().map(|s| s.energy_j).sum();
