@@ -399,3 +399,67 @@ pub fn in_shm_mapping(start: usize, end: usize, prefix: &str) -> Result<String, 
     }
     Err(format!("range {start:#x}..{end:#x} lies in no single mapping"))
 }
+
+/// Watches the scheduling latency this machine gives a process like the
+/// test's drivers, while it runs: a thread that sleeps 1 ms at a time and
+/// keeps the worst overshoot of its wake-up. A bound on a real-time reaction
+/// of another process (a driver measuring again after an advisory or a lease
+/// lapse) adds the worst delay seen over the same interval, so the bound
+/// tracks what the machine did at that moment: a process at the same
+/// priority waiting for a core waits about as long as this thread does.
+/// On an idle machine the worst is well under a millisecond, so a spec
+/// violation (a reaction a whole period late) still fails there.
+pub struct SchedProbe {
+    worst_ns: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl SchedProbe {
+    /// Starts watching.
+    pub fn start() -> Self {
+        use std::sync::atomic::Ordering;
+        let worst_ns = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let thread = {
+            let (worst_ns, stop) = (worst_ns.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let nap = Duration::from_millis(1);
+                while !stop.load(Ordering::Relaxed) {
+                    let t = Instant::now();
+                    std::thread::sleep(nap);
+                    let over = t.elapsed().saturating_sub(nap).as_nanos() as u64;
+                    worst_ns.fetch_max(over, Ordering::Relaxed);
+                }
+            })
+        };
+        SchedProbe { worst_ns, stop, thread: Some(thread) }
+    }
+
+    /// Forgets what was seen so far: [`Self::worst`] covers from now on.
+    pub fn reset(&self) {
+        self.worst_ns.store(0, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// The longest a wake-up was late since the start or the last reset.
+    pub fn worst(&self) -> Duration {
+        Duration::from_nanos(self.worst_ns.load(std::sync::atomic::Ordering::Relaxed))
+    }
+
+    /// The slack for a reaction of another process over the interval watched:
+    /// `fixed` (its own work on an idle machine) plus twice the worst wake-up
+    /// delay (one to wake it, one more for a preemption before it stamps the
+    /// time it acted).
+    pub fn slack(&self, fixed: Duration) -> Duration {
+        fixed + 2 * self.worst()
+    }
+}
+
+impl Drop for SchedProbe {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}

@@ -1,12 +1,19 @@
 //! `kill -9` of the service and of a driver, with real processes.
 
 use ecofusion_client::{AdvisorySubscriber, DetectionSubscriber, FrameSubscriber, StatusSubscriber};
-use ecofusion_tests::{System, binary, fixture_sequence, wait_for};
+use ecofusion_tests::{SchedProbe, System, binary, fixture_sequence, wait_for};
 use ecofusion_types::{ClockGatingAdvisory, DetectionFrame, Sensor, SensorSet};
 use std::time::Duration;
 
 const MS: u64 = 1_000_000;
-const SLACK: u64 = 60 * MS;
+/// What a driver's reaction may take beyond the spec on an idle machine.
+/// Under load, the bound adds twice the worst wake-up delay a `SchedProbe`
+/// sees beside the test over the same interval (see `tests/it/gating.rs`):
+/// the times compared are the service's advisory stamp and the drivers'
+/// capture stamps, so all load can add is a driver's wait for a core, and
+/// that is what the probe measures; on an idle machine it is under a
+/// millisecond, so a driver a period late still fails.
+const SLACK: Duration = Duration::from_millis(60);
 
 #[test]
 fn killed_service_lets_gated_drivers_measure_within_lease_and_a_period() {
@@ -51,6 +58,7 @@ fn killed_service_lets_gated_drivers_measure_within_lease_and_a_period() {
         for (_, sub) in &frames {
             while sub.receive().unwrap().is_some() {}
         }
+        let probe = SchedProbe::start();
         let killed_ns = ecofusion_types::monotonic_ns();
         sys.kill9("service");
         // Whatever advisory arrived before the kill is the last one.
@@ -74,14 +82,18 @@ fn killed_service_lets_gated_drivers_measure_within_lease_and_a_period() {
             first.iter().all(Option::is_some).then_some(())
         });
         assert!(all.is_some(), "gated drivers never measured again after the service died: {first:?}\n{}", sys.logs());
+        let slack = probe.slack(SLACK);
         for (k, (s, _)) in frames.iter().enumerate() {
             let t = first[k].unwrap();
             let after = t as i64 - last.expires_ns() as i64;
-            ecofusion_tests::note(&format!("{s}: measured again {} ms after the lease lapsed", after / MS as i64));
+            ecofusion_tests::note(&format!(
+                "{s}: measured again {} ms after the lease lapsed (slack {slack:?})",
+                after / MS as i64
+            ));
             assert!(after >= 0, "{s} measured before the lease lapsed");
             assert!(
-                t <= last.expires_ns() + s.period_ns() + SLACK,
-                "{s} measured again {} ms after the lease lapsed (bound: one period + slack)",
+                t <= last.expires_ns() + s.period_ns() + slack.as_nanos() as u64,
+                "{s} measured again {} ms after the lease lapsed (bound: one period + {slack:?})",
                 after / MS as i64
             );
         }

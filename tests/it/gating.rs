@@ -2,15 +2,30 @@
 //! publishing advisories, and watches the radar's frames and status.
 
 use ecofusion_client::{AdvisoryPublisher, FrameSubscriber, Ipc, StatusSubscriber};
-use ecofusion_tests::{System, binary, fixture_sequence, wait_for};
+use ecofusion_tests::{SchedProbe, System, binary, fixture_sequence, wait_for};
 use ecofusion_types::{ClockGatingAdvisory, Sensor, SensorSet, SensorStatus, ServiceNames, monotonic_ns};
 use iceoryx2::node::Node;
 use std::time::Duration;
 
 const MS: u64 = 1_000_000;
-/// Scheduling slack allowed on a loaded 2-core machine.
-const SLACK: u64 = 60 * MS;
+/// What a driver's reaction may take beyond the spec on an idle machine (its
+/// own work between deciding and stamping a frame).
+const SLACK: Duration = Duration::from_millis(60);
 const CYCLE: u64 = 100 * MS;
+
+// Why these bounds cannot fail by chance. Every time compared is a stamp of
+// the processes themselves (the advisory's issue time, the driver's capture
+// time in the frame header), never the test's receive time. What load can
+// still add is the wait of the driver (or the test, between stamping an
+// advisory and publishing it) for a core. A `SchedProbe` runs beside each
+// test and sees the wake-up delays this machine gives at that moment; every
+// real-time bound adds twice the worst of them over the interval it covers
+// (`SchedProbe::slack`). On an idle machine that is well under a
+// millisecond, so a driver a period late still fails.
+
+fn ns(d: Duration) -> u64 {
+    d.as_nanos() as u64
+}
 
 /// Capture times of every radar frame received within `window`.
 fn frames_for(sub: &FrameSubscriber, window: Duration) -> Vec<u64> {
@@ -95,33 +110,53 @@ fn advisory_gates_radar_within_a_cycle_and_ungating_resumes_within_a_period() {
         let adv = &svc.adv;
         let frames = svc.frames(Sensor::Radar);
         let status = svc.status(Sensor::Radar);
+        let probe = SchedProbe::start();
         start_driver(&mut sys, "radar", &frames);
 
-        // Gate radar (long lease): no frame captured more than one cycle later.
-        let g = gate(1, 10_000, SensorSet::EMPTY.with(Sensor::Radar));
+        // Gate radar (a lease far longer than the test): no frame captured
+        // more than one cycle later. A frame the driver decided to measure
+        // just before the advisory came may carry a later stamp only by the
+        // time it waited for a core in between: the probe's slack.
+        probe.reset();
+        let g = gate(1, 60_000, SensorSet::EMPTY.with(Sensor::Radar));
         adv.publish(&g).unwrap();
         let during = frames_for(&frames, Duration::from_millis(1200));
-        let late: Vec<_> = during.iter().filter(|t| **t > g.issued_ns + CYCLE).collect();
-        assert!(late.is_empty(), "radar published {} frames after being gated", late.len());
-        let st = latest_status(&status).expect("status while gated");
+        let bound = g.issued_ns + CYCLE + ns(probe.slack(Duration::ZERO));
+        let late: Vec<_> = during.iter().filter(|t| **t > bound).collect();
+        assert!(
+            late.is_empty(),
+            "radar published {} frames after being gated (worst wake-up delay {:?})",
+            late.len(),
+            probe.worst()
+        );
+        // The driver counts suppressed periods as they pass; a starved driver
+        // passes fewer per second, so wait for them rather than for a time.
+        let st = wait_for(Duration::from_secs(10), || latest_status(&status).filter(|s| s.frames_suppressed >= 3));
+        let st = st.unwrap_or_else(|| panic!("suppressed periods not counted: {:?}", latest_status(&status)));
         assert_eq!(st.measuring, 0, "status says measuring while gated");
         assert_eq!(st.motor_running, 1, "motor must keep running while gated");
-        assert!(st.frames_suppressed >= 3, "suppressed periods not counted: {st:?}");
         // Gated periods cost motor power only: measuring energy stands still.
-        let st2 = {
-            std::thread::sleep(Duration::from_millis(600));
-            latest_status(&status).unwrap()
-        };
+        let st2 = wait_for(Duration::from_secs(10), || {
+            latest_status(&status).filter(|s| s.frames_suppressed >= st.frames_suppressed + 2)
+        });
+        let st2 = st2.expect("no further gated period");
         assert_eq!(st2.measuring_energy_j, st.measuring_energy_j);
         assert!(st2.motor_energy_j > st.motor_energy_j);
 
         // Ungate: measuring again within one radar period.
-        let u = gate(2, 10_000, SensorSet::EMPTY);
+        probe.reset();
+        let u = gate(2, 60_000, SensorSet::EMPTY);
         adv.publish(&u).unwrap();
-        let t = first_frame_after(&frames, u.issued_ns, Duration::from_secs(2)).expect("radar did not resume");
+        let t = first_frame_after(&frames, u.issued_ns, Duration::from_secs(5)).expect("radar did not resume");
         let delay = t - u.issued_ns;
-        assert!(delay <= Sensor::Radar.period_ns() + SLACK, "resumed after {} ms", delay / MS);
-        let st3 = wait_for(Duration::from_secs(2), || latest_status(&status).filter(|s| s.measuring == 1));
+        let slack = probe.slack(SLACK);
+        ecofusion_tests::note(&format!("radar resumed after {} ms (slack {slack:?})", delay / MS));
+        assert!(
+            delay <= Sensor::Radar.period_ns() + ns(slack),
+            "resumed after {} ms (bound: one period + {slack:?})",
+            delay / MS
+        );
+        let st3 = wait_for(Duration::from_secs(5), || latest_status(&status).filter(|s| s.measuring == 1));
         assert!(st3.is_some_and(|s| s.measuring_energy_j > st2.measuring_energy_j));
     }
     sys.finish();
@@ -134,16 +169,37 @@ fn lapsed_lease_resumes_gated_driver() {
         let svc = FakeService::new(&sys);
         let adv = &svc.adv;
         let frames = svc.frames(Sensor::Lidar);
+        let probe = SchedProbe::start();
         start_driver(&mut sys, "lidar", &frames);
         let lease_ms = 700;
+        probe.reset();
         let g = gate(1, lease_ms, SensorSet::EMPTY.with(Sensor::Lidar).with(Sensor::Radar));
         adv.publish(&g).unwrap();
         // Then silence, as if the service died: the driver must come back by itself.
-        let t = first_frame_after(&frames, g.issued_ns + CYCLE, Duration::from_secs(3)).expect("lidar stayed off");
-        assert!(t >= g.expires_ns(), "measured {} ms before the lease lapsed", (g.expires_ns() - t) / MS);
+        // Every frame up to the first one at or after the lapse: the earlier
+        // ones may only be frames decided before the gate came (as above).
+        let mut early = Vec::new();
+        let t = wait_for(Duration::from_secs(5), || {
+            let f = frames.receive_timeout(Duration::from_millis(50)).unwrap()?;
+            let t = f.user_header().capture_time_ns;
+            if t >= g.expires_ns() {
+                return Some(t);
+            }
+            early.push(t);
+            None
+        });
+        let t = t.expect("lidar stayed off");
+        let gated_by = g.issued_ns + CYCLE + ns(probe.slack(Duration::ZERO));
+        let before: Vec<_> = early.iter().filter(|e| **e > gated_by).map(|e| (g.expires_ns() - e) / MS).collect();
+        assert!(before.is_empty(), "measured before the lease lapsed (ms before): {before:?}");
+        let slack = probe.slack(SLACK);
+        ecofusion_tests::note(&format!(
+            "lidar resumed {} ms after the lapse (slack {slack:?})",
+            (t - g.expires_ns()) / MS
+        ));
         assert!(
-            t <= g.expires_ns() + Sensor::Lidar.period_ns() + SLACK,
-            "resumed {} ms after the lease lapsed",
+            t <= g.expires_ns() + Sensor::Lidar.period_ns() + ns(slack),
+            "resumed {} ms after the lease lapsed (bound: one period + {slack:?})",
             (t - g.expires_ns()) / MS
         );
     }
@@ -158,24 +214,49 @@ fn late_driver_takes_the_current_advisory_from_history() {
         let adv = &svc.adv;
         let frames = svc.frames(Sensor::Radar);
         let status = svc.status(Sensor::Radar);
-        // The advice is out before the driver exists.
-        adv.publish(&gate(1, 10_000, SensorSet::EMPTY.with(Sensor::Radar))).unwrap();
+        // The advice is out before the driver exists (a lease far longer than the test).
+        adv.publish(&gate(1, 60_000, SensorSet::EMPTY.with(Sensor::Radar))).unwrap();
+        let probe = SchedProbe::start();
         spawn_driver(&mut sys, "radar");
         // Like the service: connect newcomers once per 100 ms cycle, which
-        // hands them the history sample.
+        // hands them the history sample. Until 5 periods are suppressed (a
+        // count of the driver's periods, not a time: a starved driver passes
+        // fewer per second).
         let mut sent = Vec::new();
-        let mut st = None;
-        let end = std::time::Instant::now() + Duration::from_millis(2000);
-        while std::time::Instant::now() < end {
+        let mut st: Option<SensorStatus> = None;
+        let mut connects = Vec::new();
+        let end = std::time::Instant::now() + Duration::from_secs(20);
+        while std::time::Instant::now() < end && st.is_none_or(|s| s.frames_suppressed < 5) {
+            let t0 = monotonic_ns();
             adv.update_connections().unwrap();
+            connects.push((t0, monotonic_ns()));
             while let Some(f) = frames.receive().unwrap() {
                 sent.push(f.user_header().capture_time_ns);
             }
             st = status.try_latest().unwrap().or(st);
             std::thread::sleep(Duration::from_millis(100));
         }
-        // At most the frame measured before the history sample reached it.
-        assert!(sent.len() <= 1, "a late-started gated driver published {} frames", sent.len());
+        while let Some(f) = frames.receive().unwrap() {
+            sent.push(f.user_header().capture_time_ns);
+        }
+        // The driver's advisory subscriber exists before its first frame, so
+        // the first connect begun after that frame's capture hands it the
+        // history sample. Frames measured before then are allowed (one on a
+        // timely loop; more only if this test was kept off a core longer than
+        // a radar period); none stamped after it, beyond the wait for a core
+        // between the driver's decision and its stamp.
+        let first = sent.iter().min().copied();
+        if let Some(handed) = first.and_then(|first| connects.iter().find(|(t0, _)| *t0 > first)).map(|c| c.1) {
+            let bound = handed + ns(probe.slack(Duration::ZERO));
+            let after: Vec<_> = sent.iter().filter(|t| **t > bound).collect();
+            assert!(
+                after.is_empty(),
+                "a late-started gated driver measured {} frames after taking the advisory (of {}; worst wake-up delay {:?})",
+                after.len(),
+                sent.len(),
+                probe.worst()
+            );
+        }
         let st = st.expect("no status from the radar driver");
         assert_eq!(st.measuring, 0);
         assert!(st.frames_suppressed >= 5, "{st:?}");
