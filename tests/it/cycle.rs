@@ -75,12 +75,17 @@ fn deadline_misses_and_failures_are_counted_and_sources_carried() {
     };
     sys.spawn("radar", &driver, &["--sensor", "radar", "--sequence", seq.to_str().unwrap(), "--loop"]);
     let mut frames = Vec::new();
-    let got = wait_for(Duration::from_secs(15), || {
+    // Until enough frames of each kind: an even cycle meets its deadline
+    // unless the loop was kept off a core for the whole 100 ms (then its own
+    // latency says so, checked below), so on a loaded machine it may take
+    // more cycles to see two that met it.
+    let got = wait_for(Duration::from_secs(30), || {
         while let Some(f) = det.try_receive().unwrap() {
             frames.push(f);
         }
         let with_radar = frames.iter().filter(|f| f.sensors_used != 0).count();
-        (with_radar >= 4 && frames.len() >= 12).then_some(())
+        let met = frames.iter().filter(|f| f.deadline_met == 1).count();
+        (with_radar >= 4 && frames.len() >= 12 && met >= 2).then_some(())
     });
     stop.store(true, Ordering::Relaxed);
     let report = server.join().unwrap().unwrap();
@@ -88,7 +93,15 @@ fn deadline_misses_and_failures_are_counted_and_sources_carried() {
     // Failing cycles publish nothing; the others publish, flagged by deadline.
     assert!(frames.iter().all(|f| f.cycle % 5 != 0), "a failed cycle published");
     for f in &frames {
-        assert_eq!(f.deadline_met == 0, f.cycle % 2 == 1, "cycle {} deadline flag {}", f.cycle, f.deadline_met);
+        // Odd cycles sleep past the deadline: always flagged. An even cycle
+        // is flagged only when its measured latency shows it overran (the
+        // loop was starved), never otherwise.
+        if f.cycle % 2 == 1 {
+            assert_eq!(f.deadline_met, 0, "cycle {} slept past its deadline but is not flagged", f.cycle);
+        } else if f.deadline_met == 0 {
+            assert!(f.latency_ms >= 99.0, "cycle {} flagged late with latency {} ms", f.cycle, f.latency_ms);
+            ecofusion_tests::note(&format!("cycle {} ran late on a loaded machine: {} ms", f.cycle, f.latency_ms));
+        }
         assert_eq!(f.detections().len(), 1);
         assert_eq!(f.configuration, 0);
         assert_eq!(f.predicted_loss, 1.5);
