@@ -216,8 +216,18 @@ fn recording_of_a_running_system_reads_back_with_foxglove_schemas() {
         });
         assert!(up.is_some(), "the service never used a camera frame\n{}", sys.logs());
         let topics = "camera_right,radar,lidar,detections,advisory,status";
+        let cam_status = StatusSubscriber::new(&node, &sys.transport.names(), Some(Sensor::CameraRight)).unwrap();
         sys.spawn("record", &ecofusion, &["record", "--out", out.to_str().unwrap(), "--topics", topics]);
-        std::thread::sleep(Duration::from_secs(4));
+        // Record for 60 camera frames (4 s at 15 Hz) counted by the driver
+        // from when the recorder is subscribed, not for 4 s of this test's
+        // clock: a recorder or driver slow to start under load would
+        // otherwise leave a handful of frames in the window.
+        let subscribed = wait_for(Duration::from_secs(30), || sys.errors("record").contains("recording").then_some(()));
+        assert!(subscribed.is_some(), "recorder never started\n{}", sys.logs());
+        let seq_at = |st: &StatusSubscriber| st.latest(Duration::from_secs(1)).unwrap().map(|s| s.last_sequence);
+        let s0 = seq_at(&cam_status).expect("no camera_right status");
+        let window = wait_for(Duration::from_secs(60), || seq_at(&cam_status).filter(|s| *s >= s0 + 60));
+        assert!(window.is_some(), "camera driver stalled\n{}", sys.logs());
         let (ok, stdout) = sys.stop("record");
         assert!(ok, "record failed\n{}", sys.logs());
         let r = report(&stdout);
@@ -246,8 +256,19 @@ fn recording_of_a_running_system_reads_back_with_foxglove_schemas() {
         assert_eq!(rec.indexed_count, rec.stats_count, "message indexes cover every message");
         assert_eq!(r["messages"].as_u64(), Some(rec.total()));
         assert!(rec.metadata.iter().any(|m| m == "ecofusion.recorder"));
-        // Camera at 15 Hz for ~4 s: most frames, not a handful.
-        assert!(rec.count("/camera_right/image") >= 20, "{} camera images", rec.count("/camera_right/image"));
+        // The recorder followed the camera through the 60 frames: it took
+        // them or counted them missed (overwritten while it waited for a
+        // core: losing frames under load is by design, slowing the driver is
+        // not), and wrote every one it took that it did not drop or decimate.
+        let cam = &r["topics"]["/camera_right/image"];
+        let n = |k: &str| cam[k].as_u64().unwrap_or_else(|| panic!("{k} in {cam}"));
+        assert!(n("received") + n("missed") >= 58, "camera stream not followed: {cam}");
+        assert_eq!(n("written") + n("dropped") + n("decimated") + n("malformed"), n("received"), "{cam}");
+        assert_eq!(rec.count("/camera_right/image") as u64, n("written"), "{cam}");
+        if n("missed") + n("dropped") == 0 {
+            // Nothing lost: most frames, not a handful.
+            assert!(n("written") >= 50, "{cam}");
+        }
 
         let images = check_messages(&rec);
         // Annotations belong to the right camera's images: same frame_id on
@@ -385,18 +406,34 @@ fn recorder_keeps_a_frame_slot_for_the_service_and_never_slows_a_driver() {
         // A stopped recorder (as if it could not keep up at all) does not slow the driver.
         while svc_sub.receive().unwrap().is_some() {}
         signal(pid, SIGSTOP);
-        let t0 = Instant::now();
-        let mut got = 0;
-        while t0.elapsed() < Duration::from_millis(1500) {
-            if svc_sub.receive_timeout(Duration::from_millis(100)).unwrap().is_some() {
-                got += 1;
+        // Counted in the driver's own sequence numbers over its own capture
+        // times, not in frames this test received per second of its clock:
+        // the service-side queue holds two frames, so a test kept off a core
+        // under load misses frames the driver did send.
+        let mut span: Option<((u64, u64), (u64, u64))> = None;
+        let window_ns = 1_500_000_000u64;
+        let done = wait_for(Duration::from_secs(20), || {
+            while let Some(f) = svc_sub.receive_timeout(Duration::from_millis(5)).unwrap() {
+                let h = f.user_header();
+                let p = (h.sequence, h.capture_time_ns);
+                span = Some((span.map_or(p, |s| s.0), p));
             }
             while v1.receive().unwrap().is_some() {}
-        }
+            span.filter(|(a, b)| b.1 - a.1 >= window_ns).map(|_| ())
+        });
         signal(pid, SIGCONT);
-        let expect = (Sensor::CameraRight.rate_hz() * 1.5) as u32;
+        let ((s0, t0), (s1, t1)) = span.expect("no camera frame with the recorder stopped");
+        assert!(
+            done.is_some(),
+            "driver stopped with the recorder stopped: {} frames in {} ms",
+            s1 - s0,
+            (t1 - t0) / 1_000_000
+        );
+        let got = s1 - s0;
+        let expect = (Sensor::CameraRight.rate_hz() * (t1 - t0) as f64 / 1e9) as u64;
         note(&format!(
-            "service side received {got} camera frames in 1.5 s with the recorder stopped (driver rate {expect})"
+            "driver sent {got} camera frames in {} ms of its time with the recorder stopped (its rate: {expect})",
+            (t1 - t0) / 1_000_000
         ));
         assert!(got >= expect * 7 / 10, "driver slowed by a stopped recorder: {got} of {expect} frames");
         std::thread::sleep(Duration::from_millis(500));
