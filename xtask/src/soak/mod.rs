@@ -236,6 +236,8 @@ struct Soak {
     injected_drops: [BTreeMap<&'static str, u64>; 4],
     spawned_pids: Vec<u32>,
     service_started: Instant,
+    service_starts: Vec<Instant>,
+    consumer_lives: Vec<(Instant, Option<Instant>)>,
     failures: Vec<String>,
 }
 
@@ -244,8 +246,9 @@ struct Monitor {
     node: Node<Ipc>,
     detections: DetectionSubscriber,
     status: Vec<(Sensor, StatusSubscriber)>,
-    /// Recent detections: (receive time, publish time, capture time per sensor).
+    /// Recent detections: (publish time, capture time per sensor).
     dets: std::collections::VecDeque<(u64, [u64; 4])>,
+    /// Publish time of the last detection.
     last_det_ns: u64,
     max_gap_ns: u64,
     /// Recent status: (sensor, status).
@@ -282,11 +285,15 @@ impl Monitor {
 
     fn pump(&mut self) {
         while let Ok(Some(d)) = self.detections.try_receive() {
-            let now = monotonic_ns();
-            if self.last_det_ns != 0 {
-                self.max_gap_ns = self.max_gap_ns.max(now - self.last_det_ns);
+            // The service's own publish times: a pause of the soak itself
+            // (a slow loan under load) is not a pause of the service.
+            // Only between consecutive cycles: a detection this subscriber
+            // missed (its queue overflowed while the soak was busy) is no pause.
+            let t = d.publish_time_ns;
+            if self.last_det_ns != 0 && self.last_cycle.is_some_and(|c| d.cycle == c + 1) {
+                self.max_gap_ns = self.max_gap_ns.max(t.saturating_sub(self.last_det_ns));
             }
-            self.last_det_ns = now;
+            self.last_det_ns = t;
             self.seen += 1;
             if let Some(c) = self.last_cycle
                 && d.cycle <= c
@@ -315,10 +322,10 @@ impl Monitor {
         self.last_cycle = None;
     }
 
-    /// Starts measuring the longest pause between detections.
+    /// Starts measuring the longest pause between detections (by their
+    /// publish times) from the last one published before now.
     fn reset_gap(&mut self) {
         self.pump();
-        self.last_det_ns = monotonic_ns();
         self.max_gap_ns = 0;
     }
 
@@ -391,6 +398,7 @@ impl Soak {
         self.service.id = Some(id);
         self.service.lives.push(path);
         self.service_started = Instant::now();
+        self.service_starts.push(self.service_started);
         Ok(())
     }
 
@@ -425,6 +433,7 @@ impl Soak {
         self.spawned_pids.push(self.sup.pid(id));
         self.consumer.id = Some(id);
         self.consumer.lives.push(out);
+        self.consumer_lives.push((Instant::now(), None));
         Ok(())
     }
 
@@ -548,6 +557,9 @@ impl Soak {
             FaultKind::KillConsumer => {
                 let id = self.consumer.id.take().ok_or_else(|| Error::Soak("consumer not running".into()))?;
                 self.kill9(id);
+                if let Some(l) = self.consumer_lives.last_mut() {
+                    l.1 = Some(Instant::now());
+                }
                 self.wait(f.hold);
                 let t = Instant::now();
                 self.start_consumer()?;
@@ -620,6 +632,8 @@ impl Soak {
         let names = self.transport.names();
         let max = s.geometry().max_payload_bytes();
         let p = FramePublisher::new(&node, &names.frames(s), &names.frame_events(s), max).map_err(e)?;
+        // Give the service's subscriber a moment to connect to the new publisher.
+        self.wait(Duration::from_millis(100));
         let good = |seq: u64, t: u64| match s.geometry() {
             SensorGeometry::Image { width, height, .. } => FrameHeader::image(s, seq, t, width, height),
             SensorGeometry::Points { .. } => FrameHeader::points(s, seq, t, 1000),
@@ -627,6 +641,7 @@ impl Soak {
         let len = good(0, 0).expected_payload_len().unwrap_or(0);
         let other = Sensor::ALL[(s.index() + 1) % 4];
         let mut first_seq = 0;
+        let mut first_delivered = false;
         // (header edit, payload length, drop reason expected)
         for step in 0..5 {
             let n = if step == 1 { len - 1 } else { len };
@@ -659,9 +674,15 @@ impl Soak {
             *loan.header_mut() = h;
             let (_, reached) = loan.send_counted().map_err(e)?;
             let c = &mut self.injected[s.index()];
+            if step == 0 {
+                first_delivered = reached > 0;
+            }
             if reached > 0 {
                 c.delivered += 1;
-                if let Some(r) = reason {
+                // Going back is only a drop if the frame it goes back to arrived
+                // (a brand-new publisher's first send may reach nobody yet).
+                let expected = if step == 4 && !first_delivered { None } else { reason };
+                if let Some(r) = expected {
                     *self.injected_drops[s.index()].entry(r).or_default() += 1;
                 }
             } else {
@@ -740,6 +761,8 @@ pub fn run(ws: &Workspace, args: &SoakArgs) -> Result<Summary> {
         injected_drops: Default::default(),
         spawned_pids: Vec::new(),
         service_started: Instant::now(),
+        service_starts: Vec::new(),
+        consumer_lives: Vec::new(),
         failures: Vec::new(),
     };
     let total = Duration::from_secs_f64(args.minutes * 60.0);
@@ -914,6 +937,27 @@ fn finish(
             ));
         }
     }
+    // What the consumer printed: its cycle numbers go back only where a service restarted.
+    for (k, path) in s.consumer.lives.iter().enumerate() {
+        let (from, to) = s.consumer_lives.get(k).copied().unwrap_or((started, None));
+        let restarts = s.service_starts.iter().filter(|t| **t > from && to.is_none_or(|e| **t < e)).count();
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        let mut last = None;
+        let mut back = 0;
+        for line in text.lines() {
+            // A line cut by kill -9 is not a frame the consumer saw.
+            let Ok(l) = serde_json::from_str::<EchoLine>(line) else { continue };
+            if last.is_some_and(|c| l.cycle <= c) {
+                back += 1;
+            }
+            last = Some(l.cycle);
+        }
+        if back > restarts {
+            failures.push(format!(
+                "consumer life {k}: cycle numbers went back {back} times, the service restarted {restarts} times"
+            ));
+        }
+    }
     if s.monitor.backwards > 0 {
         failures.push(format!("{} detection frames went back in cycle number", s.monitor.backwards));
     }
@@ -995,6 +1039,12 @@ fn finish(
         shm_left,
         failures,
     })
+}
+
+/// The one field of `ecofusion echo detections`' JSON lines the soak reads.
+#[derive(serde::Deserialize)]
+struct EchoLine {
+    cycle: u64,
 }
 
 /// Running (not a zombie).
