@@ -195,7 +195,10 @@ fn interrupt_and_wait(c: &mut Child) -> bool {
         return st.success();
     }
     sigint(c.id());
-    let end = Instant::now() + Duration::from_secs(10);
+    // A clean shutdown may first finish work in hand (a recorder encodes
+    // the frames it queued, about a second each on a loaded machine), so
+    // this is generous: it only bounds a child that ignores SIGINT.
+    let end = Instant::now() + Duration::from_secs(120);
     while Instant::now() < end {
         if let Ok(Some(st)) = c.try_wait() {
             return st.success();

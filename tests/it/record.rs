@@ -39,6 +39,13 @@ fn spawn_drivers(sys: &mut System, driver: &Path, seq: &Path, sensors: &[&str]) 
 }
 
 /// The recorder's JSON report (last stdout line).
+/// How long a recorder may take to write a given amount or to finish. Its
+/// speed is CPU-bound (PNG encoding takes most of a second per image in a
+/// debug build on a loaded 2-core machine), so load stretches it by any
+/// factor; this only bounds a recorder that hangs, and a passing run never
+/// waits for it.
+const RECORDER_PATIENCE: Duration = Duration::from_secs(180);
+
 fn report(stdout: &str) -> Value {
     let line = stdout.lines().last().unwrap_or_else(|| panic!("record printed nothing"));
     serde_json::from_str(line).unwrap_or_else(|e| panic!("report `{line}`: {e}"))
@@ -319,7 +326,7 @@ fn recordings_ended_by_sigint_seconds_or_kill9_stay_readable() {
         let args = ["record", "--out", a.to_str().unwrap(), "--topics", topics, "--image-format", "png"];
         sys.spawn("rec-int", &ecofusion, &args);
         let grown =
-            wait_for(Duration::from_secs(20), || std::fs::metadata(&a).ok().filter(|m| m.len() > 200_000).map(|_| ()));
+            wait_for(RECORDER_PATIENCE, || std::fs::metadata(&a).ok().filter(|m| m.len() > 200_000).map(|_| ()));
         assert!(grown.is_some(), "the recorder wrote nothing\n{}", sys.logs());
         let (ok, stdout) = sys.stop("rec-int");
         assert!(ok, "record after SIGINT\n{}", sys.logs());
@@ -338,7 +345,7 @@ fn recordings_ended_by_sigint_seconds_or_kill9_stay_readable() {
             &ecofusion,
             &["record", "--out", b.to_str().unwrap(), "--topics", topics, "--seconds", "1.5"],
         );
-        assert_eq!(sys.wait_exit("rec-sec", Duration::from_secs(20)), Some(true), "{}", sys.logs());
+        assert_eq!(sys.wait_exit("rec-sec", RECORDER_PATIENCE), Some(true), "{}", sys.logs());
         assert!(t0.elapsed() >= Duration::from_millis(1500));
         let rec = read_back(&b);
         assert!(rec.count("/camera_right/image") > 0);
@@ -349,7 +356,7 @@ fn recordings_ended_by_sigint_seconds_or_kill9_stay_readable() {
         let c = sys.root.join("kill9.mcap");
         let pid = sys.spawn("rec-kill", &ecofusion, &["record", "--out", c.to_str().unwrap(), "--topics", topics]);
         let flushed =
-            wait_for(Duration::from_secs(20), || std::fs::metadata(&c).ok().filter(|m| m.len() > 400_000).map(|_| ()));
+            wait_for(RECORDER_PATIENCE, || std::fs::metadata(&c).ok().filter(|m| m.len() > 400_000).map(|_| ()));
         assert!(flushed.is_some(), "{}", sys.logs());
         std::thread::sleep(Duration::from_millis(1300));
         signal(pid, SIGKILL);
@@ -387,7 +394,7 @@ fn recorder_keeps_a_frame_slot_for_the_service_and_never_slows_a_driver() {
             &ecofusion,
             &["record", "--out", a.to_str().unwrap(), "--topics", "camera_right,status", "--seconds", "1"],
         );
-        assert_eq!(sys.wait_exit("rec-a", Duration::from_secs(20)), Some(true), "{}", sys.logs());
+        assert_eq!(sys.wait_exit("rec-a", RECORDER_PATIENCE), Some(true), "{}", sys.logs());
         let r = report(&sys.output("rec-a"));
         assert!(r["skipped"]["/camera_right/image"].as_str().is_some_and(|s| s.contains("left for")), "{r}");
         let rec = read_back(&a);
@@ -401,7 +408,7 @@ fn recorder_keeps_a_frame_slot_for_the_service_and_never_slows_a_driver() {
         // With the service subscribed, the recorder may take the last slot.
         let b = sys.root.join("paused.mcap");
         let pid = sys.spawn("rec-b", &ecofusion, &["record", "--out", b.to_str().unwrap(), "--topics", "camera_right"]);
-        let up = wait_for(Duration::from_secs(20), || std::fs::metadata(&b).ok().filter(|m| m.len() > 100_000));
+        let up = wait_for(RECORDER_PATIENCE, || std::fs::metadata(&b).ok().filter(|m| m.len() > 100_000));
         assert!(up.is_some(), "{}", sys.logs());
         // A stopped recorder (as if it could not keep up at all) does not slow the driver.
         while svc_sub.receive().unwrap().is_some() {}
@@ -435,7 +442,13 @@ fn recorder_keeps_a_frame_slot_for_the_service_and_never_slows_a_driver() {
             "driver sent {got} camera frames in {} ms of its time with the recorder stopped (its rate: {expect})",
             (t1 - t0) / 1_000_000
         ));
-        assert!(got >= expect * 7 / 10, "driver slowed by a stopped recorder: {got} of {expect} frames");
+        // A driver held up by the stopped recorder stalls once its queue and
+        // loans are used up (a few frames) and cannot reach the 1.5 s span
+        // above at all; one throttled by it would send a fraction. Half the
+        // rate leaves room for the periods a loaded machine costs the driver
+        // (it skips a frame when it wakes more than a period late; 70% of
+        // the rate was the worst seen with 4 CPU hogs beside the test).
+        assert!(got >= expect / 2, "driver slowed by a stopped recorder: {got} of {expect} frames");
         std::thread::sleep(Duration::from_millis(500));
         let (ok, stdout) = sys.stop("rec-b");
         assert!(ok, "{}", sys.logs());
