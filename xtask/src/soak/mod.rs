@@ -53,6 +53,10 @@ pub struct Bounds {
     pub lease_ms: u64,
     /// Added to every bound below for scheduling on a loaded machine.
     pub margin_ms: u64,
+    /// Added instead where the measure includes starting a process (exec,
+    /// linking, iceoryx2 set-up): measured up to 2.4 s for the service with
+    /// the machine at load average 12.
+    pub restart_margin_ms: u64,
     /// After a service restart, detections resume within this.
     pub detections_resume_ms: u64,
     /// A stopped service that continues publishes again within this.
@@ -75,6 +79,7 @@ impl Default for Bounds {
         Self {
             lease_ms: 1000,
             margin_ms: 300,
+            restart_margin_ms: 1500,
             detections_resume_ms: 2000,
             service_continue_ms: 500,
             frame_used_ms: 100,
@@ -482,8 +487,9 @@ impl Soak {
         }
     }
 
-    fn record(&mut self, what: &str, ms: Option<f64>, bound_ms: u64) {
-        let bound = (bound_ms + self.bounds.margin_ms) as f64;
+    /// Records one recovery against `bound_ms` plus `margin_ms`.
+    fn record(&mut self, what: &str, ms: Option<f64>, bound_ms: u64, margin_ms: u64) {
+        let bound = (bound_ms + margin_ms) as f64;
         let v = ms.unwrap_or(f64::INFINITY);
         self.recoveries.entry(what.to_owned()).or_default().push((v, bound));
     }
@@ -494,16 +500,27 @@ impl Soak {
         let b = self.bounds;
         if WANTED.contains(&s) {
             let r = self.wait_for(Duration::from_secs(6), |m| m.first_use_after(s, t));
-            self.record(kind.name(), r.map(|(p, c)| (p.saturating_sub(c)) as f64 / MS as f64), b.frame_used_ms);
+            self.record(
+                kind.name(),
+                r.map(|(p, c)| (p.saturating_sub(c)) as f64 / MS as f64),
+                b.frame_used_ms,
+                b.margin_ms,
+            );
             self.record(
                 "driver_back_to_frame_used",
                 r.map(|(p, _)| (p.saturating_sub(t)) as f64 / MS as f64),
                 b.driver_up_ms,
+                b.restart_margin_ms,
             );
         } else {
             let r = self.wait_for(Duration::from_secs(6), |m| m.first_status_after(s, t, None));
             let what = format!("{}_unwanted_sensor_heard", kind.name());
-            self.record(&what, r.map(|x| (x.saturating_sub(t)) as f64 / MS as f64), b.driver_up_ms);
+            self.record(
+                &what,
+                r.map(|x| (x.saturating_sub(t)) as f64 / MS as f64),
+                b.driver_up_ms,
+                b.restart_margin_ms,
+            );
         }
     }
 
@@ -511,7 +528,7 @@ impl Soak {
         self.monitor.pump();
         let gap = self.monitor.max_gap_ns as f64 / MS as f64;
         let b = self.bounds.serving_gap_ms;
-        self.record(what, Some(gap), b);
+        self.record(what, Some(gap), b, self.bounds.margin_ms);
     }
 
     fn inject(&mut self, f: Fault) -> Result<()> {
@@ -546,13 +563,19 @@ impl Soak {
                         "gated_driver_measures_after_service_kill",
                         r.map(|x| (x - t0) as f64 / MS as f64),
                         bound,
+                        b.margin_ms,
                     );
                 }
                 self.cleanup_dead();
                 let t1 = monotonic_ns();
                 self.start_service()?;
                 let r = self.wait_for(Duration::from_secs(6), |m| m.first_detection_after(t1));
-                self.record(f.kind.name(), r.map(|x| (x - t1) as f64 / MS as f64), b.detections_resume_ms);
+                self.record(
+                    f.kind.name(),
+                    r.map(|x| (x - t1) as f64 / MS as f64),
+                    b.detections_resume_ms,
+                    b.restart_margin_ms,
+                );
             }
             FaultKind::KillConsumer => {
                 let id = self.consumer.id.take().ok_or_else(|| Error::Soak("consumer not running".into()))?;
@@ -567,7 +590,7 @@ impl Soak {
                 let r = self.wait_for(Duration::from_secs(6), |_| {
                     std::fs::read_to_string(&out).ok().filter(|s| s.contains('\n')).map(|_| t.elapsed())
                 });
-                self.record(f.kind.name(), r.map(|d| d.as_secs_f64() * 1e3), b.consumer_ms);
+                self.record(f.kind.name(), r.map(|d| d.as_secs_f64() * 1e3), b.consumer_ms, b.restart_margin_ms);
             }
             FaultKind::StopDriver | FaultKind::Silent => {
                 let id = self.drivers[i].id.ok_or_else(|| Error::Soak("driver not running".into()))?;
@@ -593,7 +616,7 @@ impl Soak {
                 let t = monotonic_ns();
                 signal(pid, libc::SIGCONT);
                 let r = self.wait_for(Duration::from_secs(5), |m| m.first_detection_after(t));
-                self.record(f.kind.name(), r.map(|x| (x - t) as f64 / MS as f64), b.service_continue_ms);
+                self.record(f.kind.name(), r.map(|x| (x - t) as f64 / MS as f64), b.service_continue_ms, b.margin_ms);
                 if self.sup.exited(id).is_some() {
                     self.failures.push("the service did not survive SIGSTOP/SIGCONT".into());
                 }
