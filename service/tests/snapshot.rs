@@ -91,9 +91,12 @@ fn late_fusion_snapshot_of_the_fixture_draws_the_fixture_boxes() {
     assert_eq!(s["configuration"], "radar+camera_left+camera_right+lidar");
     assert_eq!(s["scene"], "fog");
     assert_eq!(s["overrun_stage"], serde_json::Value::Null);
-    // Every BEV box of the radar and lidar branches (three each) and the one radar annotation of frame 1.
+    // Every BEV box of the radar and lidar branches (three each); the one radar annotation of
+    // frame 1 in BEV and, projected, in the camera: RADIATE's camera ground truth, which the
+    // fixture (no sensor truth file) has too.
     assert_eq!(s["bev_boxes_drawn"], 6);
-    assert_eq!(s["truth_drawn"], 1);
+    assert_eq!(s["truth_drawn"], 2);
+    assert!(s["ground_truth"].as_str().unwrap().contains("no sensor truth"), "{s}");
     assert!(s["detections_drawn"].as_u64().unwrap() >= 3, "{s}");
 
     let img = Png::read(&png_path);
