@@ -37,13 +37,13 @@ pub mod record;
 pub mod sensor;
 pub mod transport;
 
+pub use counters::{CounterFile, read_counters};
 pub use frames::{FrameLoan, FramePublisher, FrameSample, FrameSubscriber};
 pub use messages::{
     AdvisoryPublisher, AdvisorySubscriber, ContextPublisher, ContextSubscriber, DetectionPublisher,
     DetectionSubscriber, MessagePublisher, StatusPublisher, StatusSubscriber, Subscription, Topic,
 };
 pub use sensor::{EnergyMeter, MeasureDecision, SensorPublisher};
-pub use counters::{CounterFile, read_counters};
 pub use transport::{ACCESS_ENV, Ipc, NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, SegmentAccess, Transport};
 
 /// What can go wrong talking to the shared-memory bus.

@@ -266,7 +266,12 @@ mod tests {
             for (g, e) in got.iter().zip(&c.expected) {
                 assert_eq!((g.id, g.class.label(), g.difficult), (e.id, e.label, e.difficult), "{}", c.name);
                 for k in 0..4 {
-                    assert!((g.bbox[k] as f64 - e.bbox[k]).abs() <= f.tolerance_px, "{}: {g:?} vs {:?}", c.name, e.bbox);
+                    assert!(
+                        (g.bbox[k] as f64 - e.bbox[k]).abs() <= f.tolerance_px,
+                        "{}: {g:?} vs {:?}",
+                        c.name,
+                        e.bbox
+                    );
                 }
             }
         }
