@@ -259,7 +259,6 @@ def test_incomplete_cache_is_not_listed(fake, tmp_path):
 # On disk, through the project's reader (ecofusion_models.radiate)
 # ---------------------------------------------------------------------------
 
-import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -297,20 +296,9 @@ def test_fixture_sequence_through_the_reader():
         assert cam.labels.tolist() == [b["label"] for b in ref]
 
 
-def _simulator() -> list[str] | None:
-    if os.environ.get("ECOFUSION_SIM"):
-        return os.environ["ECOFUSION_SIM"].split()
-    for p in (REPO / "target" / "release" / "ecofusion-sim", REPO / "target" / "debug" / "ecofusion-sim"):
-        if p.is_file() and os.access(p, os.X_OK):
-            return [str(p)]
-    return None
-
-
 @pytest.fixture(scope="module")
-def sim_data(tmp_path_factory):
-    sim = _simulator()
-    if sim is None:
-        pytest.skip("no ecofusion-sim binary (cargo build --release -p ecofusion-drivers, or set ECOFUSION_SIM)")
+def sim_data(tmp_path_factory, simulator):
+    sim = simulator
     root = tmp_path_factory.mktemp("sim")
     for scene, seed in (("fog", 1), ("city", 2)):
         out = root / f"{scene}_{seed}_0"

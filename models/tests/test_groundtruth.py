@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import doctest
 import json
-import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -22,7 +21,6 @@ import pytest
 from ecofusion_models import dataset as ds
 from ecofusion_models import evaluate, fusion, geometry, groundtruth, radiate, testvectors
 
-REPO = Path(__file__).resolve().parents[2]
 SCENES = ("city", "fog", "junction", "motorway", "night", "rain", "rural", "snow")
 
 
@@ -53,20 +51,9 @@ def test_sensor_truth_only_adds_difficult():
     assert more[:1] == alone and more[1] == {"id": 9, "label": 4, "bbox": other["bbox"], "difficult": True}
 
 
-def _simulator() -> list[str] | None:
-    if os.environ.get("ECOFUSION_SIM"):
-        return os.environ["ECOFUSION_SIM"].split()
-    for p in (REPO / "target" / "release" / "ecofusion-sim", REPO / "target" / "debug" / "ecofusion-sim"):
-        if p.is_file() and os.access(p, os.X_OK):
-            return [str(p)]
-    return None
-
-
 @pytest.fixture(scope="module")
-def scenes(tmp_path_factory) -> Path:
-    sim = _simulator()
-    if sim is None:
-        pytest.skip("no ecofusion-sim binary (cargo build --release -p ecofusion-drivers, or set ECOFUSION_SIM)")
+def scenes(tmp_path_factory, simulator) -> Path:
+    sim = simulator
     root = tmp_path_factory.mktemp("gt")
     for i, scene in enumerate(SCENES):
         out = root / f"{scene}_{40 + i}_0"

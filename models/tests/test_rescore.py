@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -16,15 +15,6 @@ REPO = Path(__file__).resolve().parents[2]
 TINY_PACK = REPO / "service" / "tests" / "fixtures" / "tiny-pack"
 
 
-def _simulator() -> list[str] | None:
-    if os.environ.get("ECOFUSION_SIM"):
-        return os.environ["ECOFUSION_SIM"].split()
-    for p in (REPO / "target" / "release" / "ecofusion-sim", REPO / "target" / "debug" / "ecofusion-sim"):
-        if p.is_file() and os.access(p, os.X_OK):
-            return [str(p)]
-    return None
-
-
 def test_missing_pack_names_the_path_and_the_fix(tmp_path):
     with pytest.raises(rescore.RescoreError, match=r"manifest\.json: missing .*cargo xtask train"):
         rescore.PackRunner(tmp_path)
@@ -35,10 +25,8 @@ def test_no_test_sequence_is_a_clear_error(tmp_path):
         rescore.test_sequences(tmp_path)
 
 
-def test_rescore_writes_scenes_and_says_which_ground_truth(tmp_path):
-    sim = _simulator()
-    if sim is None:
-        pytest.skip("no ecofusion-sim binary (cargo build --release -p ecofusion-drivers, or set ECOFUSION_SIM)")
+def test_rescore_writes_scenes_and_says_which_ground_truth(tmp_path, simulator):
+    sim = simulator
     if not TINY_PACK.is_dir():
         pytest.skip("service/tests/fixtures/tiny-pack not in this checkout")
     data = tmp_path / "data"
