@@ -179,17 +179,6 @@ impl Sequence {
         };
         Ok(CameraGroundTruth { camera_index, boxes: camera_ground_truth(&annotated, truth), source })
     }
-
-    /// The radar frame whose synchronised right-camera frame is
-    /// `camera_index` (the first such in time order): the frame whose ground
-    /// truth a cycle scored on that camera frame is scored against. `None`
-    /// when no radar frame pairs with it (cameras run faster than the radar).
-    pub fn radar_frame_for_camera(&self, camera_index: u32) -> Option<u32> {
-        self.frames(Sensor::Radar)
-            .iter()
-            .map(|r| r.index)
-            .find(|&r| self.sync(r).get(Sensor::CameraRight).is_some_and(|f| f.index == camera_index))
-    }
 }
 
 #[cfg(test)]
