@@ -8,7 +8,12 @@ service, then
    ``DIR/parity.json`` at export (and, with ``--checkpoint``, with a live PyTorch run of that
    checkpoint): stem features within 1e-4 (absolute), the same detections (labels equal,
    scores within 1e-4, boxes within 0.01 px), gate losses within 1e-4, and records the
-   measured largest differences in ``parity.json["export_parity"]``;
+   measured largest differences in ``parity.json["export_parity"]``. Detections are compared
+   as sets (:func:`match_detections`): where two scores lie within the bound, float error
+   may exchange their order and so what NMS and the top-k cut keep, which is counted in
+   ``export_parity["near_ties"]``, not failed; a fused configuration whose inputs hold such
+   a near tie is counted as undecidable and not compared (an untrained pack's branches give
+   many equal scores; a trained one, few or none);
 2. **pipeline reference** (issue 5): runs the Python pipeline (BEV->camera projection of
    :func:`ecofusion_models.fusion.branch_to_camera`, weighted boxes fusion via
    ``ensemble_boxes`` with the parameters of docs/design.md §5) on the *ONNX Runtime* branch outputs, for
@@ -300,20 +305,185 @@ def _max_abs(a, b) -> float:
     return float(np.max(np.abs(a.reshape(b.shape) - b)))
 
 
-def _cmp_dets(what: str, a: dict, b: dict, score_tol: float, box_tol: float, problems: list[str], worst: dict, key: str) -> None:
-    la, lb = np.asarray(a["labels"]), np.asarray(b["labels"])
-    if la.shape != lb.shape or not np.array_equal(la, lb):
-        problems.append(f"{what}: labels {la.tolist()[:10]}... vs {lb.tolist()[:10]}... ({la.size} vs {lb.size})")
+def _box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+#: Two detections that non-maximum suppression could have exchanged overlap at least this much
+#: (the RoI heads' NMS threshold, ``nets.branches.DetBranch``).
+NMS_IOU = 0.5
+#: Two detections closer than this (px, any coordinate) are one candidate, not two exchanged.
+EXCHANGE_PX = 1.0
+#: At most this share of a list's detections (and at least one) may be exchanged at near ties:
+#: float error exchanges a few; an export defect moves most of them.
+MAX_EXCHANGED = 0.1
+
+
+def match_detections(a: dict, b: dict, score_tol: float, box_tol: float, exchanges: bool = True) -> dict:
+    """Matches two detection lists as sets, as float error allows them to differ.
+
+    Float error (PyTorch against ONNX Runtime, one CPU against another) moves scores by up to
+    ``score_tol`` and boxes by up to ``box_tol``; it cannot move a detection further, but where
+    two scores lie within ``score_tol`` it may exchange their order, and with it which one
+    non-maximum suppression keeps and which ones the top-k cut keeps. So:
+
+    1. the order is free: each detection of ``a`` is paired with an unpaired one of ``b`` of the
+       same label, score within ``score_tol`` and box within ``box_tol`` (closest box first);
+    2. with ``exchanges``, a detection left over on each side is an *exchange* when both have
+       the same label and scores within ``score_tol``, are different candidates (boxes at least
+       ``EXCHANGE_PX`` apart: float error moves a box by ``box_tol`` at most) and either overlap
+       as NMS would have compared them (IoU >= ``NMS_IOU``) or both sit at the bottom of lists of
+       equal length (within ``score_tol`` of each list's lowest score: the top-k cut);
+    3. anything else left over is a real difference.
+
+    Without ``exchanges`` (two runs of one pipeline on the same inputs) only step 1 applies.
+
+    Returns ``pairs`` (index pairs of step 1), ``exchanged`` (pairs of step 2), ``only_a`` and
+    ``only_b`` (indices left over).
+
+    >>> a = {"boxes": [[0, 0, 10, 10], [50, 50, 60, 60]], "scores": [0.5, 0.5], "labels": [1, 1]}
+    >>> b = {"boxes": [[50, 50, 60, 60], [0, 0, 10, 10]], "scores": [0.50001, 0.5], "labels": [1, 1]}
+    >>> m = match_detections(a, b, 1e-4, 0.01)
+    >>> m["pairs"], m["only_a"], m["only_b"]
+    ([(0, 1), (1, 0)], [], [])
+    >>> b["boxes"][0] = [200, 200, 210, 210]  # moved far: not float error, and no near tie explains it
+    >>> b["scores"] = [0.7, 0.5]
+    >>> m = match_detections(a, b, 1e-4, 0.01)
+    >>> m["only_a"], m["only_b"]
+    ([1], [0])
+    """
+    la, lb = np.asarray(a["labels"]).reshape(-1), np.asarray(b["labels"]).reshape(-1)
+    sa, sb = np.asarray(a["scores"], dtype=np.float64).reshape(-1), np.asarray(b["scores"], dtype=np.float64).reshape(-1)
+    ba = np.asarray(a["boxes"], dtype=np.float64).reshape(-1, 4)
+    bb = np.asarray(b["boxes"], dtype=np.float64).reshape(-1, 4)
+    free = set(range(len(lb)))
+    pairs: list[tuple[int, int]] = []
+    left_a: list[int] = []
+    for i in range(len(la)):
+        best, best_d = None, np.inf
+        for j in free:
+            if lb[j] != la[i] or abs(sb[j] - sa[i]) > score_tol:
+                continue
+            d = float(np.max(np.abs(bb[j] - ba[i])))
+            if d <= box_tol and d < best_d:
+                best, best_d = j, d
+        if best is None:
+            left_a.append(i)
+        else:
+            free.discard(best)
+            pairs.append((i, best))
+    left_b = sorted(free)
+    floor_a = sa.min() if len(sa) else np.inf
+    floor_b = sb.min() if len(sb) else np.inf
+    exchanged: list[tuple[int, int]] = []
+    only_a: list[int] = []
+    for i in left_a if exchanges else []:
+        pick = None
+        for j in left_b:
+            if lb[j] != la[i] or abs(sb[j] - sa[i]) > score_tol or np.max(np.abs(bb[j] - ba[i])) < EXCHANGE_PX:
+                continue
+            at_cut = len(la) == len(lb) and sa[i] - floor_a <= score_tol and sb[j] - floor_b <= score_tol
+            if at_cut or _box_iou(ba[i], bb[j]) >= NMS_IOU:
+                pick = j
+                break
+        if pick is None:
+            only_a.append(i)
+        else:
+            left_b.remove(pick)
+            exchanged.append((i, pick))
+    if not exchanges:
+        only_a = left_a
+    return {"pairs": pairs, "exchanged": exchanged, "only_a": only_a, "only_b": left_b}
+
+
+def _cmp_dets(
+    what: str, a: dict, b: dict, score_tol: float, box_tol: float, problems: list[str], worst: dict, key: str, exchanges: bool = True
+) -> None:
+    """Appends to ``problems`` what :func:`match_detections` cannot explain by float error."""
+    m = match_detections(a, b, score_tol, box_tol, exchanges)
+    allowed = max(1, int(MAX_EXCHANGED * max(len(m["pairs"]) + len(m["exchanged"]), 1)))
+    if len(m["exchanged"]) > allowed:
+        problems.append(f"{what}: {len(m['exchanged'])} detections exchanged at near ties, more than float error explains ({allowed})")
+        return
+    if m["only_a"] or m["only_b"]:
+        la, lb = np.asarray(a["labels"]).reshape(-1), np.asarray(b["labels"]).reshape(-1)
+        problems.append(
+            f"{what}: {len(m['only_a'])} of {la.size} detections without a counterpart among the other's {lb.size} "
+            f"(labels {la[m['only_a']].tolist()[:10]} vs {lb[m['only_b']].tolist()[:10]}; "
+            f"scores within {score_tol}, boxes within {box_tol} px)"
+        )
         worst["label_mismatches"] = worst.get("label_mismatches", 0) + 1
         return
-    ds = _max_abs(a["scores"], b["scores"])
-    db = _max_abs(np.asarray(a["boxes"]).reshape(-1, 4), np.asarray(b["boxes"]).reshape(-1, 4))
+    if m["exchanged"]:
+        worst[f"{key}_exchanged"] = worst.get(f"{key}_exchanged", 0) + len(m["exchanged"])
+    sa, sb = np.asarray(a["scores"], dtype=np.float64).reshape(-1), np.asarray(b["scores"], dtype=np.float64).reshape(-1)
+    ba = np.asarray(a["boxes"], dtype=np.float64).reshape(-1, 4)
+    bb = np.asarray(b["boxes"], dtype=np.float64).reshape(-1, 4)
+    ds = max((abs(sa[i] - sb[j]) for i, j in m["pairs"]), default=0.0)
+    db = max((float(np.max(np.abs(ba[i] - bb[j]))) for i, j in m["pairs"]), default=0.0)
     worst[f"{key}_scores"] = max(worst.get(f"{key}_scores", 0.0), ds)
     worst[f"{key}_boxes_px"] = max(worst.get(f"{key}_boxes_px", 0.0), db)
-    if ds > score_tol:
-        problems.append(f"{what}: scores differ by {ds:.3g} > {score_tol}")
-    if db > box_tol:
-        problems.append(f"{what}: boxes differ by {db:.3g} px > {box_tol}")
+
+
+def _overlap_components(boxes: np.ndarray) -> np.ndarray:
+    """Component index per box of the graph "boxes overlap" (positive intersection area)."""
+    n = len(boxes)
+    ix = np.minimum(boxes[:, None, 2], boxes[None, :, 2]) - np.maximum(boxes[:, None, 0], boxes[None, :, 0])
+    iy = np.minimum(boxes[:, None, 3], boxes[None, :, 3]) - np.maximum(boxes[:, None, 1], boxes[None, :, 1])
+    adj = (ix > 0) & (iy > 0)
+    comp = np.full(n, -1)
+    for start in range(n):
+        if comp[start] >= 0:
+            continue
+        comp[start] = start
+        todo = [start]
+        while todo:
+            k = todo.pop()
+            for m in np.flatnonzero(adj[k] & (comp < 0)):
+                comp[m] = start
+                todo.append(m)
+    return comp
+
+
+def undecidable(cfg: Sequence[int], branches: dict, tol: float) -> bool:
+    """Whether float error of ``tol`` in the scores could change a fused configuration.
+
+    Weighted boxes fusion visits a label's boxes in score order and each joins the cluster it
+    overlaps best: two inputs of one label whose scores lie within ``tol`` may be visited in
+    either order, which can build other clusters when they overlap, directly or through
+    other boxes of that label (one connected group of overlapping camera-frame boxes). Such a
+    configuration is counted, not compared. ``branches``: native-frame detections per branch
+    name, as in ``parity.json``.
+
+    >>> z = {"boxes": [], "scores": [], "labels": []}
+    >>> br = {b: z for b in BRANCHES}
+    >>> br["camera_right"] = {"boxes": [[0, 0, 10, 10], [5, 0, 15, 10], [100, 0, 110, 10]], "scores": [0.5, 0.5, 0.6], "labels": [1, 1, 1]}
+    >>> undecidable([2], br, 1e-4)
+    True
+    >>> br["camera_right"]["boxes"][1] = [50, 0, 60, 10]  # tied but apart: either order fuses the same
+    >>> undecidable([2], br, 1e-4)
+    False
+    """
+    dets = [to_camera(BRANCHES[i], np.asarray(branches[BRANCHES[i]]["boxes"], dtype=np.float64).reshape(-1, 4),
+                      branches[BRANCHES[i]]["scores"], branches[BRANCHES[i]]["labels"]) for i in cfg]
+    if not dets:
+        return False
+    boxes = np.concatenate([d.boxes for d in dets]).reshape(-1, 4)
+    scores = np.concatenate([d.scores for d in dets])
+    labels = np.concatenate([d.labels for d in dets])
+    for lab in np.unique(labels):
+        sel = labels == lab
+        comp = _overlap_components(boxes[sel])
+        s = scores[sel]
+        order = np.argsort(s, kind="stable")
+        near = np.flatnonzero(np.diff(s[order]) <= tol)
+        if any(comp[order[k]] == comp[order[k + 1]] for k in near):
+            return True
+    return False
 
 
 def _cmp_features(ref: dict, got: dict, tol: float, problems: list[str], worst: dict, what: str = "features") -> None:
@@ -332,7 +502,10 @@ def compare(ref: dict, got: dict, tol: dict = TOLERANCE, worst: dict | None = No
     """Mismatches between two ``parity.json``-form documents (empty: parity holds).
 
     ``worst``, if given, receives the largest differences seen (``features``, ``gate``,
-    ``branch_scores``, ``branch_boxes_px``, ``configuration_scores``, ``configuration_boxes_px``).
+    ``branch_scores``, ``branch_boxes_px``, ``configuration_scores``, ``configuration_boxes_px``),
+    the score gap taken for a near tie (``tie_scores``) and the :data:`TIE_COUNTS`. Branch outputs
+    are compared with :func:`match_detections`; a configuration that :func:`undecidable` finds
+    open to float error at the branches' measured score differences is counted, not compared.
     """
     worst = {} if worst is None else worst
     problems: list[str] = []
@@ -344,7 +517,14 @@ def compare(ref: dict, got: dict, tol: dict = TOLERANCE, worst: dict | None = No
         worst["gate"] = max(worst.get("gate", 0.0), d)
         if d > tol["gate"]:
             problems.append(f"gate {g}: losses differ by {d:.3g} > {tol['gate']}")
+    # Float error moved each branch score by at most worst["branch_scores"]: two scores that lie
+    # within twice that may have been exchanged (one float32 step at 1.0 is 6e-8).
+    tie = max(2.0 * worst.get("branch_scores", 0.0), 1.2e-7)
+    worst["tie_scores"] = tie
     for c, r in ref["configurations"].items():
+        if undecidable(r["branches"], ref["branches"], tie) or undecidable(r["branches"], got["branches"], tie):
+            worst["configurations_undecidable"] = worst.get("configurations_undecidable", 0) + 1
+            continue
         what = f"configuration {c} {r['branches']}"
         _cmp_dets(what, r, got["configurations"][c], tol["scores"], tol["boxes_px"], problems, worst, "configuration")
     return problems
@@ -357,13 +537,13 @@ def compare_pipeline(ref: dict, got: dict) -> list[str]:
     problems: list[str] = []
     _cmp_features(ref["features"], got["features"], TOLERANCE["features"], problems, worst, "pipeline features")
     for b, r in ref["branches"].items():
-        _cmp_dets(f"pipeline branch {b}", r, got["branches"][b], tol["scores"], tol["boxes_px"], problems, worst, "branch")
+        _cmp_dets(f"pipeline branch {b}", r, got["branches"][b], tol["scores"], tol["boxes_px"], problems, worst, "branch", False)
     rc, gc = ref["configurations"], got["configurations"]
     if [c["branches"] for c in rc] != [c["branches"] for c in gc]:
         return problems + [f"pipeline configurations: {len(rc)} recorded, {len(gc)} in the manifest's Φ (or another order)"]
     for r, g in zip(rc, gc):
         what = f"pipeline configuration {r['index']} {r['branches']}"
-        _cmp_dets(what, r, g, tol["scores"], tol["boxes_px"], problems, worst, "configuration")
+        _cmp_dets(what, r, g, tol["scores"], tol["boxes_px"], problems, worst, "configuration", False)
     return problems
 
 
@@ -403,11 +583,18 @@ def _write_json(path: Path, doc: dict) -> None:
     tmp.replace(path)
 
 
+#: Counts :func:`compare` keeps beside the largest differences: detections exchanged at a near
+#: tie, fused configurations left undecided by one (:func:`match_detections`), and the score gap
+#: taken for a near tie.
+TIE_COUNTS = ("branch_exchanged", "configuration_exchanged", "configurations_undecidable", "tie_scores")
+
+
 def _export_parity_json(against: str, problems: list[str], worst: dict) -> dict:
     return {
         "description": "ONNX Runtime (this pack's files, pipeline.session options) vs PyTorch, issue 4",
         "against": against,
-        "max_abs_diff": {k: worst[k] for k in sorted(worst)},
+        "max_abs_diff": {k: worst[k] for k in sorted(worst) if k not in TIE_COUNTS},
+        "near_ties": {k: worst.get(k, 0) for k in TIE_COUNTS},
         "tolerance": TOLERANCE,
         "holds": not problems,
         "mismatches": problems,
@@ -506,11 +693,14 @@ def regenerate(pack: Path, checkpoint: Path | None = None) -> tuple[dict, list[s
 
 def _summary(ref: dict) -> str:
     ep = ref["export_parity"]["max_abs_diff"]
+    ties = ref["export_parity"].get("near_ties", {})
     n = sum(len(c["scores"]) for c in ref["pipeline"]["configurations"])
     return (
         f"export parity (ONNX vs PyTorch): features {ep.get('features', 0):.2e}, gates {ep.get('gate', 0):.2e}, "
         f"branch scores {ep.get('branch_scores', 0):.2e}, branch boxes {ep.get('branch_boxes_px', 0):.2e} px, "
-        f"fused scores {ep.get('configuration_scores', 0):.2e}, fused boxes {ep.get('configuration_boxes_px', 0):.2e} px; "
+        f"fused scores {ep.get('configuration_scores', 0):.2e}, fused boxes {ep.get('configuration_boxes_px', 0):.2e} px "
+        f"({ties.get('configurations_undecidable', 0)} of {len(ref['configurations'])} configurations open to float error "
+        f"at near ties, not compared; {ties.get('branch_exchanged', 0)} branch detections exchanged at near ties); "
         f"pipeline reference: {len(ref['pipeline']['configurations'])} configurations, {n} fused boxes"
     )
 
@@ -537,7 +727,8 @@ def main(argv: list[str] | None = None) -> int:
     if problems:
         print(f"parity: {len(problems)} mismatches in {args.pack}")
         return 1
-    print(f"parity: {args.pack}: every stem, branch, gate and fused configuration matches")
+    print(f"parity: {args.pack}: every stem, branch, gate and fused configuration matches "
+          "(configurations open to float error at near ties excepted: export_parity.near_ties)")
     return 0
 
 

@@ -80,8 +80,13 @@ def test_parity_json_has_what_rust_needs(pack):
     assert ref["rounding"] == {"boxes_px": None, "scores": None}
     ep = ref["export_parity"]
     assert ep["holds"] and ep["mismatches"] == []
-    assert set(ep["max_abs_diff"]) >= {"features", "gate", "branch_scores", "branch_boxes_px", "configuration_boxes_px"}
+    assert set(ep["max_abs_diff"]) >= {"features", "gate", "branch_scores", "branch_boxes_px"}
     assert all(0 <= v <= ep["tolerance"].get(k.split("_", 1)[-1], 1.0) for k, v in ep["max_abs_diff"].items() if k != "label_mismatches")
+    # Every recorded configuration is either compared or counted as open to float error.
+    ties = ep["near_ties"]
+    assert set(ties) == set(parity.TIE_COUNTS) and 0 < ties["tie_scores"] < ep["tolerance"]["scores"]
+    compared = len(ref["configurations"]) - ties["configurations_undecidable"]
+    assert ("configuration_boxes_px" in ep["max_abs_diff"]) == (compared > 0)
     p = ref["pipeline"]
     assert p["tolerance"] == {"boxes_px": 1e-4, "scores": 1e-5}
     assert p["wbf"] == {"iou_thr": 0.4, "skip_box_thr": 0.01, "conf_type": "avg", "image_size": [672, 376]}
@@ -131,7 +136,7 @@ def test_tampered_pipeline_reference_fails_and_regenerates(pack, tmp_path):
     c["boxes"][0][0] += 1e-4  # now 1.5e-4 px off
     (bad / "parity.json").write_text(json.dumps(ref))
     problems = parity.check_pack(bad)
-    assert any(p.startswith(f"pipeline configuration {c['index']} ") and "boxes differ" in p for p in problems), problems
+    assert any(p.startswith(f"pipeline configuration {c['index']} ") and "without a counterpart" in p for p in problems), problems
     assert parity.main(["--pack", str(bad), "--check-only"]) == 1
     del ref["pipeline"]
     (bad / "parity.json").write_text(json.dumps(ref))
@@ -167,3 +172,28 @@ def test_changed_fixture_is_refused(pack, tmp_path):
     np.savez_compressed(bad / "parity_inputs.npz", **inputs)
     with pytest.raises(parity.ParityError, match="SHA-256"):
         parity.check_pack(bad)
+
+
+def test_matching_allows_what_float_error_can_do_and_nothing_else():
+    def dets(rows):
+        return {"boxes": [[x, 0, x + 10, 10] for x, _ in rows], "scores": [s for _, s in rows], "labels": [1] * len(rows)}
+
+    def problems(a, b, exchanges=True):
+        out: list[str] = []
+        parity._cmp_dets("t", a, b, 1e-4, 0.01, out, {}, "branch", exchanges)
+        return out
+
+    rows = [(100.0 * i, 0.9 - 0.05 * i) for i in range(10)]
+    want = dets(rows)
+    swapped = rows.copy()
+    swapped[3], swapped[4] = swapped[4], swapped[3]
+    assert problems(want, dets(swapped), exchanges=False) == []
+    moved = dets(rows)
+    moved["boxes"][2][0] += 0.02
+    assert problems(want, moved) and problems(want, moved, exchanges=False)
+    nms = rows.copy()
+    nms[5] = (502.0, rows[5][1] + 5e-5)  # NMS kept the other of two overlapping near-tied candidates
+    assert problems(want, dets(nms)) == [] and problems(want, dets(nms), exchanges=False)
+    shifted = [(x + 2.0, s) for x, s in rows]  # every box moved 2 px: a defect, not near ties
+    assert "exchanged at near ties" in problems(want, dets(shifted))[0]
+    assert problems(want, dets(rows[:9]))

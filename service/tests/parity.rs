@@ -18,12 +18,21 @@
 //! [`rust_pipeline_matches_the_python_pipeline`] compares pipelines on the
 //! same branch outputs, so float32 differences between PyTorch's and ONNX
 //! Runtime's kernels do not enter: fused boxes within 1e-4 px, scores within
-//! 1e-5, labels, count and order equal, on the branch outputs Python recorded
+//! 1e-5, the same detections (as sets), on the branch outputs Python recorded
 //! (the projection and fusion alone); on the service's own ONNX Runtime run
 //! (stems, branches, projection, fusion) the same, except boxes within 0.01 px,
 //! since ONNX Runtime's float32 kernels differ between kinds of CPU and
 //! `parity.json` may come from another one (its export bound, `tolerance.boxes_px`);
 //! boxes and scores are compared as the service publishes them (`f32`).
+//!
+//! Detection lists are compared as sets, and where scores tie, as
+//! `parity.match_detections` and `parity.undecidable` on the Python side do:
+//! float error may exchange near-tied detections (counted, a tenth of a list
+//! at most), and a configuration whose inputs hold a tie among overlapping
+//! boxes of one label (exact, for the pipeline alone, where numpy's unstable
+//! sort orders them; within twice the measured score difference, end to end)
+//! has more than one right answer and is counted, not compared. An untrained
+//! pack's branches give many equal scores; the committed pack, none.
 //!
 //! Packs checked: `$ECOFUSION_PARITY_PACK`, `models/pack`, `target/pack-smoke`.
 //! An absent pack is skipped with a message; a present one must pass (and
@@ -138,12 +147,101 @@ impl Worst {
         let e = self.0.entry(key).or_insert(0.0);
         *e = e.max(d);
     }
+    fn add(&mut self, key: &'static str) {
+        *self.0.entry(key).or_insert(0.0) += 1.0;
+    }
     fn get(&self, key: &str) -> f64 {
         self.0.get(key).copied().unwrap_or(0.0)
     }
 }
 
-/// Same count, labels and order; scores and boxes within bounds.
+/// Two detections that NMS could have exchanged overlap at least this much
+/// (the RoI heads' NMS threshold, `models/ecofusion_models/nets/branches.py`).
+const NMS_IOU: f64 = 0.5;
+/// Closer than this (px, any coordinate): one candidate, not two exchanged.
+const EXCHANGE_PX: f64 = 1.0;
+/// At most this share of a list (and at least one) may be exchanged at near ties.
+const MAX_EXCHANGED: f64 = 0.1;
+/// One float32 step at 1.0 is 6e-8: the least score gap taken for a near tie.
+const MIN_TIE: f64 = 1.2e-7;
+
+fn iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+    let ix = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
+    let iy = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
+    let inter = ix * iy;
+    let union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter;
+    if union > 0.0 { inter / union } else { 0.0 }
+}
+
+fn box_diff(a: &BoxDet, b: &BoxDet) -> f64 {
+    (0..4).map(|k| (a.bbox[k] - b.bbox[k]).abs()).fold(0.0, f64::max)
+}
+
+/// `parity.match_detections` of the Python side: the two lists as sets.
+///
+/// Float error moves a score by `score_tol` and a box by `box_tol` at most,
+/// but where two scores lie within `score_tol` it may exchange their order and
+/// with it what NMS and the top-k cut keep. So (1) order is free: each wanted
+/// detection pairs with an unpaired one of the same label, score and box within
+/// bounds; (2) with `exchanges`, one left over on each side is an exchange when
+/// both have the same label, scores within `score_tol`, boxes at least
+/// `EXCHANGE_PX` apart, and either overlap as NMS compares them or both sit at
+/// the bottom of equally long lists; (3) anything else is a difference.
+/// Returns (paired, exchanged, left over in `want`, left over in `got`).
+#[allow(clippy::type_complexity)]
+fn match_dets(
+    want: &[BoxDet],
+    got: &[BoxDet],
+    score_tol: f64,
+    box_tol: f64,
+    exchanges: bool,
+) -> (Vec<(usize, usize)>, Vec<(usize, usize)>, Vec<usize>, Vec<usize>) {
+    let mut free: Vec<bool> = vec![true; got.len()];
+    let mut pairs = Vec::new();
+    let mut left_a = Vec::new();
+    for (i, a) in want.iter().enumerate() {
+        let best = (0..got.len())
+            .filter(|&j| free[j] && got[j].label == a.label && (got[j].score - a.score).abs() <= score_tol)
+            .map(|j| (j, box_diff(a, &got[j])))
+            .filter(|&(_, d)| d <= box_tol)
+            .min_by(|x, y| x.1.total_cmp(&y.1));
+        match best {
+            Some((j, _)) => {
+                free[j] = false;
+                pairs.push((i, j));
+            }
+            None => left_a.push(i),
+        }
+    }
+    let floor = |v: &[BoxDet]| v.iter().map(|d| d.score).fold(f64::INFINITY, f64::min);
+    let (floor_a, floor_b) = (floor(want), floor(got));
+    let mut exchanged = Vec::new();
+    let mut only_a = Vec::new();
+    for i in left_a {
+        let a = &want[i];
+        let pick = (0..got.len()).find(|&j| {
+            let b = &got[j];
+            exchanges
+                && free[j]
+                && b.label == a.label
+                && (b.score - a.score).abs() <= score_tol
+                && box_diff(a, b) >= EXCHANGE_PX
+                && (iou(&a.bbox, &b.bbox) >= NMS_IOU
+                    || (want.len() == got.len() && a.score - floor_a <= score_tol && b.score - floor_b <= score_tol))
+        });
+        match pick {
+            Some(j) => {
+                free[j] = false;
+                exchanged.push((i, j));
+            }
+            None => only_a.push(i),
+        }
+    }
+    let only_b = (0..got.len()).filter(|&j| free[j]).collect();
+    (pairs, exchanged, only_a, only_b)
+}
+
+/// The same detections as sets ([`match_dets`]), scores and boxes within bounds.
 #[allow(clippy::too_many_arguments)]
 fn compare_dets(
     what: &str,
@@ -151,32 +249,82 @@ fn compare_dets(
     got: &[BoxDet],
     score_tol: f64,
     box_tol: f64,
+    exchanges: bool,
     worst: &mut Worst,
     key: (&'static str, &'static str),
     problems: &mut Vec<String>,
 ) {
-    if want.len() != got.len() || want.iter().zip(got).any(|(a, b)| a.label != b.label) {
+    let (pairs, exchanged, only_a, only_b) = match_dets(want, got, score_tol, box_tol, exchanges);
+    let allowed = ((MAX_EXCHANGED * (pairs.len() + exchanged.len()).max(1) as f64) as usize).max(1);
+    if exchanged.len() > allowed {
         problems.push(format!(
-            "{what}: {} detections (labels {:?}) vs Python's {} ({:?})",
-            got.len(),
-            got.iter().map(|d| d.label).take(10).collect::<Vec<_>>(),
-            want.len(),
-            want.iter().map(|d| d.label).take(10).collect::<Vec<_>>()
+            "{what}: {} detections exchanged at near ties, more than float error explains ({allowed})",
+            exchanged.len()
         ));
         return;
     }
-    for (i, (a, b)) in want.iter().zip(got).enumerate() {
-        let ds = (a.score - b.score).abs();
-        let db = (0..4).map(|k| (a.bbox[k] - b.bbox[k]).abs()).fold(0.0, f64::max);
-        worst.see(key.0, ds);
-        worst.see(key.1, db);
-        if ds > score_tol || db > box_tol {
-            problems.push(format!(
-                "{what}[{i}]: score differs by {ds:.3e} (bound {score_tol:e}), box by {db:.3e} px (bound {box_tol:e}): {:?} vs Python's {:?}",
-                b.bbox, a.bbox
-            ));
-        }
+    if !only_a.is_empty() || !only_b.is_empty() {
+        problems.push(format!(
+            "{what}: {} of Python's {} detections without a counterpart among these {} (labels {:?} vs {:?}; \
+             scores within {score_tol:e}, boxes within {box_tol:e} px)",
+            only_a.len(),
+            want.len(),
+            got.len(),
+            only_a.iter().map(|&i| want[i].label).take(10).collect::<Vec<_>>(),
+            only_b.iter().map(|&j| got[j].label).take(10).collect::<Vec<_>>()
+        ));
+        return;
     }
+    worst.see("exchanged at near ties", exchanged.len() as f64);
+    for (i, j) in pairs {
+        worst.see(key.0, (want[i].score - got[j].score).abs());
+        worst.see(key.1, box_diff(&want[i], &got[j]));
+    }
+}
+
+/// `parity.undecidable` of the Python side: whether score differences of `tie`
+/// could change the fused result of `config`. WBF visits a label's boxes in
+/// score order; two inputs of one label within `tie` of each other that
+/// overlap, directly or through other boxes of that label (one connected group
+/// of overlapping camera-frame boxes), may build other clusters in the other
+/// order, and `tie` 0 still leaves exact ties to numpy's unstable sort.
+fn undecidable(m: &Manifest, branches: &[Vec<BoxDet>], config: BranchSet, tie: f64) -> bool {
+    let all: Vec<BoxDet> = config
+        .iter()
+        .flat_map(|b| {
+            let spec = &m.branches[b.index()];
+            to_camera_right(&branches[b.index()], spec.frame, spec.frame_size)
+        })
+        .collect();
+    let mut labels: Vec<u32> = all.iter().map(|d| d.label).collect();
+    labels.sort_unstable();
+    labels.dedup();
+    labels.into_iter().any(|label| {
+        let v: Vec<&BoxDet> = all.iter().filter(|d| d.label == label).collect();
+        let overlap = |a: &BoxDet, b: &BoxDet| {
+            a.bbox[2].min(b.bbox[2]) > a.bbox[0].max(b.bbox[0]) && a.bbox[3].min(b.bbox[3]) > a.bbox[1].max(b.bbox[1])
+        };
+        // Connected groups of overlapping boxes.
+        let mut group = vec![usize::MAX; v.len()];
+        for start in 0..v.len() {
+            if group[start] != usize::MAX {
+                continue;
+            }
+            group[start] = start;
+            let mut todo = vec![start];
+            while let Some(k) = todo.pop() {
+                for n in 0..v.len() {
+                    if group[n] == usize::MAX && overlap(v[k], v[n]) {
+                        group[n] = start;
+                        todo.push(n);
+                    }
+                }
+            }
+        }
+        let mut order: Vec<usize> = (0..v.len()).collect();
+        order.sort_by(|&x, &y| v[x].score.total_cmp(&v[y].score));
+        order.windows(2).any(|w| v[w[1]].score - v[w[0]].score <= tie && group[w[0]] == group[w[1]])
+    })
 }
 
 /// Largest difference between a feature map's data and a `parity.json` features entry.
@@ -319,12 +467,16 @@ fn check_pipeline(run: &Run, worst: &mut Worst) -> Vec<String> {
             &run.branches[b.index()],
             score_tol,
             ort_box_tol,
+            true,
             worst,
             ("branch scores vs python ort", "branch boxes px vs python ort"),
             &mut problems,
         );
         recorded.push(want);
     }
+    // What float error moved the service's branch scores by (against Python's ONNX Runtime
+    // run): two inputs within twice that may be fused in either order.
+    let tie = (2.0 * worst.get("branch scores vs python ort")).max(MIN_TIE);
     // Fused configurations: every one Python recorded, on both inputs.
     let configs = p["configurations"].as_array().unwrap();
     assert!(!configs.is_empty(), "pipeline.configurations is empty");
@@ -339,6 +491,12 @@ fn check_pipeline(run: &Run, worst: &mut Worst) -> Vec<String> {
         assert_eq!(phi, Some(set), "configuration {idx}: not the manifest's Φ[{idx}]");
         let want = dets_of(c);
         worst.see("fused boxes (count)", want.len() as f64);
+        // Exact score ties leave the order to numpy's sort (not stable beyond 16 elements):
+        // Python's reference is then one of several, and is counted, not compared.
+        if undecidable(&run.manifest, &recorded, set, 0.0) {
+            worst.add("configurations with exact ties (not compared)");
+            continue;
+        }
         // The same in f64, before the published f32 rounding (reported; bounded by the published check).
         compare_dets(
             &format!("configuration {idx} ({set}), projection + WBF of Python's branch outputs, f64"),
@@ -346,6 +504,7 @@ fn check_pipeline(run: &Run, worst: &mut Worst) -> Vec<String> {
             &fuse(&run.manifest, &recorded, set),
             score_tol,
             box_tol,
+            false,
             worst,
             ("pipeline-only f64 scores", "pipeline-only f64 boxes px"),
             &mut problems,
@@ -356,16 +515,22 @@ fn check_pipeline(run: &Run, worst: &mut Worst) -> Vec<String> {
             &fuse_published(&run.manifest, &recorded, set),
             score_tol,
             box_tol,
+            false,
             worst,
             ("pipeline-only scores", "pipeline-only boxes px"),
             &mut problems,
         );
+        if undecidable(&run.manifest, &run.branches, set, tie) {
+            worst.add("configurations open to float error (end-to-end not compared)");
+            continue;
+        }
         compare_dets(
             &format!("configuration {idx} ({set}), the service's own run"),
             &want,
             &fuse_published(&run.manifest, &run.branches, set),
             score_tol,
             ort_box_tol,
+            true,
             worst,
             ("end-to-end scores", "end-to-end boxes px"),
             &mut problems,
@@ -394,19 +559,27 @@ fn check_export(run: &Run, worst: &mut Worst) -> Vec<String> {
             &run.branches[b.index()],
             score_tol,
             box_tol,
+            true,
             worst,
             ("branch scores", "branch boxes px"),
             &mut problems,
         );
     }
+    let torch: Vec<Vec<BoxDet>> = Branch::ALL.iter().map(|b| dets_of(&r["branches"][b.name()])).collect();
+    let tie = (2.0 * worst.get("branch scores")).max(MIN_TIE);
     for (idx, c) in r["configurations"].as_object().unwrap() {
         let set = branch_set(&c["branches"]);
+        if undecidable(&run.manifest, &torch, set, tie) || undecidable(&run.manifest, &run.branches, set, tie) {
+            worst.add("configurations open to float error (not compared)");
+            continue;
+        }
         compare_dets(
             &format!("configuration {idx} ({set}) (Rust ONNX Runtime vs PyTorch)"),
             &dets_of(c),
             &fuse_published(&run.manifest, &run.branches, set),
             score_tol,
             box_tol,
+            true,
             worst,
             ("fused scores", "fused boxes px"),
             &mut problems,
@@ -429,7 +602,7 @@ fn rust_pipeline_matches_the_python_pipeline() {
             problems.join("\n  ")
         );
         eprintln!(
-            "parity: {}: pipeline matches Python's on {} configurations ({} fused boxes at most): \
+            "parity: {}: pipeline matches Python's ({} configurations recorded, {} fused boxes at most): \
              features {:.2e} vs PyTorch ({:.2e} vs Python ORT); branch outputs vs Python ORT: scores {:.2e}, boxes {:.2e} px; \
              fused, projection + WBF alone: scores {:.2e}, boxes {:.2e} px as published (f32), {:.2e} px in f64; \
              fused, the service's own run: scores {:.2e}, boxes {:.2e} px; gates {:.2e} vs PyTorch ({:.2e} vs Python ORT)",
@@ -447,6 +620,20 @@ fn rust_pipeline_matches_the_python_pipeline() {
             w.get("end-to-end boxes px"),
             w.get("gates vs pytorch"),
             w.get("gates vs python ort"),
+        );
+        let exact = w.get("configurations with exact ties (not compared)");
+        let open = w.get("configurations open to float error (end-to-end not compared)");
+        eprintln!(
+            "parity: {}: {exact} configurations hold exact score ties (pipeline not compared), \
+             {open} more are open to float error at near ties (end-to-end not compared), \
+             {} detections exchanged at near ties at most",
+            p.display(),
+            w.get("exchanged at near ties")
+        );
+        assert!(
+            exact < w.get("configurations"),
+            "{}: every configuration holds an exact score tie: nothing compared",
+            p.display()
         );
         checked += 1;
     }
@@ -470,5 +657,47 @@ fn rust_onnx_matches_the_pytorch_export() {
             w.get("fused scores"),
             w.get("fused boxes px"),
         );
+        eprintln!(
+            "parity: {}: export parity: {} recorded configurations open to float error at near ties (not compared), \
+             {} detections exchanged at near ties at most",
+            p.display(),
+            w.get("configurations open to float error (not compared)"),
+            w.get("exchanged at near ties")
+        );
     }
+}
+
+fn det(x: f64, score: f64) -> BoxDet {
+    BoxDet { bbox: [x, 0.0, x + 10.0, 10.0], score, label: 1 }
+}
+
+#[test]
+fn matching_allows_what_float_error_can_do_and_nothing_else() {
+    let mut w = Worst::default();
+    let mut problems = Vec::new();
+    let mut cmp = |want: &[BoxDet], got: &[BoxDet], exchanges: bool| {
+        problems.clear();
+        compare_dets("t", want, got, 1e-4, 0.01, exchanges, &mut w, ("s", "b"), &mut problems);
+        problems.len()
+    };
+    let want: Vec<BoxDet> = (0..10).map(|i| det(100.0 * i as f64, 0.9 - 0.05 * i as f64)).collect();
+    // Near-tied detections in the other order: the same set.
+    let mut swapped = want.clone();
+    swapped.swap(3, 4);
+    assert_eq!(cmp(&want, &swapped, false), 0);
+    // A box moved beyond the bound, same score: a difference, with or without exchanges.
+    let mut moved = want.clone();
+    moved[2].bbox[0] += 0.02;
+    assert_eq!(cmp(&want, &moved, false), 1);
+    assert_eq!(cmp(&want, &moved, true), 1);
+    // NMS kept the other of two overlapping near-tied candidates: an exchange, only where allowed.
+    let mut nms = want.clone();
+    nms[5] = BoxDet { bbox: [502.0, 0.0, 512.0, 10.0], score: want[5].score + 5e-5, label: 1 };
+    assert_eq!(cmp(&want, &nms, true), 0);
+    assert_eq!(cmp(&want, &nms, false), 1);
+    // Every box shifted by 2 px with its score kept: an export defect, not near ties.
+    let shifted: Vec<BoxDet> = want.iter().map(|d| BoxDet { bbox: d.bbox.map(|v| v + 2.0), ..*d }).collect();
+    assert_eq!(cmp(&want, &shifted, true), 1);
+    // A detection missing: a difference.
+    assert_eq!(cmp(&want, &want[..9], true), 1);
 }
