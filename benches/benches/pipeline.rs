@@ -25,7 +25,7 @@ use ecofusion_benches::stages::{CycleStages, StageRecorder};
 use ecofusion_service::ecofusion::synthetic::SyntheticFrames;
 use ecofusion_service::ecofusion::{EcoFusionConfig, EcoFusionPipeline};
 use ecofusion_service::gate::GateKind;
-use ecofusion_service::optimize::{OptimizeParams, Problem, optimize};
+use ecofusion_service::optimize::{OptimizeParams, Problem, decide};
 use ecofusion_service::pack::ModelPack;
 use ecofusion_service::pipeline::Pipeline;
 use ecofusion_types::{BranchSet, SensorSet};
@@ -89,8 +89,8 @@ fn optimize_us(p: &EcoFusionPipeline) -> f64 {
     let params = OptimizeParams::default();
     let t = Instant::now();
     for _ in 0..1000 {
-        std::hint::black_box(optimize(std::hint::black_box(&problem), &params));
-        std::hint::black_box(optimize(std::hint::black_box(&problem), &params));
+        // One decision: φ* and the choice without gating (two solves), as a cycle makes it.
+        std::hint::black_box(decide(std::hint::black_box(&problem), &params));
     }
     t.elapsed().as_secs_f64() * 1e6 / 1000.0
 }

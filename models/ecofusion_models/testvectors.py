@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import re
 import sys
 from pathlib import Path
@@ -23,7 +24,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import fusion, geometry, groundtruth, raster
+from . import decide, fusion, geometry, groundtruth, raster
 
 log = logging.getLogger(__name__)
 
@@ -629,6 +630,117 @@ def camera_truth_vectors() -> dict:
     }
 
 
+# ---------------------------------------------------------------------------
+# The per-cycle decision
+# ---------------------------------------------------------------------------
+
+
+def _decide_case(name: str, why: str, configs: list[list[int]], losses, energy, latency=None, gated=(), available=None,
+                 time_left_ms=None, gamma=decide.GAMMA, lambda_e=decide.LAMBDA_E) -> dict:
+    """One decision case and :func:`decide.decide`'s answer (``null`` loss: no prediction)."""
+    from . import manifest as mf
+
+    ls = [math.nan if v is None else float(np.float32(v)) for v in losses]
+    sensors = [mf.configuration_sensors(c) for c in configs]
+    d = decide.decide(ls, energy, sensors, latency, gated, available, math.inf if time_left_ms is None else time_left_ms,
+                      gamma, lambda_e)
+    return {
+        "name": name,
+        "why": why,
+        "configurations": configs,
+        "losses": [None if math.isnan(v) else v for v in ls],
+        "energy_j": [float(v) for v in energy],
+        "latency_ms": None if latency is None else [float(v) for v in latency],
+        "gated": sorted(gated),
+        "available": None if available is None else sorted(available),
+        "time_left_ms": time_left_ms,
+        "gamma": gamma,
+        "lambda_e": lambda_e,
+        "chosen": d.chosen,
+        "best": d.best,
+        "candidates": d.candidates,
+        "excluded": d.excluded,
+        "wanted": d.wanted,
+    }
+
+
+def decide_vectors() -> dict:
+    """Decision cases: hand-made ones for every rule and tie, then random ones over the full Φ."""
+    from . import manifest as mf
+
+    R, CL, CR, L, CB, CLI, RL = range(7)
+    lf = mf.LATE_FUSION
+    cases = [
+        _decide_case("lowest_objective", "λ_E 1: the cheapest of the candidates", [[R], [CR]], [1.0, 1.2], [0.95, 0.94],
+                     gamma=0.5, lambda_e=1.0),
+        _decide_case("gamma_zero", "γ 0: only φ' is a candidate", [[R], [CR], lf], [1.3, 1.6, 1.0], [0.954, 0.945, 3.798],
+                     gamma=0.0, lambda_e=0.99),
+        _decide_case("objective_tie_lower_loss", "equal objectives (0.5·1 + 0.5·2 = 0.5·2 + 0.5·1): the lower loss, "
+                     "though at the higher index", [[R], [CR]], [2.0, 1.0], [1.0, 2.0], gamma=1.5, lambda_e=0.5),
+        _decide_case("full_tie_lower_index", "equal loss and energy: the lower index, for φ' and φ*", [[L], [R], [CR]],
+                     [1.25, 1.25, 1.25], [0.9, 0.9, 0.9]),
+        _decide_case("loss_tie_order", "candidates listed by loss, then index", [[R], [CL], [CR], [L]], [1.5, 1.0, 1.5, 1.0],
+                     [1.0, 2.0, 0.5, 3.0], gamma=0.5, lambda_e=0.5),
+        _decide_case("gamma_edge_exact", "1.5 - 1.0 = 0.5 exactly: inside γ", [[R], [CR]], [1.0, 1.5], [3.0, 0.5],
+                     gamma=0.5, lambda_e=1.0),
+        _decide_case("gamma_edge_float32", "float32 0.6 - float32 0.1 = 0.50000002 in float64: outside γ (a float32 "
+                     "difference would round to 0.5, inside)", [[R], [CR]], [0.1, 0.6], [3.0, 0.5], gamma=0.5, lambda_e=1.0),
+        _decide_case("negative_zero", "-0.0 equals 0.0: the lower index", [[R], [CR]], [0.0, -0.0], [1.0, 1.0]),
+        _decide_case("gated", "lidar gated: its configurations excluded; the choice without gating is wanted",
+                     [[L], [R], [RL]], [0.5, 1.0, 0.4], [1.0, 0.95, 1.2], gated={"lidar"},
+                     available={"radar", "camera_left", "camera_right"}),
+        _decide_case("stale", "no fresh radar frame: its configurations excluded, also from wanted", [[R], [CR], [RL]],
+                     [0.5, 1.0, 0.4], [0.95, 0.94, 1.2], available={"camera_left", "camera_right", "lidar"}),
+        _decide_case("gated_before_stale", "a gated sensor is also not fresh: the reason is gated", [[L], [R]], [0.5, 1.0],
+                     [1.0, 1.0], gated={"lidar"}, available={"radar"}),
+        _decide_case("no_prediction", "no finite loss: not a candidate", [[R], [CR], lf], [None, 1.2, 1.0], [0.95, 0.94, 3.8]),
+        _decide_case("over_budget", "late fusion needs 87.8 ms, 50 are left", [[R], [RL], lf], [1.3, 1.1, 1.0],
+                     [0.954, 1.43, 3.798], latency=[21.9, 27.1, 87.8], time_left_ms=50.0, gamma=0.0, lambda_e=0.0),
+        _decide_case("nothing_fits", "5 ms left: nothing feasible, nothing chosen", [[R], [CR]], [1.0, 1.2], [0.95, 0.94],
+                     latency=[21.9, 21.6], time_left_ms=5.0),
+        _decide_case("all_gated", "every sensor a configuration needs gated: nothing chosen, one still wanted",
+                     [[R], [L]], [1.0, 0.5], [0.95, 1.0], gated={"radar", "lidar"}, available=set()),
+    ]
+    # Random cycles over the full Φ with the px2 profile: float32 losses with repeats (ties),
+    # random gating and staleness, and the deadline's time left after a gate's stems.
+    rng = np.random.default_rng(20261217)
+    phi = mf.all_configurations()
+    p2 = mf.px2_energy()
+    from .nets import BRANCH_INPUTS, BRANCHES, FEATURES
+
+    def cost(c: list[int], what: str) -> float:
+        keys = {k for b in c for k in BRANCH_INPUTS[BRANCHES[b]]}
+        return float(sum(p2["stems"][FEATURES[k][0]][what] for k in keys) + sum(p2["branches"][BRANCHES[b]][what] for b in c))
+
+    energy = [cost(c, "energy_j") for c in phi]
+    latency = [cost(c, "latency_ms") for c in phi]
+    sensors_all = sorted(mf.SENSORS)
+    for k in range(12):
+        levels = np.round(rng.uniform(0.2, 2.0, 6), 3)
+        losses = rng.choice(levels, len(phi)).astype(np.float32).tolist()
+        gated = {s for s in sensors_all if rng.random() < 0.2}
+        available = {s for s in sensors_all if s not in gated and rng.random() < 0.85}
+        cases.append(_decide_case(
+            f"random_{k}", "random losses (six levels: many ties), gating, staleness and time left", phi, losses, energy,
+            latency=latency, gated=gated, available=available, time_left_ms=float(np.round(rng.uniform(20.0, 100.0), 1)),
+            gamma=float(rng.choice([0.0, 0.25, 0.5, 1.0])), lambda_e=float(rng.choice([0.0, 0.01, 0.5, 1.0])),
+        ))
+    return {
+        "description": (
+            "The per-cycle decision (docs/design.md §5 steps 4-5) as ecofusion_models.decide.decide and the service's "
+            "optimize::decide make it. Per configuration (branch indices radar 0, camera_left 1, camera_right 2, lidar 3, "
+            "camera_both 4, camera_lidar 5, radar_lidar 6), in this order: excluded 'gated' if it needs a gated sensor, "
+            "else 'stale' if it needs a sensor not in 'available' (null: every sensor), else 'no_prediction' if its loss "
+            "is null, else 'over_budget' if latency_ms (null: 0) exceeds time_left_ms (null: no deadline). Losses are "
+            "float32 values, compared in float64. best = the feasible configuration of lowest loss (ties: lower index); "
+            "'outside_gamma' if loss - loss[best] > gamma; candidates by ascending loss, then index; chosen = lowest "
+            "(1 - lambda_e)*loss + lambda_e*energy_j (ties: lower loss, then lower index); -0.0 equals 0.0; wanted = "
+            "chosen with gated empty and available joined by gated."
+        ),
+        "cases": cases,
+    }
+
+
 #: Each vector file and the function that builds it.
 BUILDERS: dict[str, Callable[[], dict]] = {
     "wbf.json": wbf_vectors,
@@ -636,6 +748,7 @@ BUILDERS: dict[str, Callable[[], dict]] = {
     "lidar_raster.json": lidar_raster_vectors,
     "projection.json": projection_vectors,
     "camera_truth.json": camera_truth_vectors,
+    "decide.json": decide_vectors,
 }
 
 

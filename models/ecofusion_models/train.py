@@ -38,6 +38,7 @@ import numpy as np
 import torch
 
 from . import calibration, evaluate, manifest as mf, parallel, preprocess, targets as tg
+from .decide import select
 from .fusion import Detections
 from .nets import BRANCH_FRAME, BRANCHES, FEATURES, EcoFusionNet, NetConfig, resample
 from .profiles import Profile
@@ -481,16 +482,6 @@ def configuration_energy(config: list[int], profile: dict | None = None) -> floa
     p = profile or mf.px2_energy()
     keys = {k for b in config for k in BRANCH_INPUTS[BRANCHES[b]]}
     return float(sum(p["stems"][FEATURES[k][0]]["energy_j"] for k in keys) + sum(p["branches"][BRANCHES[b]]["energy_j"] for b in config))
-
-
-def select(pred: np.ndarray, energy: np.ndarray, gamma: float = 0.5, lambda_e: float = 0.01) -> np.ndarray:
-    """Per frame, φ* (docs/design.md §5 steps 4-5): among configurations whose predicted loss is
-    within ``gamma`` of the lowest, the one minimising (1 - λ_E)·L + λ_E·E."""
-    out = np.empty(len(pred), dtype=np.int64)
-    for i, row in enumerate(pred):
-        cand = np.where(row - row.min() <= gamma)[0]
-        out[i] = cand[np.argmin((1 - lambda_e) * row[cand] + lambda_e * energy[cand])]
-    return out
 
 
 def gate_predictions(net: EcoFusionNet, t: Targets) -> dict[str, np.ndarray]:

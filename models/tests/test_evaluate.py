@@ -98,7 +98,7 @@ def test_configuration_energy_matches_the_paper_rows():
 
 
 def test_select_applies_gamma_then_energy():
-    from ecofusion_models.train import select
+    from ecofusion_models.decide import select
 
     pred = np.array([[1.0, 1.3, 2.0], [1.0, 1.3, 2.0]])
     energy = np.array([3.8, 0.9, 0.2])

@@ -401,11 +401,7 @@ impl Pipeline for EcoFusionPipeline {
             available,
             time_left_ms: time_left,
         };
-        let decision = optimize::optimize(&problem, &self.cfg.optimize);
-        let wanted = optimize::optimize(
-            &Problem { gated: SensorSet::EMPTY, available: available.union(gated), ..problem },
-            &self.cfg.optimize,
-        );
+        let decision = optimize::decide(&problem, &self.cfg.optimize);
         let chosen = if overrun.is_some() { None } else { decision.chosen };
 
         // Step 6: branches of φ*, their missing stems first, then projection and fusion.
@@ -513,7 +509,7 @@ impl Pipeline for EcoFusionPipeline {
             configuration: chosen.map(|c| c as u32),
             branches,
             sensors_used,
-            sensors_wanted: wanted.chosen.map(|c| self.configs[c].sensors()).unwrap_or(SensorSet::EMPTY),
+            sensors_wanted: decision.wanted.map(|c| self.configs[c].sensors()).unwrap_or(SensorSet::EMPTY),
             predicted_loss,
             energy_j: energy_j as f32,
             gate: self.cfg.gate.code(),

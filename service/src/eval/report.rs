@@ -515,7 +515,7 @@ pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
             "energy": "compute energy per frame from the pack's px2 profile (stems that ran + chosen branches; a learned gate first runs every available stem)",
             "latency_px2_ms": "profiled (px2) latency of the stems and branches run, sequential",
             "latency_host_ms": "sum of the medians measured on this machine during this run, per stem/branch/gate",
-            "decision": "optimize::optimize as the service: γ window, λ_E objective, deadline 100 ms against the px2 profile",
+            "decision": "optimize::decide as the service: γ window, λ_E objective, deadline 100 ms against the px2 profile",
             "early_fusion": "camera_both + camera_lidar (the pack's early-fusion branches covering C_L, C_R and L), fused by WBF",
             "clock_gating": "AdvisoryPolicy (hold 1 s, probe 2 s/300 ms, lease 1 s) replayed per sequence at radar timestamps; sensor energy per 0.25 s cycle from the sensors' measuring and motor power",
             "gamma": args.gamma,

@@ -2,7 +2,7 @@
 //!
 //! Every setting (a fixed configuration, or a gate with λ_E and γ) is
 //! evaluated by re-running only the service's own decision and fusion on the
-//! cached branch outputs: [`crate::optimize::optimize`] on the same
+//! cached branch outputs: [`crate::optimize::decide`] on the same
 //! [`Problem`] the pipeline builds (losses from the gate, E(φ) from the
 //! decision profile, profiled latency still needed, gated and available
 //! sensors, time left), then the cached WBF result of the chosen
@@ -175,14 +175,10 @@ pub fn decide(setup: &EvalSetup, frame: &FrameRecord, setting: Setting, gated: S
                 available,
                 time_left_ms: setup.deadline_ms - spent,
             };
-            let d = optimize::optimize(&problem, &params);
-            // As the service: the unconstrained optimum (gated treated as available) is what
-            // the advisory keeps measuring. Its losses are the gate's on the gated input.
-            let w = optimize::optimize(
-                &Problem { gated: SensorSet::EMPTY, available: available.union(gated), ..problem },
-                &params,
-            );
-            let wanted = w.chosen.map(|c| setup.configurations[c].sensors()).unwrap_or(SensorSet::EMPTY);
+            // As the service: `wanted` (the choice were nothing gated) is what the advisory
+            // keeps measuring. Its losses are the gate's on the gated input.
+            let d = optimize::decide(&problem, &params);
+            let wanted = d.wanted.map(|c| setup.configurations[c].sensors()).unwrap_or(SensorSet::EMPTY);
             (d.chosen, wanted, done, Some(g))
         }
     };
