@@ -6,11 +6,10 @@
 //! branches), and the configurations EcoFusion picks most on the pack's test
 //! split (`ecofusion_benches::baselines::most_chosen`).
 //!
-//! Stage times come from the pipeline's own `decision` event
-//! (`ecofusion_benches::stages`): stems, gate, branches (with projection),
-//! fusion, total. Optimization (candidates and φ*, twice per cycle as the
-//! pipeline does: with and without gated sensors) is timed here, apart,
-//! over 1 000 repetitions on the cycle's predicted losses.
+//! Stage times come from each cycle's own `CycleTrace` (the spans the
+//! pipeline times, `ecofusion_service::pipeline::trace`): stems, gate, the
+//! decision (candidates and φ*, with and without gated sensors, in µs),
+//! branches (with projection), fusion, total.
 //!
 //! `cargo bench -p ecofusion-benches --bench pipeline`. Prints a table of
 //! medians over 30 cycles (after 5 warm-up cycles) per configuration, then
@@ -21,19 +20,15 @@
 use criterion::Criterion;
 use ecofusion_benches::baselines::{Baseline, most_chosen, table2};
 use ecofusion_benches::bench_pack;
-use ecofusion_benches::stages::{CycleStages, StageRecorder};
 use ecofusion_service::ecofusion::synthetic::SyntheticFrames;
 use ecofusion_service::ecofusion::{EcoFusionConfig, EcoFusionPipeline};
 use ecofusion_service::gate::GateKind;
-use ecofusion_service::optimize::{OptimizeParams, Problem, decide};
+use ecofusion_service::optimize::OptimizeParams;
 use ecofusion_service::pack::ModelPack;
-use ecofusion_service::pipeline::Pipeline;
+use ecofusion_service::pipeline::{CycleTrace, Pipeline, Stage};
 use ecofusion_types::{BranchSet, SensorSet};
 use std::path::Path;
-use std::time::{Duration, Instant};
-use tracing_subscriber::Layer;
-use tracing_subscriber::layer::SubscriberExt;
-use tracing_subscriber::util::SubscriberInitExt;
+use std::time::Duration;
 
 const WARMUP: usize = 5;
 const CYCLES: usize = 30;
@@ -74,27 +69,6 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-fn optimize_us(p: &EcoFusionPipeline) -> f64 {
-    let losses = p.last_losses().to_vec();
-    let zeros = vec![0.0; losses.len()];
-    let problem = Problem {
-        losses: &losses,
-        energy_j: p.energies(),
-        latency_ms: &zeros,
-        configurations: p.configurations(),
-        gated: SensorSet::EMPTY,
-        available: SensorSet::ALL,
-        time_left_ms: 100.0,
-    };
-    let params = OptimizeParams::default();
-    let t = Instant::now();
-    for _ in 0..1000 {
-        // One decision: φ* and the choice without gating (two solves), as a cycle makes it.
-        std::hint::black_box(decide(std::hint::black_box(&problem), &params));
-    }
-    t.elapsed().as_secs_f64() * 1e6 / 1000.0
-}
-
 fn bench(c: &mut Criterion) {
     let Some(pack) = bench_pack() else {
         eprintln!(
@@ -102,10 +76,6 @@ fn bench(c: &mut Criterion) {
         );
         return;
     };
-    let (rec, layer) = StageRecorder::new();
-    let filter = tracing_subscriber::filter::Targets::new().with_target("ecofusion_service", tracing::Level::INFO);
-    tracing_subscriber::registry().with(layer.with_filter(filter)).init();
-
     let manifest = ModelPack::load(&pack).expect("pack loads").manifest().clone();
     let sets = manifest.configuration_sets();
     let mut rows: Vec<Baseline> =
@@ -122,8 +92,8 @@ fn bench(c: &mut Criterion) {
         pack.display(),
         picked.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")
     );
-    println!("median of {CYCLES} cycles per row, ms (optimization in µs):");
-    println!("| configuration | ran | stems | gate | optimize (µs) | branches | fuse | total | energy px2 (J) |");
+    println!("median of {CYCLES} cycles per row, ms (the decision in µs):");
+    println!("| configuration | ran | stems | gate | decide (µs) | branches | fuse | total | energy px2 (J) |");
     println!("|---|---|---|---|---|---|---|---|---|");
     let mut g = c.benchmark_group("pipeline_cycle");
     g.sample_size(10).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
@@ -136,28 +106,27 @@ fn bench(c: &mut Criterion) {
         for _ in 0..WARMUP {
             row.pipeline.process(&frames.input(SensorSet::ALL, SensorSet::EMPTY, None, budget)).expect("cycle");
         }
-        rec.take();
         let mut energy = 0.0;
         let mut chosen = String::new();
+        let mut traces: Vec<CycleTrace> = Vec::with_capacity(CYCLES);
         for _ in 0..CYCLES {
             let out =
                 row.pipeline.process(&frames.input(SensorSet::ALL, SensorSet::EMPTY, None, budget)).expect("cycle");
             energy = out.energy_j;
             chosen = out.branches.to_string();
+            traces.push(out.trace);
         }
-        let opt = optimize_us(&row.pipeline);
-        let cycles: Vec<CycleStages> = rec.take().into_iter().map(|(s, _)| s).collect();
-        let m = |f: fn(&CycleStages) -> f64| median(cycles.iter().map(f).collect());
+        let m = |which: fn(&Stage) -> bool| median(traces.iter().map(|t| t.ms(which)).collect());
         println!(
             "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {:.1} | {:.3} |",
             row.label,
             chosen,
-            m(|s| s.stems),
-            m(|s| s.gate),
-            opt,
-            m(|s| s.branches),
-            m(|s| s.fuse),
-            m(|s| s.total),
+            m(|s| matches!(s, Stage::Stem(..))),
+            m(|s| *s == Stage::Gate),
+            1e3 * m(|s| *s == Stage::Decide),
+            m(|s| matches!(s, Stage::Branch(_))),
+            m(|s| *s == Stage::Fuse),
+            median(traces.iter().map(|t| t.total_ms).collect()),
             energy
         );
         g.bench_function(row.label.as_str(), |bch| {
@@ -165,7 +134,6 @@ fn bench(c: &mut Criterion) {
                 row.pipeline.process(&frames.input(SensorSet::ALL, SensorSet::EMPTY, None, budget)).expect("cycle")
             })
         });
-        rec.take();
     }
     g.finish();
 }

@@ -5,14 +5,11 @@
 //! * [`e2e`]: end-to-end measurements on a real multi-process system
 //!   (latency, idle CPU, memory), used by the `end_to_end` bench and by
 //!   `ecofusion-bench-e2e`, which `cargo xtask bench-check` runs.
-//! * [`stages`]: per-stage latency of pipeline cycles, read from the
-//!   pipeline's `decision` trace event (the `pipeline` bench).
 //! * [`baselines`]: the paper's Table 2 configurations as `ecofusion serve`
 //!   flags and branch sets.
 
 pub mod baselines;
 pub mod e2e;
-pub mod stages;
 pub mod transport;
 
 use std::path::PathBuf;

@@ -54,7 +54,7 @@ impl Pipeline for Moody {
             predicted_loss: Some(1.5),
             energy_j: 0.9,
             gate: 4,
-            overrun_stage: None,
+            trace: Default::default(),
         })
     }
 }

@@ -12,21 +12,21 @@
 pub mod cli;
 pub mod synthetic;
 
+use crate::deadline::CycleGuard;
 use crate::deadline::{DeadlineError, Watchdog};
 use crate::energy::{CostModel, MissingCost, StemRun};
-use crate::fuse::wbf::{WbfParams, weighted_boxes_fusion};
+use crate::fuse::wbf::{Fused, WbfParams, weighted_boxes_fusion};
 use crate::fuse::{BoxDet, FuseError, project::to_camera_right};
 use crate::gate::{self, GateKind};
 use crate::optimize::{self, OptimizeParams, Problem};
 use crate::pack::{ModelPack, PackError, PackSessions};
-use crate::pipeline::{CycleInput, CycleOutput, Pipeline};
+use crate::pipeline::{CycleInput, CycleOutput, CycleTrace, Pipeline, Stage};
 use crate::raster::RasterError;
 use crate::runtime::{ExecutionProvider, Runtime, RuntimeConfig, RuntimeError};
 use crate::stems::{FeatureMap, StageError, StemRunner};
 use ecofusion_types::manifest::StemKind;
 use ecofusion_types::{Branch, BranchSet, Detection, MAX_DETECTIONS, SensorSet};
 use std::path::PathBuf;
-use std::time::Instant;
 
 /// The pipeline's configuration (the `ecofusion serve` flags).
 #[derive(Debug, Clone, PartialEq)]
@@ -98,27 +98,6 @@ pub enum PipelineError {
 /// Supplies the true loss of every configuration for the loss-based gate
 /// (evaluation, where ground truth exists); `None` when the frame has none.
 pub type LossOracle = Box<dyn FnMut(&CycleInput<'_>) -> Option<Vec<f32>> + Send>;
-
-/// Static stage names for [`CycleOutput::overrun_stage`].
-fn stage_name(s: &str) -> &'static str {
-    const NAMES: [&str; 13] = [
-        "stem Camera",
-        "stem Radar",
-        "stem LidarBev",
-        "stem LidarForward",
-        "branch radar",
-        "branch camera_left",
-        "branch camera_right",
-        "branch lidar",
-        "branch camera_both",
-        "branch camera_lidar",
-        "branch radar_lidar",
-        "gate deep",
-        "gate attention",
-    ];
-    let key = s.split('@').next().unwrap_or(s);
-    NAMES.into_iter().find(|n| *n == key).unwrap_or(if s.starts_with("gate") { "gate" } else { "pipeline" })
-}
 
 /// The EcoFusion pipeline over a loaded, checked model pack.
 pub struct EcoFusionPipeline {
@@ -250,12 +229,7 @@ impl EcoFusionPipeline {
         &self.features
     }
 
-    fn run_stem(
-        &mut self,
-        run: StemRun,
-        input: &CycleInput<'_>,
-        guard: &crate::deadline::CycleGuard,
-    ) -> Result<(), StageError> {
+    fn run_stem(&mut self, run: StemRun, input: &CycleInput<'_>, guard: &CycleGuard) -> Result<(), StageError> {
         let view = input.frame(run.1).ok_or_else(|| StageError::Input {
             stage: format!("stem {:?}@{}", run.0, run.1),
             message: "no fresh frame".into(),
@@ -276,185 +250,140 @@ impl EcoFusionPipeline {
     }
 }
 
-fn ms(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
+/// Whether a stage error is the deadline's termination (the stage is then the trace's overrun).
+fn terminated<T>(r: Result<T, StageError>, stage: Stage, trace: &mut CycleTrace) -> Result<Option<T>, StageError> {
+    match r {
+        Ok(v) => Ok(Some(v)),
+        Err(StageError::Terminated { .. }) => {
+            trace.overrun = Some(stage);
+            Ok(None)
+        }
+        Err(e) => Err(e),
+    }
 }
 
-impl Pipeline for EcoFusionPipeline {
-    type Error = PipelineError;
-
-    fn process(&mut self, input: &CycleInput<'_>) -> Result<CycleOutput, PipelineError> {
-        let t_cycle = Instant::now();
-        self.cycles += 1;
-        let span = tracing::info_span!(
-            "cycle",
-            cycle = input.cycle,
-            scene = input.scene.map(|s| s.name()).unwrap_or("unknown"),
-            gate = %self.cfg.gate,
-        );
-        let _enter = span.enter();
-        let available = input.available();
-        self.branch_boxes.clear();
-        if available.is_empty() {
-            self.features.clear();
-            // No sensor has a fresh frame: no branch can run, so no gate is
-            // asked (an idle service then costs next to nothing). Nothing is
-            // known about the scene, so every sensor is wanted, as after a
-            // failed cycle: measuring is the safe side.
-            self.last_losses.clear();
-            self.last_losses.resize(self.configs.len(), f32::NAN);
-            tracing::debug!("no fresh frame: nothing to decide");
-            return Ok(CycleOutput {
-                sensors_wanted: SensorSet::ALL,
-                gate: self.cfg.gate.code(),
-                ..CycleOutput::default()
-            });
-        }
-        let guard = self.watchdog.arm(input.deadline)?;
-        let gated = input.gated;
+impl EcoFusionPipeline {
+    /// Step 3: the gate's predicted loss of every configuration. A learned
+    /// gate first runs every available, ungated stem (each its own stage).
+    fn predict(
+        &mut self,
+        input: &CycleInput<'_>,
+        guard: &CycleGuard,
+        trace: &mut CycleTrace,
+    ) -> Result<Vec<f32>, PipelineError> {
         let n = self.configs.len();
-        self.features.clear();
-        let mut stages: Vec<(String, f64)> = Vec::new();
-        let mut overrun: Option<String> = None;
-
-        // Step 3: predicted losses.
-        let t = Instant::now();
-        let losses: Vec<f32> = match self.cfg.gate {
-            GateKind::Knowledge => gate::knowledge_losses(self.pack.manifest(), input.scene),
-            GateKind::LossBased => match self.oracle.as_mut().and_then(|o| o(input)) {
-                Some(l) if l.len() == n => l,
-                Some(l) => {
-                    return Err(PipelineError::Config(format!("loss oracle gave {} losses, |Φ| = {n}", l.len())));
-                }
-                None => vec![f32::NAN; n],
-            },
+        let learned = match self.cfg.gate {
+            GateKind::Deep => self.pack.manifest().gates.deep.clone(),
+            GateKind::Attention => self.pack.manifest().gates.attention.clone(),
+            GateKind::Knowledge => {
+                let m = self.pack.manifest();
+                return Ok(trace.time(Stage::Gate, || gate::knowledge_losses(m, input.scene)));
+            }
+            GateKind::LossBased => {
+                let oracle = self.oracle.as_mut();
+                return match trace.time(Stage::Gate, || oracle.and_then(|o| o(input))) {
+                    Some(l) if l.len() == n => Ok(l),
+                    Some(l) => Err(PipelineError::Config(format!("loss oracle gave {} losses, |Φ| = {n}", l.len()))),
+                    None => Ok(vec![f32::NAN; n]),
+                };
+            }
             GateKind::Fixed => {
                 let mut l = vec![f32::NAN; n];
                 l[self.cfg.fixed_configuration.unwrap_or(0)] = 0.0;
-                l
-            }
-            GateKind::Deep | GateKind::Attention => {
-                let spec = if self.cfg.gate == GateKind::Deep {
-                    self.pack.manifest().gates.deep.clone()
-                } else {
-                    self.pack.manifest().gates.attention.clone()
-                };
-                for i in &spec.inputs {
-                    let run = (i.stem, i.sensor);
-                    if overrun.is_some()
-                        || !available.contains(i.sensor)
-                        || gated.contains(i.sensor)
-                        || self.features.contains(run)
-                    {
-                        continue;
-                    }
-                    let ts = Instant::now();
-                    match self.run_stem(run, input, &guard) {
-                        Ok(()) => stages.push((format!("stem {:?}@{}", run.0, run.1), ms(ts))),
-                        Err(StageError::Terminated { stage }) => overrun = Some(stage),
-                        Err(e) => return Err(e.into()),
-                    }
-                }
-                if overrun.is_none() && guard.fired() {
-                    overrun = Some(format!("gate {}", self.cfg.gate));
-                }
-                if overrun.is_none() {
-                    let session = if self.cfg.gate == GateKind::Deep {
-                        &mut self.sessions.deep
-                    } else {
-                        &mut self.sessions.attention
-                    };
-                    let fired = || guard.fired();
-                    match gate::run_learned(
-                        session,
-                        &spec,
-                        &self.features,
-                        n,
-                        guard.run_options(),
-                        fired,
-                        &mut self.zeros,
-                    ) {
-                        Ok(l) => l,
-                        Err(StageError::Terminated { .. }) => {
-                            overrun = Some(format!("gate {}", self.cfg.gate));
-                            vec![f32::NAN; n]
-                        }
-                        Err(e) => return Err(e.into()),
-                    }
-                } else {
-                    vec![f32::NAN; n]
-                }
+                return Ok(l);
             }
         };
-        stages.push(("gate".into(), ms(t)));
+        let available = input.available();
+        for i in &learned.inputs {
+            let run = (i.stem, i.sensor);
+            if !available.contains(i.sensor) || input.gated.contains(i.sensor) || self.features.contains(run) {
+                continue;
+            }
+            let stage = Stage::Stem(run.0, run.1);
+            let r = trace.time(stage, || self.run_stem(run, input, guard));
+            if terminated(r, stage, trace)?.is_none() {
+                return Ok(vec![f32::NAN; n]);
+            }
+        }
+        if guard.fired() {
+            trace.overrun = Some(Stage::Gate);
+            return Ok(vec![f32::NAN; n]);
+        }
+        let session =
+            if self.cfg.gate == GateKind::Deep { &mut self.sessions.deep } else { &mut self.sessions.attention };
+        let (features, zeros) = (&self.features, &mut self.zeros);
+        let fired = || guard.fired();
+        let r = trace
+            .time(Stage::Gate, || gate::run_learned(session, &learned, features, n, guard.run_options(), fired, zeros));
+        Ok(terminated(r, Stage::Gate, trace)?.unwrap_or_else(|| vec![f32::NAN; n]))
+    }
 
-        // Steps 4-5: candidates and φ*.
+    /// Steps 4-5: candidates and φ* under the time left ([`optimize::decide`]).
+    fn decide(&self, losses: &[f32], input: &CycleInput<'_>, guard: &CycleGuard) -> optimize::Decision {
         let done = self.features.runs();
         let latency: Vec<f64> = self.configs.iter().map(|&c| self.costs.remaining_latency_ms(c, &done)).collect();
         let time_left = if self.cfg.gate == GateKind::Fixed { f64::INFINITY } else { guard.time_left_ms() };
         let problem = Problem {
-            losses: &losses,
+            losses,
             energy_j: &self.energy,
             latency_ms: &latency,
             configurations: &self.configs,
-            gated,
-            available,
+            gated: input.gated,
+            available: input.available(),
             time_left_ms: time_left,
         };
-        let decision = optimize::decide(&problem, &self.cfg.optimize);
-        let chosen = if overrun.is_some() { None } else { decision.chosen };
+        optimize::decide(&problem, &self.cfg.optimize)
+    }
 
-        // Step 6: branches of φ*, their missing stems first, then projection and fusion.
+    /// Step 6: each branch of `chosen`, its missing stems first, its boxes
+    /// projected into the right camera. Stops at the deadline, keeping what
+    /// finished. Returns the camera-frame outputs and the branches they came from.
+    fn run_branches(
+        &mut self,
+        chosen: BranchSet,
+        input: &CycleInput<'_>,
+        guard: &CycleGuard,
+        trace: &mut CycleTrace,
+    ) -> Result<(Vec<Vec<BoxDet>>, Vec<Branch>), PipelineError> {
         let mut outputs: Vec<Vec<BoxDet>> = Vec::new();
         let mut ran: Vec<Branch> = Vec::new();
-        if let Some(c) = chosen {
-            'branches: for b in self.configs[c].iter() {
-                for run in self.costs.stem_runs(BranchSet::EMPTY.with(b)) {
-                    if self.features.contains(run) {
-                        continue;
-                    }
-                    let ts = Instant::now();
-                    match self.run_stem(run, input, &guard) {
-                        Ok(()) => stages.push((format!("stem {:?}@{}", run.0, run.1), ms(ts))),
-                        Err(StageError::Terminated { stage }) => {
-                            overrun = Some(stage);
-                            break 'branches;
-                        }
-                        Err(e) => return Err(e.into()),
-                    }
+        for b in chosen.iter() {
+            for run in self.costs.stem_runs(BranchSet::EMPTY.with(b)) {
+                if self.features.contains(run) {
+                    continue;
                 }
-                if guard.fired() {
-                    overrun = Some(format!("branch {b}"));
-                    break 'branches;
-                }
-                let ts = Instant::now();
-                let spec = &self.pack.manifest().branches[b.index()];
-                let fired = || guard.fired();
-                match crate::branches::run_branch(
-                    self.sessions.branch(b),
-                    spec,
-                    &self.features,
-                    guard.run_options(),
-                    fired,
-                ) {
-                    Ok(dets) => {
-                        outputs.push(to_camera_right(&dets, spec.frame, spec.frame_size));
-                        self.branch_boxes.push((b, dets));
-                        ran.push(b);
-                        stages.push((format!("branch {b}"), ms(ts)));
-                    }
-                    Err(StageError::Terminated { stage }) => {
-                        overrun = Some(stage);
-                        break 'branches;
-                    }
-                    Err(e) => return Err(e.into()),
+                let stage = Stage::Stem(run.0, run.1);
+                let r = trace.time(stage, || self.run_stem(run, input, guard));
+                if terminated(r, stage, trace)?.is_none() {
+                    return Ok((outputs, ran));
                 }
             }
+            if guard.fired() {
+                trace.overrun = Some(Stage::Branch(b));
+                break;
+            }
+            let spec = &self.pack.manifest().branches[b.index()];
+            let (session, features) = (self.sessions.branch(b), &self.features);
+            let fired = || guard.fired();
+            let r = trace.time(Stage::Branch(b), || {
+                crate::branches::run_branch(session, spec, features, guard.run_options(), fired)
+                    .map(|dets| (to_camera_right(&dets, spec.frame, spec.frame_size), dets))
+            });
+            match terminated(r, Stage::Branch(b), trace)? {
+                Some((camera, native)) => {
+                    outputs.push(camera);
+                    self.branch_boxes.push((b, native));
+                    ran.push(b);
+                }
+                None => break,
+            }
         }
-        let tf = Instant::now();
-        let fused = weighted_boxes_fusion(&outputs, None, &self.cfg.wbf)?;
-        stages.push(("fuse".into(), ms(tf)));
-        let detections: Vec<Detection> = fused
+        Ok((outputs, ran))
+    }
+
+    /// Step 7's detections: the fused boxes as published, each with the branches it came from.
+    fn detections(fused: &[Fused], ran: &[Branch]) -> Vec<Detection> {
+        fused
             .iter()
             .take(MAX_DETECTIONS)
             .map(|f| Detection {
@@ -472,49 +401,101 @@ impl Pipeline for EcoFusionPipeline {
                     .bits(),
                 reserved: 0,
             })
-            .collect();
+            .collect()
+    }
+
+    /// The cycle's `decision` event: the top candidates, the choice, the stages.
+    fn log(&self, losses: &[f32], out: &CycleOutput) {
+        let mut top: Vec<usize> = (0..losses.len()).filter(|&i| losses[i].is_finite()).collect();
+        top.sort_by(|&a, &b| losses[a].total_cmp(&losses[b]));
+        let top: Vec<String> = top.iter().take(3).map(|&i| format!("{}={:.3}", self.configs[i], losses[i])).collect();
+        let t = &out.trace;
+        let count = |why| t.decision.as_ref().map(|d| d.count(why)).unwrap_or(0);
+        tracing::info!(
+            chosen = %out.configuration.map(|c| self.configs[c as usize].to_string()).unwrap_or_else(|| "none".into()),
+            configuration = out.configuration.map(|c| c as i64).unwrap_or(-1),
+            predicted_loss = out.predicted_loss.unwrap_or(f32::NAN),
+            energy_j = out.energy_j,
+            candidates = t.decision.as_ref().map(|d| d.candidates.len()).unwrap_or(0),
+            top = %top.join(" "),
+            excluded_gated = count(optimize::Exclusion::Gated),
+            excluded_stale = count(optimize::Exclusion::Stale),
+            excluded_budget = count(optimize::Exclusion::OverBudget),
+            detections = out.detections.len(),
+            stages = %t,
+            total_ms = t.total_ms,
+            overrun = %t.overrun.map(|s| s.to_string()).unwrap_or_default(),
+            "decision"
+        );
+    }
+}
+
+impl Pipeline for EcoFusionPipeline {
+    type Error = PipelineError;
+
+    /// Paper Alg. 1, one call per step: predict, decide, run the branches, fuse.
+    fn process(&mut self, input: &CycleInput<'_>) -> Result<CycleOutput, PipelineError> {
+        let mut trace = CycleTrace::start();
+        self.cycles += 1;
+        let span = tracing::info_span!(
+            "cycle",
+            cycle = input.cycle,
+            scene = input.scene.map(|s| s.name()).unwrap_or("unknown"),
+            gate = %self.cfg.gate,
+        );
+        let _enter = span.enter();
+        self.branch_boxes.clear();
+        self.features.clear();
+        if input.available().is_empty() {
+            // No sensor has a fresh frame: no branch can run, so no gate is
+            // asked (an idle service then costs next to nothing). Nothing is
+            // known about the scene, so every sensor is wanted, as after a
+            // failed cycle: measuring is the safe side.
+            self.last_losses.clear();
+            self.last_losses.resize(self.configs.len(), f32::NAN);
+            tracing::debug!("no fresh frame: nothing to decide");
+            trace.finish();
+            return Ok(CycleOutput {
+                sensors_wanted: SensorSet::ALL,
+                gate: self.cfg.gate.code(),
+                trace,
+                ..CycleOutput::default()
+            });
+        }
+        let guard = self.watchdog.arm(input.deadline)?;
+
+        let losses = self.predict(input, &guard, &mut trace)?;
+        let decision = trace.time(Stage::Decide, || self.decide(&losses, input, &guard));
+        let chosen = decision.chosen.filter(|_| trace.overrun.is_none());
+        let branches = chosen.map(|c| self.configs[c]).unwrap_or(BranchSet::EMPTY);
+        let (outputs, ran) = self.run_branches(branches, input, &guard, &mut trace)?;
+        let fused = trace.time(Stage::Fuse, || weighted_boxes_fusion(&outputs, None, &self.cfg.wbf))?;
+
         let stems_ran = self.features.runs();
         let branches: BranchSet = ran.iter().copied().collect();
         let energy_j = self.costs.energy_of_run(&stems_ran, branches);
-        let sensors_used: SensorSet = stems_ran.iter().map(|r| r.1).collect();
-        // A forced configuration has no prediction: its 0.0 only steers the optimizer.
-        let predicted_loss = chosen.filter(|_| self.cfg.gate != GateKind::Fixed).map(|c| losses[c]);
-        if let Some(stage) = &overrun {
+        if let Some(stage) = trace.overrun {
             self.misses += 1;
             tracing::warn!(stage = %stage, misses = self.misses, finished = %branches, "deadline missed: fusing the branches that finished");
         }
-        let mut top: Vec<usize> = (0..n).filter(|&i| losses[i].is_finite()).collect();
-        top.sort_by(|&a, &b| losses[a].total_cmp(&losses[b]));
-        let top: Vec<String> = top.iter().take(3).map(|&i| format!("{}={:.3}", self.configs[i], losses[i])).collect();
-        let stage_ms: Vec<String> = stages.iter().map(|(s, t)| format!("{s}:{t:.1}")).collect();
-        tracing::info!(
-            chosen = %chosen.map(|c| self.configs[c].to_string()).unwrap_or_else(|| "none".into()),
-            configuration = chosen.map(|c| c as i64).unwrap_or(-1),
-            predicted_loss = predicted_loss.unwrap_or(f32::NAN),
-            energy_j,
-            candidates = decision.candidates.len(),
-            top = %top.join(" "),
-            excluded_gated = decision.count(optimize::Exclusion::Gated),
-            excluded_stale = decision.count(optimize::Exclusion::Stale),
-            excluded_budget = decision.count(optimize::Exclusion::OverBudget),
-            detections = detections.len(),
-            stages_ms = %stage_ms.join(" "),
-            total_ms = ms(t_cycle),
-            overrun = overrun.as_deref().unwrap_or(""),
-            "decision"
-        );
-        self.last_losses = losses;
-        Ok(CycleOutput {
-            detections,
+        let out = CycleOutput {
+            detections: Self::detections(&fused, &ran),
             configuration: chosen.map(|c| c as u32),
             branches,
-            sensors_used,
+            sensors_used: stems_ran.iter().map(|r| r.1).collect(),
             sensors_wanted: decision.wanted.map(|c| self.configs[c].sensors()).unwrap_or(SensorSet::EMPTY),
-            predicted_loss,
+            // A forced configuration has no prediction: its 0.0 only steers the optimizer.
+            predicted_loss: chosen.filter(|_| self.cfg.gate != GateKind::Fixed).map(|c| losses[c]),
             energy_j: energy_j as f32,
             gate: self.cfg.gate.code(),
-            overrun_stage: overrun.as_deref().map(stage_name),
-        })
+            trace,
+        };
+        let mut out = out;
+        out.trace.decision = Some(decision);
+        out.trace.finish();
+        self.log(&losses, &out);
+        self.last_losses = losses;
+        Ok(out)
     }
 }
 

@@ -2,6 +2,7 @@
 //! with synthetic frames.
 
 use super::*;
+use crate::pipeline::Stage;
 use ecofusion_types::{SceneKind, Sensor};
 use std::time::Duration;
 
@@ -48,7 +49,7 @@ fn knowledge_gate_cycle_follows_the_table_and_fuses() {
         assert_eq!(out.predicted_loss, Some(losses[want]));
         assert!((out.energy_j as f64 - p.energy[want]).abs() < 1e-6, "{scene}: energy of the stems and branches run");
         assert_eq!(out.sensors_used, p.configs[want].sensors());
-        assert!(out.overrun_stage.is_none());
+        assert!(out.overrun_stage().is_none());
         assert!(!out.detections.is_empty(), "{scene}: fixture branches always detect");
         for d in &out.detections {
             assert!(d.x1 >= 0.0 && d.x2 <= 672.0 && d.y2 <= 376.0 && d.x1 < d.x2, "{d:?}");
@@ -136,7 +137,11 @@ fn deadline_passed_flags_the_overrunning_stage() {
     let mut p = EcoFusionPipeline::new(cfg).unwrap();
     let f = frames(6);
     let out = p.process(&f.input(SensorSet::ALL, SensorSet::EMPTY, None, Duration::ZERO)).unwrap();
-    assert!(out.overrun_stage.is_some(), "a zero budget overruns");
+    assert!(
+        matches!(out.overrun_stage(), Some(Stage::Stem(..) | Stage::Branch(_))),
+        "a zero budget overruns the first stem or branch: {:?}",
+        out.overrun_stage()
+    );
     assert!(out.branches.is_empty());
     assert!(out.detections.is_empty());
     assert_eq!(p.counters().1, 1, "the miss is counted");
@@ -162,12 +167,38 @@ fn bad_configuration_is_rejected() {
 }
 
 #[test]
-fn overrun_stage_names_are_exact() {
-    assert_eq!(stage_name("branch radar_lidar"), "branch radar_lidar");
-    assert_eq!(stage_name("branch radar"), "branch radar");
-    assert_eq!(stage_name("stem LidarBev@lidar"), "stem LidarBev");
-    assert_eq!(stage_name("gate attention"), "gate attention");
-    assert_eq!(stage_name("something else"), "pipeline");
+fn the_trace_follows_algorithm_1() {
+    let mut p = pipeline(GateKind::Attention);
+    let f = frames(7);
+    let out = p.process(&f.input(SensorSet::ALL, SensorSet::EMPTY, None, Duration::from_secs(5))).unwrap();
+    let t = &out.trace;
+    let kinds: Vec<&str> = t
+        .stages
+        .iter()
+        .map(|s| match s.stage {
+            Stage::Stem(..) => "stem",
+            Stage::Gate => "gate",
+            Stage::Decide => "decide",
+            Stage::Branch(_) => "branch",
+            Stage::Fuse => "fuse",
+        })
+        .collect();
+    // The gate's stems, the gate, the decision, then φ*'s branches (their missing stems first), fusion last.
+    let gate_at = kinds.iter().position(|k| *k == "gate").expect("a gate stage");
+    assert!(kinds[..gate_at].iter().all(|k| *k == "stem") && gate_at == 5, "{kinds:?}");
+    assert_eq!(kinds[gate_at + 1], "decide", "{kinds:?}");
+    assert_eq!(*kinds.last().unwrap(), "fuse", "{kinds:?}");
+    let ran: BranchSet =
+        t.stages.iter().filter_map(|s| if let Stage::Branch(b) = s.stage { Some(b) } else { None }).collect();
+    assert_eq!(ran, out.branches);
+    let d = t.decision.as_ref().expect("a decision");
+    assert_eq!(d.chosen.map(|c| c as u32), out.configuration);
+    assert!(d.candidates.contains(&(out.configuration.unwrap() as usize)));
+    // Spans start in order and lie inside the cycle.
+    assert!(t.stages.windows(2).all(|w| w[1].start_ms >= w[0].start_ms));
+    let last = t.stages.last().unwrap();
+    assert!(t.total_ms >= last.start_ms + last.ms - 1e-9 && t.overrun.is_none());
+    assert!(t.to_string().starts_with("stem Camera@camera_left:"), "{t}");
 }
 
 #[test]

@@ -7,8 +7,11 @@
 //! [`Pipeline::process`], which returns a [`CycleOutput`] the loop publishes
 //! and feeds to the advisory policy.
 
+pub mod trace;
+
 use ecofusion_types::{BranchSet, Detection, FrameHeader, SceneKind, Sensor, SensorSet};
 use std::time::Instant;
+pub use trace::{CycleTrace, Monitor, Stage};
 
 /// One sensor frame as the pipeline sees it: the validated header and the
 /// payload bytes, borrowed from the shared-memory sample.
@@ -70,9 +73,17 @@ pub struct CycleOutput {
     pub energy_j: f32,
     /// Gate code as in `DetectionFrame::gate`.
     pub gate: u32,
-    /// The stage that overran the deadline, if any (the frame is then
-    /// published flagged late with what finished).
-    pub overrun_stage: Option<&'static str>,
+    /// What ran, when, what was decided, and the stage that overran the
+    /// deadline, if any (the frame is then published flagged late with what
+    /// finished).
+    pub trace: CycleTrace,
+}
+
+impl CycleOutput {
+    /// The stage the deadline terminated, if any.
+    pub fn overrun_stage(&self) -> Option<Stage> {
+        self.trace.overrun
+    }
 }
 
 /// A per-cycle perception step.

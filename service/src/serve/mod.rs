@@ -6,7 +6,8 @@
 
 use crate::advisory::{AdvisoryConfig, AdvisoryPolicy};
 use crate::ingest::{DropReason, FrameCounters, FrameInputs, IngestState};
-use crate::pipeline::{CycleInput, CycleOutput, Pipeline, SensorView};
+use crate::pipeline::trace::StageStats;
+use crate::pipeline::{CycleInput, CycleOutput, Monitor, Pipeline, SensorView};
 use ecofusion_client::CounterFile;
 use ecofusion_client::{AdvisoryPublisher, ClientError, ContextSubscriber, DetectionPublisher, Ipc, Transport};
 use ecofusion_types::counters::ServiceCounters;
@@ -86,6 +87,8 @@ pub struct ServeReport {
     pub dead_nodes_cleaned: u64,
     /// Frame acceptance and drop counters.
     pub frames: FrameCounters,
+    /// Per-stage latency of the published cycles, from their traces.
+    pub stages: StageStats,
 }
 
 impl ServeReport {
@@ -122,6 +125,8 @@ impl ServeReport {
             "advisories": self.advisories,
             "dead_nodes_cleaned": self.dead_nodes_cleaned,
             "frames": self.frames.to_json(),
+            "stages": self.stages.rows(),
+            "overruns": self.stages.overruns(),
         })
     }
 }
@@ -163,6 +168,40 @@ fn ws_err<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> ServeErro
 /// # Ok::<(), ecofusion_service::serve::ServeError>(())
 /// ```
 pub fn serve<P: Pipeline>(cfg: &ServeConfig, pipeline: &mut P, stop: &AtomicBool) -> Result<ServeReport, ServeError> {
+    serve_with(cfg, pipeline, &mut (), stop)
+}
+
+/// [`serve`], with `monitor` shown every cycle that produced an output
+/// (after it is published). The report's [`ServeReport::stages`] is the
+/// loop's own monitor.
+///
+/// ```no_run
+/// use ecofusion_client::Transport;
+/// use ecofusion_service::pipeline::{CycleInput, CycleOutput, Monitor, Pipeline};
+/// use ecofusion_service::serve::{serve_with, ServeConfig};
+/// use std::sync::atomic::AtomicBool;
+/// # struct Nothing;
+/// # impl Pipeline for Nothing {
+/// #     type Error = std::convert::Infallible;
+/// #     fn process(&mut self, i: &CycleInput<'_>) -> Result<CycleOutput, Self::Error> { Ok(CycleOutput::default()) }
+/// # }
+/// struct Slow(u64);
+/// impl Monitor for Slow {
+///     fn observe(&mut self, _: &CycleInput<'_>, out: &CycleOutput) {
+///         self.0 += (out.trace.total_ms > 50.0) as u64;
+///     }
+/// }
+/// let cfg = ServeConfig { max_cycles: Some(10), ..ServeConfig::new(Transport::from_env(None)) };
+/// let mut slow = Slow(0);
+/// serve_with(&cfg, &mut Nothing, &mut slow, &AtomicBool::new(false))?;
+/// # Ok::<(), ecofusion_service::serve::ServeError>(())
+/// ```
+pub fn serve_with<P: Pipeline>(
+    cfg: &ServeConfig,
+    pipeline: &mut P,
+    monitor: &mut dyn Monitor,
+    stop: &AtomicBool,
+) -> Result<ServeReport, ServeError> {
     let span = tracing::info_span!("serve", ns = cfg.transport.namespace());
     let _enter = span.enter();
     let node = cfg.transport.node(&cfg.node_name)?;
@@ -223,7 +262,7 @@ pub fn serve<P: Pipeline>(cfg: &ServeConfig, pipeline: &mut P, stop: &AtomicBool
                 next_cycle += cfg.cycle;
             }
             report.cycles += 1;
-            run_cycle(cfg, pipeline, &mut state, &mut policy, scene, &detections, &advisory, &mut report)?;
+            run_cycle(cfg, pipeline, monitor, &mut state, &mut policy, scene, &detections, &advisory, &mut report)?;
             // A driver that started since the last advisory gets it (history 1)
             // within a cycle, not at the next change.
             advisory.update_connections()?;
@@ -264,6 +303,7 @@ pub fn serve<P: Pipeline>(cfg: &ServeConfig, pipeline: &mut P, stop: &AtomicBool
 fn run_cycle<P: Pipeline>(
     cfg: &ServeConfig,
     pipeline: &mut P,
+    monitor: &mut dyn Monitor,
     state: &mut IngestState,
     policy: &mut AdvisoryPolicy,
     scene: Option<SceneKind>,
@@ -294,13 +334,19 @@ fn run_cycle<P: Pipeline>(
             let mut frame = frame;
             frame.publish_time_ns = monotonic_ns();
             frame.latency_ms = started.elapsed().as_secs_f32() * 1e3;
-            frame.deadline_met = (Instant::now() <= input.deadline && out.overrun_stage.is_none()) as u32;
+            frame.deadline_met = (Instant::now() <= input.deadline && out.overrun_stage().is_none()) as u32;
             detections.publish(&frame)?;
             report.published += 1;
             if frame.deadline_met == 0 {
                 report.deadline_misses += 1;
-                tracing::warn!(latency_ms = frame.latency_ms, stage = out.overrun_stage, "deadline missed");
+                tracing::warn!(
+                    latency_ms = frame.latency_ms,
+                    stage = out.overrun_stage().map(|s| s.to_string()),
+                    "deadline missed"
+                );
             }
+            report.stages.add(&out.trace);
+            monitor.observe(&input, out);
             out.sensors_wanted.union(out.sensors_used)
         }
         Err(e) => {

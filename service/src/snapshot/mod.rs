@@ -449,7 +449,7 @@ pub fn run(args: &SnapshotArgs) -> Result<SnapshotSummary, SnapshotError> {
             args.energy_profile
         ),
         format!("latency {latency_ms:.1} ms"),
-        match out.overrun_stage {
+        match out.overrun_stage() {
             Some(s) => format!("deadline missed in {s}"),
             None => format!("deadline {} ms met", args.deadline_ms),
         },
@@ -498,7 +498,7 @@ pub fn run(args: &SnapshotArgs) -> Result<SnapshotSummary, SnapshotError> {
         energy_j,
         late_fusion_energy_j: late_j,
         latency_ms,
-        overrun_stage: out.overrun_stage.map(String::from),
+        overrun_stage: out.overrun_stage().map(|s| s.to_string()),
         detections: out.detections.len(),
         detections_drawn: r.detections_drawn,
         bev_boxes_drawn: r.bev_boxes_drawn,
