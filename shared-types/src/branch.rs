@@ -1,36 +1,35 @@
 //! The seven detector branches of HydraFusion / EcoFusion.
 
-use crate::{Sensor, SensorSet, UnknownCode, UnknownName};
+use crate::{Sensor, SensorSet};
 use serde::{Deserialize, Serialize};
 
-/// A detector branch. The discriminant is the branch index used in the
-/// manifest's configurations and the bit in a [`BranchSet`].
-///
-/// ```
-/// use ecofusion_types::{Branch, BranchFrame, Sensor};
-/// assert_eq!(Branch::RadarLidar.frame(), BranchFrame::Bev);
-/// assert!(Branch::CameraLidar.sensors().contains(Sensor::Lidar));
-/// assert_eq!("camera_both".parse::<Branch>().unwrap().index(), 4);
-/// ```
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-#[repr(u32)]
-pub enum Branch {
-    /// Radar alone, BEV frame.
-    Radar = 0,
-    /// Left camera alone (its boxes are in the right camera's frame, as
-    /// HydraFusion trains it).
-    CameraLeft = 1,
-    /// Right camera alone.
-    CameraRight = 2,
-    /// Lidar BEV alone.
-    Lidar = 3,
-    /// Both cameras, early fused.
-    CameraBoth = 4,
-    /// Right camera and lidar forward image, early fused.
-    CameraLidar = 5,
-    /// Radar and lidar BEV, early fused.
-    RadarLidar = 6,
+vocabulary! {
+    /// A detector branch. The discriminant is the branch index used in the
+    /// manifest's configurations and the bit in a [`BranchSet`].
+    ///
+    /// ```
+    /// use ecofusion_types::{Branch, BranchFrame, Sensor};
+    /// assert_eq!(Branch::RadarLidar.frame(), BranchFrame::Bev);
+    /// assert!(Branch::CameraLidar.sensors().contains(Sensor::Lidar));
+    /// assert_eq!("camera_both".parse::<Branch>().unwrap().index(), 4);
+    /// ```
+    pub enum Branch (code "branch", name "branch") {
+        /// Radar alone, BEV frame.
+        Radar = 0 => "radar",
+        /// Left camera alone (its boxes are in the right camera's frame, as
+        /// HydraFusion trains it).
+        CameraLeft = 1 => "camera_left",
+        /// Right camera alone.
+        CameraRight = 2 => "camera_right",
+        /// Lidar BEV alone.
+        Lidar = 3 => "lidar",
+        /// Both cameras, early fused.
+        CameraBoth = 4 => "camera_both",
+        /// Right camera and lidar forward image, early fused.
+        CameraLidar = 5 => "camera_lidar",
+        /// Radar and lidar BEV, early fused.
+        RadarLidar = 6 => "radar_lidar",
+    }
 }
 
 /// The image frame a branch's boxes are expressed in.
@@ -44,30 +43,6 @@ pub enum BranchFrame {
 }
 
 impl Branch {
-    /// Every branch, in index order.
-    pub const ALL: [Branch; 7] = [
-        Branch::Radar,
-        Branch::CameraLeft,
-        Branch::CameraRight,
-        Branch::Lidar,
-        Branch::CameraBoth,
-        Branch::CameraLidar,
-        Branch::RadarLidar,
-    ];
-
-    /// The manifest name.
-    pub const fn name(self) -> &'static str {
-        match self {
-            Branch::Radar => "radar",
-            Branch::CameraLeft => "camera_left",
-            Branch::CameraRight => "camera_right",
-            Branch::Lidar => "lidar",
-            Branch::CameraBoth => "camera_both",
-            Branch::CameraLidar => "camera_lidar",
-            Branch::RadarLidar => "radar_lidar",
-        }
-    }
-
     /// Index in the manifest's branch list and configurations.
     pub const fn index(self) -> usize {
         self as usize
@@ -93,30 +68,6 @@ impl Branch {
             Branch::Radar | Branch::Lidar | Branch::RadarLidar => BranchFrame::Bev,
             _ => BranchFrame::CameraRight,
         }
-    }
-}
-
-impl TryFrom<u32> for Branch {
-    type Error = UnknownCode;
-    fn try_from(code: u32) -> Result<Self, Self::Error> {
-        Branch::ALL.get(code as usize).copied().ok_or(UnknownCode { kind: "branch", code })
-    }
-}
-
-impl core::str::FromStr for Branch {
-    type Err = UnknownName;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Branch::ALL.into_iter().find(|x| x.name() == s).ok_or_else(|| UnknownName {
-            kind: "branch",
-            name: s.to_owned(),
-            expected: Branch::ALL.map(Branch::name).join(", "),
-        })
-    }
-}
-
-impl core::fmt::Display for Branch {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.write_str(self.name())
     }
 }
 

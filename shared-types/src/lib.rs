@@ -20,6 +20,8 @@
 //! assert_eq!(Sensor::Radar.geometry().max_payload_bytes(), 1152 * 1152);
 //! ```
 
+#[macro_use]
+mod vocab;
 pub mod branch;
 pub mod calib;
 pub mod class;

@@ -1,30 +1,29 @@
 //! The sensors of the rig (RADIATE's), their frame geometry, rates and power.
 
-use crate::{UnknownCode, UnknownName};
+use crate::UnknownCode;
 use serde::{Deserialize, Serialize};
 
-/// One physical sensor of the rig. The discriminant is the wire code and the
-/// bit in a [`SensorSet`].
-///
-/// ```
-/// use ecofusion_types::Sensor;
-/// assert_eq!("lidar".parse::<Sensor>().unwrap(), Sensor::Lidar);
-/// assert_eq!(Sensor::try_from(3).unwrap(), Sensor::Radar);
-/// assert!(!Sensor::CameraLeft.gateable());
-/// ```
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-#[repr(u32)]
-pub enum Sensor {
-    /// ZED stereo, left eye, RGB8 672x376 at 15 Hz.
-    CameraLeft = 0,
-    /// ZED stereo, right eye, RGB8 672x376 at 15 Hz. The camera-frame
-    /// detections are expressed in this camera's image.
-    CameraRight = 1,
-    /// Velodyne HDL-32E, points `x, y, z, intensity, ring` at 10 Hz.
-    Lidar = 2,
-    /// Navtech CTS350-X, cartesian Gray8 1152x1152 at 4 Hz.
-    Radar = 3,
+vocabulary! {
+    /// One physical sensor of the rig. The discriminant is the wire code and the
+    /// bit in a [`SensorSet`].
+    ///
+    /// ```
+    /// use ecofusion_types::Sensor;
+    /// assert_eq!("lidar".parse::<Sensor>().unwrap(), Sensor::Lidar);
+    /// assert_eq!(Sensor::try_from(3).unwrap(), Sensor::Radar);
+    /// assert!(!Sensor::CameraLeft.gateable());
+    /// ```
+    pub enum Sensor (code "sensor", name "sensor") {
+        /// ZED stereo, left eye, RGB8 672x376 at 15 Hz.
+        CameraLeft = 0 => "camera_left",
+        /// ZED stereo, right eye, RGB8 672x376 at 15 Hz. The camera-frame
+        /// detections are expressed in this camera's image.
+        CameraRight = 1 => "camera_right",
+        /// Velodyne HDL-32E, points `x, y, z, intensity, ring` at 10 Hz.
+        Lidar = 2 => "lidar",
+        /// Navtech CTS350-X, cartesian Gray8 1152x1152 at 4 Hz.
+        Radar = 3 => "radar",
+    }
 }
 
 /// How a frame's payload bytes are laid out.
@@ -109,19 +108,6 @@ impl SensorGeometry {
 pub const LIDAR_MAX_POINTS: u32 = 131_072;
 
 impl Sensor {
-    /// Every sensor, in wire-code order.
-    pub const ALL: [Sensor; 4] = [Sensor::CameraLeft, Sensor::CameraRight, Sensor::Lidar, Sensor::Radar];
-
-    /// The snake_case name used in service names, CLI flags and the manifest.
-    pub const fn name(self) -> &'static str {
-        match self {
-            Sensor::CameraLeft => "camera_left",
-            Sensor::CameraRight => "camera_right",
-            Sensor::Lidar => "lidar",
-            Sensor::Radar => "radar",
-        }
-    }
-
     /// Index into per-sensor arrays (`[T; 4]`), equal to the wire code.
     pub const fn index(self) -> usize {
         self as usize
@@ -202,30 +188,6 @@ impl Sensor {
     pub fn frame_energy_j(self, measuring: bool) -> f64 {
         let p = if measuring { self.measuring_power_w() + self.motor_power_w() } else { self.motor_power_w() };
         p / self.rate_hz()
-    }
-}
-
-impl TryFrom<u32> for Sensor {
-    type Error = UnknownCode;
-    fn try_from(code: u32) -> Result<Self, Self::Error> {
-        Sensor::ALL.get(code as usize).copied().ok_or(UnknownCode { kind: "sensor", code })
-    }
-}
-
-impl core::str::FromStr for Sensor {
-    type Err = UnknownName;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Sensor::ALL.into_iter().find(|x| x.name() == s).ok_or_else(|| UnknownName {
-            kind: "sensor",
-            name: s.to_owned(),
-            expected: Sensor::ALL.map(Sensor::name).join(", "),
-        })
-    }
-}
-
-impl core::fmt::Display for Sensor {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.write_str(self.name())
     }
 }
 
