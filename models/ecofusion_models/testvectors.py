@@ -735,8 +735,9 @@ def decide_vectors() -> dict:
             "float32 values, compared in float64. best = the feasible configuration of lowest loss (ties: lower index); "
             "'outside_gamma' if loss - loss[best] > gamma; candidates by ascending loss, then index; chosen = lowest "
             "(1 - lambda_e)*loss + lambda_e*energy_j (ties: lower loss, then lower index); -0.0 equals 0.0; wanted = "
-            "chosen with gated empty and available joined by gated."
+            "chosen with gated empty and available joined by gated. defaults: the service's γ and λ_E."
         ),
+        "defaults": {"gamma": decide.GAMMA, "lambda_e": decide.LAMBDA_E},
         "cases": cases,
     }
 

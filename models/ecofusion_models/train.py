@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from . import calibration, evaluate, manifest as mf, parallel, preprocess, targets as tg
-from .decide import select
+from .decide import GAMMA, LAMBDA_E, select
 from .fusion import Detections
 from .nets import BRANCH_FRAME, BRANCHES, FEATURES, EcoFusionNet, NetConfig, resample
 from .profiles import Profile
@@ -489,7 +489,7 @@ def gate_predictions(net: EcoFusionNet, t: Targets) -> dict[str, np.ndarray]:
     return {kind: predict_losses(net, t, kind) for kind in ("deep", "attention")}
 
 
-def selection_metrics(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]], gamma: float = 0.5, lambda_e: float = 0.01) -> dict:
+def selection_metrics(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]], gamma: float = GAMMA, lambda_e: float = LAMBDA_E) -> dict:
     """What EcoFusion would run on the test frames with each gate (its predicted losses in ``gates``): mAP, true loss, energy."""
     energy = np.array([configuration_energy(c) for c in phi])
     preds = {

@@ -18,6 +18,7 @@
 pub mod advisory;
 pub mod branches;
 pub mod deadline;
+pub mod defaults;
 pub mod echo;
 pub mod ecofusion;
 pub mod energy;

@@ -111,7 +111,7 @@ enum Cmd {
         #[arg(long, default_value = "knowledge")]
         gate: ecofusion_service::gate::GateKind,
         /// The service's λ_E (eval has rows for 0, 0.01, 0.05 and 0.1).
-        #[arg(long, default_value_t = 0.01)]
+        #[arg(long, default_value_t = ecofusion_service::defaults::LAMBDA_E)]
         lambda_e: f64,
         /// Redraw the dashboard in place even when stdout is not a terminal
         /// (default: only on a terminal; otherwise one line per second).

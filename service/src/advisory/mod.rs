@@ -7,6 +7,7 @@
 //! it before the lease runs out, and a driver that sees it expire measures
 //! again. Cameras are never gated. Times are `CLOCK_MONOTONIC` nanoseconds.
 
+use crate::defaults;
 use ecofusion_types::{ClockGatingAdvisory, Sensor, SensorSet};
 use std::time::Duration;
 
@@ -33,11 +34,11 @@ pub struct AdvisoryConfig {
 impl Default for AdvisoryConfig {
     fn default() -> Self {
         Self {
-            hold: Duration::from_secs(1),
-            probe_period: Duration::from_secs(2),
-            probe_duration: Duration::from_millis(300),
-            lease: Duration::from_secs(1),
-            renew_before: Duration::from_millis(500),
+            hold: Duration::from_millis(defaults::HOLD_MS),
+            probe_period: Duration::from_millis(defaults::PROBE_MS),
+            probe_duration: Duration::from_millis(defaults::PROBE_DURATION_MS),
+            lease: Duration::from_millis(defaults::LEASE_MS),
+            renew_before: Duration::from_millis(defaults::LEASE_MS / 2),
             enabled: true,
         }
     }

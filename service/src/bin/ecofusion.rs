@@ -5,6 +5,7 @@
 use clap::{Args, Parser, Subcommand};
 use ecofusion_client::Transport;
 use ecofusion_service::advisory::AdvisoryConfig;
+use ecofusion_service::defaults;
 use ecofusion_service::echo::{EchoLimits, EchoTopic, echo};
 use ecofusion_service::serve::ServeConfig;
 use ecofusion_types::{Sensor, SensorSet};
@@ -69,22 +70,22 @@ struct ServeArgs {
     #[arg(long)]
     namespace: Option<String>,
     /// Cycle period in milliseconds.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = defaults::CYCLE_MS)]
     cycle_ms: u64,
     /// Deadline from cycle start to publish, milliseconds.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = defaults::DEADLINE_MS)]
     deadline_ms: u64,
     /// Gate a sensor after it was not wanted for this long (ms).
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = defaults::HOLD_MS)]
     hold_ms: u64,
     /// Probe period (ms); 0 disables probes.
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = defaults::PROBE_MS)]
     probe_ms: u64,
     /// Probe duration (ms).
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = defaults::PROBE_DURATION_MS)]
     probe_duration_ms: u64,
     /// Advisory lease (ms).
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = defaults::LEASE_MS)]
     lease_ms: u64,
     /// Never gate sensors.
     #[arg(long)]

@@ -18,10 +18,10 @@ pub struct PipelineArgs {
     #[arg(long, default_value = "knowledge")]
     pub gate: GateKind,
     /// λ_E: weight of energy against predicted loss, in [0, 1].
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = crate::defaults::LAMBDA_E)]
     pub lambda_e: f64,
     /// γ: candidates are configurations within γ of the lowest predicted loss.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = crate::defaults::GAMMA)]
     pub gamma: f64,
     /// ONNX Runtime execution provider: cpu, cuda or tensorrt (falls back to cpu, logged).
     #[arg(long, default_value = "cpu")]

@@ -41,7 +41,7 @@ pub struct EvalArgs {
     #[arg(long, default_value = "test")]
     pub split: String,
     /// γ of the EcoFusion rows.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = crate::defaults::GAMMA)]
     pub gamma: f64,
     /// Intra-op threads (default: the cores).
     #[arg(long)]

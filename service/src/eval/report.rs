@@ -266,7 +266,7 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
         }
     }
     let late = index(late_fusion())?;
-    let eco = Setting::Gate(GateKind::Attention, OptimizeParams { gamma, lambda_e: 0.01 });
+    let eco = Setting::Gate(GateKind::Attention, OptimizeParams { gamma, lambda_e: crate::defaults::LAMBDA_E });
     let t4 = tables::clock_gating(setup, frames, eco, late, AdvisoryConfig::default());
     let mut fig4 = Vec::new();
     for g in GATES {

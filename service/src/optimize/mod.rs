@@ -51,9 +51,9 @@ pub struct OptimizeParams {
 }
 
 impl Default for OptimizeParams {
-    /// docs/design.md §5: γ = 0.5, λ_E = 0.01.
+    /// docs/design.md §5: γ = 0.5, λ_E = 0.01 ([`crate::defaults`]).
     fn default() -> Self {
-        Self { gamma: 0.5, lambda_e: 0.01 }
+        Self { gamma: crate::defaults::GAMMA, lambda_e: crate::defaults::LAMBDA_E }
     }
 }
 
@@ -310,6 +310,9 @@ mod tests {
             wanted: Option<usize>,
         }
         let doc = crate::testvectors::load("decide.json");
+        // One home per constant: Python's defaults are the service's.
+        assert_eq!(doc["defaults"]["gamma"].as_f64(), Some(crate::defaults::GAMMA));
+        assert_eq!(doc["defaults"]["lambda_e"].as_f64(), Some(crate::defaults::LAMBDA_E));
         let cases: Vec<Case> = serde_json::from_value(doc["cases"].clone()).unwrap();
         assert!(cases.len() >= 20);
         let sensors = |names: &[String]| -> SensorSet {

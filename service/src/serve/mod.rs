@@ -51,8 +51,8 @@ impl ServeConfig {
         Self {
             transport,
             node_name: "ecofusion-service".into(),
-            cycle: Duration::from_millis(100),
-            deadline: Duration::from_millis(100),
+            cycle: Duration::from_millis(crate::defaults::CYCLE_MS),
+            deadline: Duration::from_millis(crate::defaults::DEADLINE_MS),
             freshness_slack: Duration::from_millis(50),
             advisory: AdvisoryConfig::default(),
             cleanup_every: Duration::from_millis(500),

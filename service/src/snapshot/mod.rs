@@ -100,16 +100,16 @@ pub struct SnapshotArgs {
     #[arg(long, value_enum, default_value = "attention")]
     pub gate: SnapshotGate,
     /// λ_E: weight of energy against predicted loss, in [0, 1].
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = crate::defaults::LAMBDA_E)]
     pub lambda_e: f64,
     /// γ: candidates are configurations within γ of the lowest predicted loss.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = crate::defaults::GAMMA)]
     pub gamma: f64,
     /// Energy profile of the pack (px2, or host from `ecofusion profile`).
     #[arg(long, default_value = "px2")]
     pub energy_profile: String,
     /// Cycle deadline, milliseconds (the service's default).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = crate::defaults::DEADLINE_MS)]
     pub deadline_ms: u64,
     /// Cycles run on the same frame before the one shown.
     #[arg(long, default_value_t = 1)]

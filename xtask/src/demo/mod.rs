@@ -85,7 +85,7 @@ impl Default for DemoArgs {
             require_agreement: false,
             negative_check: false,
             gate: GateKind::Knowledge,
-            lambda_e: 0.01,
+            lambda_e: ecofusion_service::defaults::LAMBDA_E,
             live_dashboard: None,
             record: true,
         }

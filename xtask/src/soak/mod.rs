@@ -77,7 +77,7 @@ pub struct Bounds {
 impl Default for Bounds {
     fn default() -> Self {
         Self {
-            lease_ms: 1000,
+            lease_ms: ecofusion_service::defaults::LEASE_MS,
             margin_ms: 300,
             restart_margin_ms: 1500,
             detections_resume_ms: 2000,
