@@ -16,9 +16,10 @@ pub mod truth;
 use crate::cmd::{self, say};
 use crate::{Error, Result, Workspace, io_err, setup};
 use drive::Leg;
-use ecofusion_client::{NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, Transport};
+use ecofusion_client::{NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, Transport, read_counters};
 use ecofusion_service::energy::CostModel;
 use ecofusion_service::gate::GateKind;
+use ecofusion_types::counters::ServiceCounters;
 use ecofusion_types::manifest::{Manifest, StemKind};
 use ecofusion_types::{Branch, BranchSet, SceneKind, Sensor, monotonic_ns};
 use stats::{Cycle, SecondLine, SensorLedger, Status, Window};
@@ -459,8 +460,6 @@ struct Run<'a> {
 const RECORD_GRACE: Duration = Duration::from_secs(10);
 
 const GRACE: Duration = Duration::from_secs(3);
-/// What `ecofusion serve` logs once its cycle loop runs.
-const READY_LINE: &str = "service loop up";
 const READY_WAIT: Duration = Duration::from_secs(30);
 
 impl Run<'_> {
@@ -492,24 +491,31 @@ impl Run<'_> {
         let mut serve = self.command(&self.bins.ecofusion);
         serve.arg("serve").arg("--pack").arg(self.pack).args(["--namespace", ns]);
         serve.args(["--gate", self.gate.name(), "--lambda-e", &self.lambda_e.to_string()]);
+        // The service loads and checks every model before its loop is up; its
+        // loop then writes its typed counters (ServiceCounters, with its pid)
+        // on every wake-up. Drivers started earlier would only lose frames,
+        // so wait for those counters, but not forever.
+        let counters = self.logs.join("service.counters");
+        let _ = std::fs::remove_file(&counters);
+        serve.arg("--counters").arg(&counters);
         let service = sup.spawn_logged("service", serve, &self.log("service"))?;
-        // The service loads and checks every model before its loop is up
-        // (it logs `service loop up`); drivers started earlier would only
-        // lose frames, so wait for it, but not forever.
         let t = Instant::now();
         loop {
             self.check_alive(&mut sup, service)?;
             if crate::interrupted() {
                 return Err(Error::Interrupted);
             }
-            if std::fs::read_to_string(self.log("service")).is_ok_and(|l| l.contains(READY_LINE)) {
+            if read_counters::<ServiceCounters>(&counters).is_ok_and(|c| c.pid == sup.pid(service)) {
                 say("demo", format_args!("service up after {:.1}s", t.elapsed().as_secs_f64()));
                 break;
             }
             if t.elapsed() > READY_WAIT {
                 say(
                     "demo",
-                    format_args!("service alive but no `{READY_LINE}` in its log after {READY_WAIT:?}; going on"),
+                    format_args!(
+                        "service alive but its loop wrote no counters to {} after {READY_WAIT:?}; going on",
+                        counters.display()
+                    ),
                 );
                 break;
             }
