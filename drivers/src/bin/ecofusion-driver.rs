@@ -5,7 +5,7 @@
 
 use clap::Parser;
 use ecofusion_client::Transport;
-use ecofusion_drivers::replay::{ContextConfig, ReplayConfig, publish_context, replay_sensor};
+use ecofusion_drivers::replay::{ContextConfig, DriverReport, ReplayConfig, publish_context, replay_sensor};
 use ecofusion_types::Sensor;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -65,7 +65,7 @@ fn main() -> ExitCode {
             },
             &stop,
         )
-        .map(|r| println!("{}", serde_json::json!({"sensor": sensor.name(), "periods": r.periods, "sent": r.sent, "suppressed": r.suppressed, "skipped": r.skipped, "resyncs": r.resyncs, "energy_j": r.energy_j}))),
+        .map(|replay| println!("{}", serde_json::to_string(&DriverReport { sensor, replay }).unwrap_or_default())),
         None => publish_context(
             &ContextConfig {
                 sequence: cli.sequence,

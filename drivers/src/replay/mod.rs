@@ -58,14 +58,17 @@ pub struct ReplayConfig {
     pub counters: Option<PathBuf>,
 }
 
-/// What a replay did.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+/// What a replay did. Its JSON names the counts as the driver's
+/// `SensorStatus` does (`frames_sent`, `frames_suppressed`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ReplayReport {
     /// Frame periods passed.
     pub periods: u64,
     /// Frames published.
+    #[serde(rename = "frames_sent")]
     pub sent: u64,
     /// Periods gated (nothing measured).
+    #[serde(rename = "frames_suppressed")]
     pub suppressed: u64,
     /// Frames skipped because they did not decode or did not fit the
     /// sensor's geometry.
@@ -74,6 +77,26 @@ pub struct ReplayReport {
     pub energy_j: f64,
     /// Times the replay fell more than a period behind and shifted its schedule.
     pub resyncs: u64,
+}
+
+/// The line `ecofusion-driver --sensor` prints when its replay ends: the
+/// sensor and its [`ReplayReport`], one JSON object.
+///
+/// ```
+/// use ecofusion_drivers::replay::{DriverReport, ReplayReport};
+/// use ecofusion_types::Sensor;
+/// let r = DriverReport { sensor: Sensor::Lidar, replay: ReplayReport { periods: 40, sent: 30, suppressed: 10, ..Default::default() } };
+/// let line = serde_json::to_string(&r).unwrap();
+/// assert!(line.contains(r#""frames_sent":30"#));
+/// assert_eq!(serde_json::from_str::<DriverReport>(&line).unwrap(), r);
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DriverReport {
+    /// The sensor replayed.
+    pub sensor: Sensor,
+    /// What the replay did.
+    #[serde(flatten)]
+    pub replay: ReplayReport,
 }
 
 /// The recorded time offsets of a sensor's frames from the first one,

@@ -1,6 +1,7 @@
 //! Summaries of what the service publishes, from `ecofusion echo detections`
 //! JSON lines: one line per second while the drive runs, totals at the end.
 
+use ecofusion_drivers::replay::DriverReport;
 use ecofusion_service::fuse::BoxDet;
 use ecofusion_types::{Branch, BranchSet, SceneKind, Sensor, SensorSet};
 use serde_json::Value;
@@ -426,25 +427,24 @@ impl Status {
         ))
     }
 
-    /// Reads the report line `ecofusion-driver` prints when it ends
-    /// (`{"sensor", "periods", "sent", "suppressed", "energy_j", ...}`):
-    /// exact where status lines may miss the last periods.
+    /// Reads the report line `ecofusion-driver` prints when it ends (a
+    /// [`DriverReport`]): exact where status lines may miss the last periods.
     ///
     /// ```
     /// use xtask::demo::stats::Status;
-    /// let (_, st) = Status::parse_report(r#"{"sensor":"lidar","periods":40,"sent":30,"suppressed":10,"skipped":0,"energy_j":38.4}"#).unwrap();
+    /// let line = r#"{"sensor":"lidar","periods":40,"frames_sent":30,"frames_suppressed":10,"skipped":0,"energy_j":38.4,"resyncs":0}"#;
+    /// let (_, st) = Status::parse_report(line).unwrap();
     /// assert_eq!((st.periods, st.frames_sent, st.frames_suppressed), (40, 30, 10));
     /// ```
     pub fn parse_report(line: &str) -> Option<(Sensor, Status)> {
-        let v: Value = serde_json::from_str(line.trim()).ok()?;
-        let sensor: Sensor = v.get("sensor")?.as_str()?.parse().ok()?;
+        let r: DriverReport = serde_json::from_str(line.trim()).ok()?;
         Some((
-            sensor,
+            r.sensor,
             Status {
-                frames_sent: v.get("sent")?.as_u64()?,
-                frames_suppressed: v.get("suppressed")?.as_u64()?,
-                periods: v.get("periods")?.as_u64()?,
-                energy_j: v.get("energy_j")?.as_f64()?,
+                frames_sent: r.replay.sent,
+                frames_suppressed: r.replay.suppressed,
+                periods: r.replay.periods,
+                energy_j: r.replay.energy_j,
                 measuring: true,
             },
         ))
