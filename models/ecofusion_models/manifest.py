@@ -77,7 +77,7 @@ def px2_energy() -> dict:
         "platform_power_w": PX2_POWER_W,
         "stems": {"camera": cam, "radar": bev, "lidar_bev": bev, "lidar_forward": dict(bev)},
         "branches": {b: {"latency_ms": 16.7, "energy_j": 0.728} for b in BRANCHES},
-        "source": "paper Table 2 (Drive PX2, 45.4 W), solved per stem and branch as DESIGN.md 6; "
+        "source": "paper Table 2 (Drive PX2, 45.4 W), solved per stem and branch as docs/design.md §6; "
         "lidar_forward costed as the lidar stem",
     }
 

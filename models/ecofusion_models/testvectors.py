@@ -358,7 +358,7 @@ def fusion_loss_vectors() -> dict:
         )
     return {
         "description": (
-            "Fusion loss reference (DESIGN.md section 5; exact rules in models/ecofusion_models/fusion.py). Boxes in "
+            "Fusion loss reference (docs/design.md section 5; exact rules in models/ecofusion_models/fusion.py). Boxes in "
             "pixels of an image of image_size. Detections visited by descending score (ties: lower index first), each "
             "matched class-agnostically to the unmatched ground truth of highest IoU (ties: lower index) if IoU >= "
             "match_iou. Classification: -ln(s) per matched pair of the right class; -ln(miss_score) per ground truth "
@@ -709,7 +709,8 @@ def decide_vectors() -> dict:
     from .nets import BRANCH_INPUTS, BRANCHES, FEATURES
 
     def cost(c: list[int], what: str) -> float:
-        keys = {k for b in c for k in BRANCH_INPUTS[BRANCHES[b]]}
+        # Sorted: a set's order follows string hashing, which changes per run, and float sums with it.
+        keys = sorted({k for b in c for k in BRANCH_INPUTS[BRANCHES[b]]})
         return float(sum(p2["stems"][FEATURES[k][0]][what] for k in keys) + sum(p2["branches"][BRANCHES[b]][what] for b in c))
 
     energy = [cost(c, "energy_j") for c in phi]

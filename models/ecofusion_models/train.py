@@ -480,7 +480,7 @@ def configuration_energy(config: list[int], profile: dict | None = None) -> floa
     from .nets import BRANCH_INPUTS
 
     p = profile or mf.px2_energy()
-    keys = {k for b in config for k in BRANCH_INPUTS[BRANCHES[b]]}
+    keys = sorted({k for b in config for k in BRANCH_INPUTS[BRANCHES[b]]})  # a fixed order: float sums repeat
     return float(sum(p["stems"][FEATURES[k][0]]["energy_j"] for k in keys) + sum(p["branches"][BRANCHES[b]]["energy_j"] for b in config))
 
 

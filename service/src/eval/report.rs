@@ -511,7 +511,7 @@ pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
             "map": "mAP@0.5, right-camera frame, PASCAL VOC all-point interpolation (VOC2010+), difficult ground truth ignored, mean over classes with ground truth",
             "ground_truth": "RADIATE's definition (docs/ground-truth.md): the radar frame's annotations projected into the synchronised right-camera frame with the pseudo-3D box and class heights",
             "difficult": "projected boxes lower than 10 px (5 px at the models' input); with the simulator's sensor truth also annotated objects mostly occluded in the camera (visible fraction below 0.5) and, added as difficult boxes, objects the camera sees that the annotations lack (radar shadow, beyond range)",
-            "loss": "DESIGN.md §5 fusion loss of the fused detections, mean per frame",
+            "loss": "docs/design.md §5 fusion loss of the fused detections, mean per frame",
             "energy": "compute energy per frame from the pack's px2 profile (stems that ran + chosen branches; a learned gate first runs every available stem)",
             "latency_px2_ms": "profiled (px2) latency of the stems and branches run, sequential",
             "latency_host_ms": "sum of the medians measured on this machine during this run, per stem/branch/gate",
