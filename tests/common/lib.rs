@@ -222,6 +222,14 @@ pub fn sigint(pid: u32) {
     unsafe { kill(pid as i32, SIGINT) };
 }
 
+/// Sends SIGUSR1 to `pid` (`ecofusion-driver` toggles its mute on it: the
+/// silent-sensor fault).
+pub fn sigusr1(pid: u32) {
+    const SIGUSR1: i32 = 10;
+    // SAFETY: kill(2) has no memory effects; a stale pid only yields ESRCH.
+    unsafe { kill(pid as i32, SIGUSR1) };
+}
+
 /// `/dev/shm` entries whose name starts with `prefix`.
 pub fn shm_entries(prefix: &str) -> Vec<String> {
     std::fs::read_dir("/dev/shm")

@@ -263,3 +263,55 @@ fn late_driver_takes_the_current_advisory_from_history() {
     }
     sys.finish();
 }
+
+#[test]
+fn muted_driver_loses_its_frames_but_lives_and_unmutes_within_a_period() {
+    let mut sys = System::new("mute");
+    {
+        let svc = FakeService::new(&sys);
+        let frames = svc.frames(Sensor::Lidar);
+        let status = svc.status(Sensor::Lidar);
+        let probe = SchedProbe::start();
+        let driver = binary("ecofusion-drivers", "ecofusion-driver");
+        let seq = fixture_sequence(env!("CARGO_TARGET_TMPDIR"));
+        let pid = sys.spawn("lidar", &driver, &["--sensor", "lidar", "--sequence", seq.to_str().unwrap(), "--loop"]);
+        assert!(
+            first_frame_after(&frames, 0, Duration::from_secs(10)).is_some(),
+            "lidar never published\n{}",
+            sys.logs()
+        );
+        probe.reset();
+        let muted_at = monotonic_ns();
+        ecofusion_tests::sigusr1(pid);
+        // A frame decided before the signal may still come; none captured after it.
+        let seen = frames_for(&frames, Duration::from_millis(1500));
+        let late: Vec<u64> = seen
+            .iter()
+            .filter(|t| **t > muted_at + ns(probe.slack(Duration::ZERO)))
+            .map(|t| (t - muted_at) / MS)
+            .collect();
+        assert!(late.is_empty(), "frames captured after the mute (ms after): {late:?}");
+        // The driver lives on: its status keeps coming, measuring, and sends nothing more.
+        let a = latest_status(&status).expect("a muted driver still reports its status");
+        std::thread::sleep(Duration::from_millis(500));
+        let b = latest_status(&status).expect("status keeps coming");
+        assert!(b.time_ns > a.time_ns && b.measuring == 1, "{a:?} then {b:?}");
+        assert_eq!(b.frames_sent, a.frames_sent, "a muted driver sends nothing");
+        probe.reset();
+        let unmuted_at = monotonic_ns();
+        ecofusion_tests::sigusr1(pid);
+        let t = first_frame_after(&frames, unmuted_at, Duration::from_secs(3)).expect("lidar stayed silent");
+        let slack = probe.slack(SLACK);
+        assert!(
+            t <= unmuted_at + Sensor::Lidar.period_ns() + ns(slack),
+            "spoke again {} ms after the unmute (bound: one period + {slack:?})",
+            (t - unmuted_at) / MS
+        );
+        let (stopped, out) = sys.stop("lidar");
+        assert!(stopped, "the driver ends cleanly after a mute\n{}", sys.logs());
+        let report: serde_json::Value =
+            out.lines().rev().find_map(|l| serde_json::from_str(l).ok()).expect("a report line");
+        assert!(report["frames_muted"].as_u64().unwrap_or(0) >= 5, "its report counts the lost frames: {out}");
+    }
+    sys.finish();
+}

@@ -5,7 +5,9 @@
 
 use clap::Parser;
 use ecofusion_client::Transport;
-use ecofusion_drivers::replay::{ContextConfig, DriverReport, ReplayConfig, publish_context, replay_sensor};
+use ecofusion_drivers::replay::{
+    ContextConfig, DriverReport, ReplayConfig, mute_on_sigusr1, publish_context, replay_sensor_muted,
+};
 use ecofusion_types::Sensor;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -14,7 +16,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 #[derive(Parser, Debug)]
-#[command(name = "ecofusion-driver", version, about = "Replay a RADIATE-format sequence as a sensor driver")]
+#[command(
+    name = "ecofusion-driver",
+    version,
+    about = "Replay a RADIATE-format sequence as a sensor driver",
+    after_help = "SIGUSR1 mutes the sensor (its frames are lost, the driver lives on) and a second SIGUSR1 unmutes it: the soak's silent-sensor fault."
+)]
 struct Cli {
     /// Sensor to replay: camera_left, camera_right, lidar, radar.
     #[arg(long, required_unless_present = "context", conflicts_with = "context")]
@@ -53,7 +60,7 @@ fn main() -> ExitCode {
     }
     let transport = Transport::from_env(cli.namespace.as_deref());
     let result = match cli.sensor {
-        Some(sensor) => replay_sensor(
+        Some(sensor) => replay_sensor_muted(
             &ReplayConfig {
                 sensor,
                 sequence: cli.sequence,
@@ -64,6 +71,7 @@ fn main() -> ExitCode {
                 counters: cli.counters,
             },
             &stop,
+            mute_on_sigusr1(),
         )
         .map(|replay| println!("{}", serde_json::to_string(&DriverReport { sensor, replay }).unwrap_or_default())),
         None => publish_context(

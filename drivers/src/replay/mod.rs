@@ -8,6 +8,11 @@
 //! the period is accounted at motor power only (docs/design.md §6). It measures
 //! again at the first frame period after the advisory ungates it or its
 //! lease runs out.
+//!
+//! A *muted* driver ([`replay_sensor_muted`], `ecofusion-driver` on SIGUSR1)
+//! is the fault of a sensor that goes silent while its driver lives: it keeps
+//! its schedule, its advisories and its status, but its frames are lost
+//! (counted as `frames_muted`), as with a cable or a sensor that hangs.
 
 use crate::radiate::{FrameShape, ReadError, Sequence};
 use ecofusion_client::{ClientError, ContextPublisher, SensorPublisher, Transport};
@@ -77,6 +82,9 @@ pub struct ReplayReport {
     pub energy_j: f64,
     /// Times the replay fell more than a period behind and shifted its schedule.
     pub resyncs: u64,
+    /// Frames measured while muted, and lost.
+    #[serde(rename = "frames_muted", default)]
+    pub muted: u64,
 }
 
 /// The line `ecofusion-driver --sensor` prints when its replay ends: the
@@ -118,6 +126,15 @@ fn schedule(times: &[u64], sensor: Sensor, speed: f64) -> (Vec<u64>, u64) {
 /// Replays `cfg.sensor`'s frames until the sequence ends (or forever with
 /// `looping`), `stop` is set, or `max_periods` passed.
 pub fn replay_sensor(cfg: &ReplayConfig, stop: &AtomicBool) -> Result<ReplayReport, ReplayError> {
+    replay_sensor_muted(cfg, stop, &AtomicBool::new(false))
+}
+
+/// [`replay_sensor`], losing every frame while `mute` is set.
+pub fn replay_sensor_muted(
+    cfg: &ReplayConfig,
+    stop: &AtomicBool,
+    mute: &AtomicBool,
+) -> Result<ReplayReport, ReplayError> {
     if !(cfg.speed.is_finite() && cfg.speed > 0.0) {
         return Err(ReplayError::BadSpeed(cfg.speed));
     }
@@ -179,7 +196,9 @@ pub fn replay_sensor(cfg: &ReplayConfig, stop: &AtomicBool) -> Result<ReplayRepo
         }
         let frame = &frames[k];
         let measure = publisher.poll_advisory()?.measure();
-        if measure {
+        if measure && mute.load(Ordering::Relaxed) {
+            report.muted += 1;
+        } else if measure {
             match publish_frame(&seq, frame, &mut publisher, &mut scratch, max_len) {
                 Ok(true) => report.sent += 1,
                 Ok(false) => {
@@ -307,4 +326,23 @@ mod tests {
         assert_eq!(o, vec![0]);
         assert_eq!(span, 100_000_000);
     }
+}
+
+static MUTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn toggle_mute(_: libc::c_int) {
+    // Async-signal-safe: one atomic operation.
+    MUTED.fetch_xor(true, Ordering::Relaxed);
+}
+
+/// Installs a SIGUSR1 handler that toggles a process-wide mute flag, and
+/// returns the flag (for [`replay_sensor_muted`]): how `cargo xtask soak`
+/// silences a live driver.
+pub fn mute_on_sigusr1() -> &'static AtomicBool {
+    // SAFETY: the handler only flips an atomic (async-signal-safe); SIGUSR1
+    // is not used otherwise in this process.
+    unsafe {
+        libc::signal(libc::SIGUSR1, toggle_mute as extern "C" fn(libc::c_int) as libc::sighandler_t);
+    }
+    &MUTED
 }

@@ -31,7 +31,8 @@ pub enum FaultKind {
     /// A burst of malformed frames on a sensor's service (wrong length,
     /// dimensions, sensor, a sequence going back).
     Malformed,
-    /// A driver that stops sending for 3 to 5 s (stopped, not killed).
+    /// A driver whose sensor goes silent for 3 to 5 s while the process
+    /// lives on (SIGUSR1 mutes it, a second SIGUSR1 unmutes it).
     Silent,
 }
 

@@ -596,16 +596,23 @@ impl Soak {
                 let id = self.drivers[i].id.ok_or_else(|| Error::Soak("driver not running".into()))?;
                 let pid = self.sup.pid(id);
                 self.monitor.reset_gap();
-                signal(pid, libc::SIGSTOP);
+                // Stopped: the whole process freezes (no frames, no status). Silent: the
+                // driver lives on (schedule, advisories, status) but its frames are lost.
+                let (off, on) = if f.kind == FaultKind::Silent {
+                    (libc::SIGUSR1, libc::SIGUSR1)
+                } else {
+                    (libc::SIGSTOP, libc::SIGCONT)
+                };
+                signal(pid, off);
                 self.wait(f.hold);
                 let t = monotonic_ns();
-                signal(pid, libc::SIGCONT);
+                signal(pid, on);
                 if f.kind == FaultKind::Silent {
                     self.serving_gap("serving_while_a_sensor_is_silent");
                 }
                 self.driver_back(f.kind, f.sensor, t);
                 if self.sup.exited(id).is_some() {
-                    self.failures.push(format!("{} did not survive SIGSTOP/SIGCONT", f.sensor));
+                    self.failures.push(format!("{} did not survive {}", f.sensor, f.kind.name()));
                 }
             }
             FaultKind::StopService => {
