@@ -56,10 +56,12 @@ from typing import Sequence
 import numpy as np
 from ensemble_boxes import weighted_boxes_fusion as _ensemble_wbf
 
+from . import geometry
+
 log = logging.getLogger(__name__)
 
 #: Right-camera image size (width, height), px: the frame every fused box is in.
-CAMERA_SIZE: tuple[int, int] = (672, 376)
+CAMERA_SIZE: tuple[int, int] = (geometry.CAMERA_WIDTH, geometry.CAMERA_HEIGHT)
 #: WBF: a box joins a cluster only if its IoU with the cluster's fused box is strictly above this.
 IOU_THR = 0.4
 #: WBF: boxes whose (unweighted) score is below this are dropped before fusion.

@@ -36,15 +36,17 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from . import geometry
+
 #: Stem kinds (the manifest's ``StemKind`` names).
 KINDS: tuple[str, ...] = ("camera", "radar", "lidar_bev", "lidar_forward")
 
 #: Native input (height, width, channels) per stem kind: the sensor's or the raster's.
 NATIVE_SHAPE: dict[str, tuple[int, int, int]] = {
-    "camera": (376, 672, 3),
-    "radar": (1152, 1152, 1),
-    "lidar_bev": (1152, 1152, 1),
-    "lidar_forward": (376, 672, 1),
+    "camera": (geometry.CAMERA_HEIGHT, geometry.CAMERA_WIDTH, 3),
+    "radar": (geometry.RADAR_SIZE_PX, geometry.RADAR_SIZE_PX, 1),
+    "lidar_bev": (geometry.RADAR_SIZE_PX, geometry.RADAR_SIZE_PX, 1),
+    "lidar_forward": (geometry.CAMERA_HEIGHT, geometry.CAMERA_WIDTH, 1),
 }
 
 #: Internal (height, width) each stem resizes to. Early-fusion branches

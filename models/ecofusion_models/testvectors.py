@@ -550,8 +550,19 @@ def projection_vectors() -> dict:
             "position [x, y, w, h] radar px, rotation_deg, height_m (class height of label), camera; corners_px: the "
             "footprint corners (bev_box_corners), aabb_px: their axis-aligned bounds (the BEV branches' target box); "
             "expected: [x1, y1, x2, y2] camera px or null when not in view. points: radar-frame points through "
-            "radar_to_camera and project (null: behind the near plane). transforms: row-major 4x4."
+            "radar_to_camera and project (null: behind the near plane). transforms: row-major 4x4. geometry: the "
+            "constants of models/ecofusion_models/geometry.py, which equal those of shared-types/src/calib.rs."
         ),
+        "geometry": {
+            "radar_m_per_px": geometry.RADAR_M_PER_PX,
+            "radar_centre_px": geometry.RADAR_CENTRE_PX,
+            "radar_size_px": geometry.RADAR_SIZE_PX,
+            "lidar_bev_cell_m": geometry.LIDAR_BEV_CELL_M,
+            "ground_z_m": geometry.GROUND_Z_M,
+            "camera_width": geometry.CAMERA_WIDTH,
+            "camera_height": geometry.CAMERA_HEIGHT,
+            "near_plane_m": geometry.NEAR_PLANE_M,
+        },
         "tolerance": {"pixel": 1e-9, "matrix": 1e-15},
         "transforms": {
             "radar_to_camera_left": geometry.radar_to_camera(geometry.Camera.LEFT),

@@ -66,8 +66,8 @@ BRANCH_SENSORS: dict[str, tuple[str, ...]] = {
     b: tuple(dict.fromkeys(FEATURES[k][1] for k in BRANCH_INPUTS[b])) for b in BRANCHES
 }
 
-CAMERA_NATIVE_HW = (376, 672)
-BEV_NATIVE_HW = (1152, 1152)
+CAMERA_NATIVE_HW = _pp.NATIVE_SHAPE["camera"][:2]
+BEV_NATIVE_HW = _pp.NATIVE_SHAPE["radar"][:2]
 
 
 @dataclass(frozen=True)

@@ -119,4 +119,20 @@ mod vector_tests {
         }
         assert!(checked >= 8, "only {checked} unrotated right-camera cases");
     }
+
+    /// One home per constant: Python's geometry is this crate's (`ecofusion_types::calib`).
+    #[test]
+    fn python_geometry_constants_are_the_rust_ones() {
+        use ecofusion_types::calib;
+        let g = &crate::testvectors::load("projection.json")["geometry"];
+        let f = |k: &str| g[k].as_f64().unwrap_or_else(|| panic!("projection.json geometry has no {k}"));
+        assert_eq!(f("radar_m_per_px"), calib::RADAR_M_PER_PX);
+        assert_eq!(f("radar_centre_px"), calib::RADAR_CENTRE_PX);
+        assert_eq!(f("radar_size_px"), calib::RADAR_SIZE_PX as f64);
+        assert_eq!(f("lidar_bev_cell_m"), calib::LIDAR_BEV_CELL_M);
+        assert_eq!(f("ground_z_m"), calib::GROUND_Z_M);
+        assert_eq!(f("camera_width"), calib::CAMERA_WIDTH as f64);
+        assert_eq!(f("camera_height"), calib::CAMERA_HEIGHT as f64);
+        assert_eq!(f("near_plane_m"), calib::NEAR_PLANE_M);
+    }
 }

@@ -40,7 +40,8 @@ pub struct WbfParams {
 impl Default for WbfParams {
     /// docs/design.md §5: iou_thr 0.4, skip_box_thr 0.01, the right camera's 672x376.
     fn default() -> Self {
-        Self { iou_thr: 0.4, skip_box_thr: 0.01, image_size: [672.0, 376.0] }
+        use ecofusion_types::calib::{CAMERA_HEIGHT, CAMERA_WIDTH};
+        Self { iou_thr: 0.4, skip_box_thr: 0.01, image_size: [CAMERA_WIDTH as f64, CAMERA_HEIGHT as f64] }
     }
 }
 
