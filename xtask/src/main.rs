@@ -34,6 +34,9 @@ enum Cmd {
         /// "python tests", "training smoke" or "demo smoke".
         #[arg(long)]
         from: Option<String>,
+        /// Run only this step (setup always runs), e.g. `--only "demo smoke" --no-build` in a loop.
+        #[arg(long, conflicts_with = "from")]
+        only: Option<String>,
         /// The demo smoke uses the release binaries as last built (repeated
         /// runs, e.g. `--from "demo smoke" --no-build`, while others edit the tree).
         #[arg(long)]
@@ -131,7 +134,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Cmd::Setup { python } => xtask::setup::onnxruntime(&ws)
             .and_then(|_| if python { xtask::setup::python_env(&ws).map(|_| ()) } else { Ok(()) }),
-        Cmd::Test { no_train, from, no_build } => xtask::suite::test(&ws, &TestArgs { no_train, from, no_build }),
+        Cmd::Test { no_train, from, only, no_build } => {
+            xtask::suite::test(&ws, &TestArgs { no_train, from, only, no_build })
+        }
         Cmd::Train { smoke: _, full, data, out } => {
             let profile = if full { Profile::Full } else { Profile::Smoke };
             xtask::train::train(&ws, &TrainArgs { profile, data, out }).map(|_| ())

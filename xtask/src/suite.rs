@@ -110,6 +110,9 @@ pub struct TestArgs {
     /// Skip the steps before this one (the setup steps always run), to
     /// resume after a failure that has been fixed.
     pub from: Option<String>,
+    /// Run only this step (the setup steps always run), e.g. to repeat the
+    /// demo smoke many times.
+    pub only: Option<String>,
     /// The demo smoke uses the release binaries as last built.
     pub no_build: bool,
 }
@@ -131,21 +134,27 @@ pub fn test(ws: &Workspace, args: &TestArgs) -> Result<()> {
         ("demo smoke", Box::new(move || demo_smoke(ws, args))),
         ("soak smoke", Box::new(move || crate::soak::smoke(ws, !args.no_build))),
     ];
-    if let Some(from) = &args.from
-        && !STEPS.contains(&from.as_str())
-    {
-        return Err(Error::Missing {
-            what: format!("a step named `{from}`"),
-            path: ws.root().join("xtask/src/suite.rs"),
-            hint: format!("the steps are: {}", STEPS.join(", ")),
-        });
+    for name in [&args.from, &args.only].into_iter().flatten() {
+        if !STEPS.contains(&name.as_str()) {
+            return Err(Error::Missing {
+                what: format!("a step named `{name}`"),
+                path: ws.root().join("xtask/src/suite.rs"),
+                hint: format!("the steps are: {}", STEPS.join(", ")),
+            });
+        }
     }
     let start = args.from.as_deref().and_then(|f| STEPS.iter().position(|s| *s == f)).unwrap_or(0);
     let steps = steps
         .into_iter()
         .enumerate()
         .map(|(i, (name, f))| -> (&'static str, StepFn<'_>) {
-            if i >= 2 && i < start { (name, Box::new(|| Ok(Some("before --from".to_owned())))) } else { (name, f) }
+            if i >= 2 && i < start {
+                (name, Box::new(|| Ok(Some("before --from".to_owned()))))
+            } else if i >= 2 && args.only.as_deref().is_some_and(|o| o != name) {
+                (name, Box::new(|| Ok(Some("not --only".to_owned()))))
+            } else {
+                (name, f)
+            }
         })
         .collect();
     let summary = run_steps(steps);
