@@ -157,16 +157,20 @@ impl Supervisor {
         }
     }
 
-    /// Stops the child: SIGINT, then SIGKILL after `grace`.
+    /// Stops the child: SIGINT, then SIGKILL after `grace`. A zero grace
+    /// kills at once, without SIGINT: a SIGINT it could not wait for would
+    /// only race the kill (the child dying of either, by chance).
     pub fn stop(&mut self, id: ChildId, grace: Duration) -> Stopped {
         if let Some(s) = self.exited(id) {
             return Stopped::Exited(s);
         }
-        let pid = self.pid(id) as libc::pid_t;
-        // SAFETY: plain syscall on a child we have not reaped, so the pid is ours.
-        unsafe { libc::kill(pid, libc::SIGINT) };
-        if let Some(s) = self.wait_timeout(id, grace) {
-            return Stopped::Interrupted(s);
+        if !grace.is_zero() {
+            let pid = self.pid(id) as libc::pid_t;
+            // SAFETY: plain syscall on a child we have not reaped, so the pid is ours.
+            unsafe { libc::kill(pid, libc::SIGINT) };
+            if let Some(s) = self.wait_timeout(id, grace) {
+                return Stopped::Interrupted(s);
+            }
         }
         let p = &mut self.procs[id.0];
         let _ = p.child.kill();
