@@ -3,8 +3,8 @@
 //! nothing, the published frame carries the sources of the frames used.
 
 use ecofusion_client::DetectionSubscriber;
-use ecofusion_service::pipeline::{CycleInput, CycleOutput, Pipeline};
-use ecofusion_service::serve::{ServeConfig, serve};
+use ecofusion_service::pipeline::{CycleInput, CycleOutput, Monitor, Pipeline};
+use ecofusion_service::serve::{ServeConfig, serve_with};
 use ecofusion_tests::{System, binary, fixture_sequence, wait_for};
 use ecofusion_types::wire::NO_FRAME;
 use ecofusion_types::{Branch, BranchSet, Detection, Sensor, SensorSet};
@@ -14,6 +14,20 @@ use std::time::Duration;
 
 /// Slow on odd cycles (misses the deadline), failing every fifth cycle.
 struct Moody;
+
+/// Counts the cycles the loop shows it, and the late ones among them.
+#[derive(Default)]
+struct Seen {
+    cycles: u64,
+    late: u64,
+}
+
+impl Monitor for Seen {
+    fn observe(&mut self, input: &CycleInput<'_>, _out: &CycleOutput) {
+        self.cycles += 1;
+        self.late += (std::time::Instant::now() > input.deadline) as u64;
+    }
+}
 
 #[derive(Debug)]
 struct Failed;
@@ -71,7 +85,10 @@ fn deadline_misses_and_failures_are_counted_and_sources_carried() {
     let det = DetectionSubscriber::new(&node, &sys.transport.names(), None).unwrap();
     let server = {
         let stop = stop.clone();
-        std::thread::spawn(move || serve(&cfg, &mut Moody, &stop))
+        std::thread::spawn(move || {
+            let mut seen = Seen::default();
+            serve_with(&cfg, &mut Moody, &mut seen, &stop).map(|r| (r, seen))
+        })
     };
     sys.spawn("radar", &driver, &["--sensor", "radar", "--sequence", seq.to_str().unwrap(), "--loop"]);
     let mut frames = Vec::new();
@@ -88,7 +105,7 @@ fn deadline_misses_and_failures_are_counted_and_sources_carried() {
         (with_radar >= 4 && frames.len() >= 12 && met >= 2).then_some(())
     });
     stop.store(true, Ordering::Relaxed);
-    let report = server.join().unwrap().unwrap();
+    let (report, seen) = server.join().unwrap().unwrap();
     assert!(got.is_some(), "{} frames\n{}", frames.len(), sys.logs());
     // Failing cycles publish nothing; the others publish, flagged by deadline.
     assert!(frames.iter().all(|f| f.cycle % 5 != 0), "a failed cycle published");
@@ -117,6 +134,11 @@ fn deadline_misses_and_failures_are_counted_and_sources_carried() {
     assert!(report.pipeline_errors >= 2);
     assert!(report.deadline_misses >= 4);
     assert_eq!(report.published + report.pipeline_errors, report.cycles);
+    // The monitor saw every published cycle (a failed one has no output), the late ones among them,
+    // and so did the report's own stage statistics.
+    assert_eq!(seen.cycles, report.published);
+    assert!(seen.late >= report.deadline_misses, "{} late seen, {} misses", seen.late, report.deadline_misses);
+    assert_eq!(report.stages.cycles(), report.published);
     drop(det);
     drop(node);
     sys.finish();
