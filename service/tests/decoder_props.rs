@@ -7,7 +7,8 @@
 //! Cases: proptest's default (256 per property) in `cargo xtask test`; the
 //! long run sets `PROPTEST_CASES=100000` (see docs/trust.md).
 
-use ecofusion_service::echo::{advisory_json, context_json, detection_json, frame_json, status_json};
+use ecofusion_service::echo::line::DetectionLine;
+use ecofusion_service::echo::{advisory_json, context_json, detection_json, detection_line, frame_json, status_json};
 use ecofusion_service::ingest::{DropReason, validate};
 use ecofusion_service::raster::{RasterError, Rasterizer};
 use ecofusion_types::manifest::LidarRaster;
@@ -108,6 +109,27 @@ proptest! {
             let text = v.to_string();
             prop_assert!(serde_json::from_str::<serde_json::Value>(&text).is_ok(), "{}", text);
         }
+        // And the detection line reads back as the type it was written from, equal to it (floats
+        // within one f32 step: the JSON parser reads an f32 through an f64).
+        let line = detection_line(&d);
+        let back = serde_json::from_str::<DetectionLine>(&line);
+        prop_assert!(back.is_ok(), "{} -> {:?}", line, back);
+        let (a, b) = (serde_json::to_value(DetectionLine::from(&d)).unwrap(), serde_json::to_value(back.unwrap()).unwrap());
+        prop_assert!(close(&a, &b), "{} vs {}", a, b);
+    }
+}
+
+/// Equal JSON, numbers within one f32 step of each other.
+fn close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+    use serde_json::Value::{Array, Number, Object};
+    match (a, b) {
+        (Number(x), Number(y)) if x.is_f64() || y.is_f64() => match (x.as_f64(), y.as_f64()) {
+            (Some(x), Some(y)) => x == y || (x - y).abs() <= f64::from(f32::EPSILON) * x.abs().max(y.abs()),
+            _ => false,
+        },
+        (Array(x), Array(y)) => x.len() == y.len() && x.iter().zip(y).all(|(x, y)| close(x, y)),
+        (Object(x), Object(y)) => x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| close(v, w))),
+        _ => a == b,
     }
 }
 

@@ -1,5 +1,8 @@
 //! `ecofusion echo`: prints each message of a topic as one JSON line, as
 //! `ros2 topic echo` does, for people and scripts watching a running system.
+//! A detection line is a type ([`line::DetectionLine`]) readers deserialise.
+
+pub mod line;
 
 use ecofusion_client::{
     AdvisorySubscriber, ClientError, ContextSubscriber, DetectionSubscriber, FrameSubscriber, Ipc, StatusSubscriber,
@@ -104,7 +107,7 @@ impl Source {
             }};
         }
         match self {
-            Source::Detections(s) => each!(s, detection_json),
+            Source::Detections(s) => each!(s, detection_line),
             Source::Advisory(s) => each!(s, advisory_json),
             Source::Context(s) => each!(s, context_json),
             Source::Status(s) => each!(s, status_json),
@@ -187,57 +190,16 @@ pub fn echo(
     Ok(written)
 }
 
-fn f32_json(x: f32) -> Value {
-    if x.is_finite() { json!(x) } else { Value::Null }
-}
-
-fn opt_u64(x: u64) -> Value {
-    if x == u64::MAX { Value::Null } else { json!(x) }
-}
-
-/// A detection frame as JSON (sensor arrays keyed by sensor name; unknown
-/// codes as null).
+/// A detection frame as JSON ([`line::DetectionLine`]: sensor arrays keyed
+/// by sensor name, what is unknown or not finite as null).
 pub fn detection_json(f: &DetectionFrame) -> Value {
-    let per_sensor = |a: &[u64; 4]| {
-        let mut m = serde_json::Map::new();
-        for s in Sensor::ALL {
-            m.insert(s.name().into(), opt_u64(a[s.index()]));
-        }
-        Value::Object(m)
-    };
-    let sensors = |bits: u32| -> Vec<&'static str> { SensorSet::from_bits(bits).iter().map(Sensor::name).collect() };
-    let dets: Vec<Value> = f
-        .detections()
-        .iter()
-        .map(|d| {
-            json!({
-                "box": [f32_json(d.x1), f32_json(d.y1), f32_json(d.x2), f32_json(d.y2)],
-                "score": f32_json(d.score),
-                "class": d.class().map(|c| c.name()).ok(),
-                "label": d.label,
-                "branches": d.branches().to_string(),
-            })
-        })
-        .collect();
-    json!({
-        "cycle": f.cycle,
-        "publish_time_ns": f.publish_time_ns,
-        "capture_time_ns": per_sensor(&f.capture_time_ns),
-        "frame_sequence": per_sensor(&f.frame_sequence),
-        "source_time_ns": per_sensor(&f.source_time_ns),
-        "configuration": if f.configuration == u32::MAX { Value::Null } else { json!(f.configuration) },
-        "branches": f.branches().to_string(),
-        "sensors_used": sensors(f.sensors_used),
-        "sensors_gated": sensors(f.sensors_gated),
-        "sensors_fresh": sensors(f.sensors_fresh),
-        "scene": f.scene().map(|s| s.name()),
-        "gate": f.gate,
-        "predicted_loss": f32_json(f.predicted_loss),
-        "energy_j": f32_json(f.energy_j),
-        "latency_ms": f32_json(f.latency_ms),
-        "deadline_met": f.deadline_met != 0,
-        "detections": dets,
-    })
+    serde_json::to_value(line::DetectionLine::from(f)).unwrap_or(Value::Null)
+}
+
+/// The line `ecofusion echo detections` prints: [`line::DetectionLine`] as
+/// compact JSON, floats as their shortest `f32` text.
+pub fn detection_line(f: &DetectionFrame) -> String {
+    serde_json::to_string(&line::DetectionLine::from(f)).unwrap_or_default()
 }
 
 /// An advisory as JSON.

@@ -2,8 +2,9 @@
 //! JSON lines: one line per second while the drive runs, totals at the end.
 
 use ecofusion_drivers::replay::DriverReport;
+use ecofusion_service::echo::line::{DetectionLine, PerSensor};
 use ecofusion_service::fuse::BoxDet;
-use ecofusion_types::{Branch, BranchSet, SceneKind, Sensor, SensorSet};
+use ecofusion_types::{BranchSet, SceneKind, Sensor, SensorSet};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::fmt;
@@ -51,124 +52,55 @@ pub struct Cycle {
     pub boxes: Vec<BoxDet>,
 }
 
-fn field<'a>(v: &'a Value, names: &[&str]) -> Option<&'a Value> {
-    names.iter().find_map(|n| v.get(*n)).filter(|v| !v.is_null())
-}
-
-fn num(v: &Value, names: &[&str]) -> Option<f64> {
-    field(v, names).and_then(Value::as_f64).filter(|x| x.is_finite())
-}
-
-/// A set given as a bit mask, a list of names, or names joined by `+`
-/// (`none` for the empty set), as `ecofusion echo` writes branch sets.
-fn set_of<T>(v: Option<&Value>, from_bits: impl Fn(u32) -> T, from_names: impl Fn(&[&str]) -> T) -> Option<T> {
-    match v? {
-        Value::Number(n) => Some(from_bits(n.as_u64()? as u32)),
-        Value::Array(a) => {
-            let names: Vec<&str> = a.iter().filter_map(Value::as_str).collect();
-            Some(from_names(&names))
-        }
-        Value::String(s) => {
-            let names: Vec<&str> = s.split('+').map(str::trim).filter(|n| !n.is_empty() && *n != "none").collect();
-            Some(from_names(&names))
-        }
-        _ => None,
-    }
-}
-
 impl Cycle {
-    /// Reads one echo line. Accepts names or wire codes for scene, branches
-    /// and sensors. `None` for lines that are not a detection frame object.
+    /// Reads one `ecofusion echo detections` line (a [`DetectionLine`]);
+    /// `None` for a line that is not one.
     ///
     /// ```
+    /// use ecofusion_service::echo::detection_line;
+    /// use ecofusion_types::{Branch, DetectionFrame, SceneKind, Sensor, SensorSet};
     /// use xtask::demo::stats::Cycle;
-    /// use ecofusion_types::{Branch, SceneKind, Sensor};
-    /// let c = Cycle::parse(r#"{"cycle":3,"scene":"fog","branches":"radar+lidar","sensors_gated":["radar"],
-    ///   "energy_j":1.5,"latency_ms":40.0,"deadline_met":true,"detections":[{},{}]}"#).unwrap();
+    /// let f = DetectionFrame {
+    ///     cycle: 3, scene: SceneKind::Fog as u32, branch_mask: 0b1001,
+    ///     sensors_gated: SensorSet::EMPTY.with(Sensor::Radar).bits(), deadline_met: 1, ..Default::default()
+    /// };
+    /// let c = Cycle::parse(&detection_line(&f)).unwrap();
     /// assert_eq!(c.scene, Some(SceneKind::Fog));
     /// assert!(c.branches.contains(Branch::Lidar));
     /// assert!(c.gated.contains(Sensor::Radar));
-    /// assert_eq!(c.detections, 2);
+    /// assert!(c.deadline_met);
     /// assert!(Cycle::parse("not json").is_none());
     /// ```
     pub fn parse(line: &str) -> Option<Cycle> {
-        let v: Value = serde_json::from_str(line).ok()?;
-        let obj = v.as_object()?;
-        let cycle = obj.get("cycle")?.as_u64()?;
-        let scene = match field(&v, &["scene"]) {
-            Some(Value::String(s)) => s.parse().ok(),
-            Some(Value::Number(n)) => n.as_u64().and_then(|c| SceneKind::try_from(c as u32).ok()),
-            _ => None,
-        };
-        let branches = set_of(field(&v, &["branches", "branch_mask"]), BranchSet::from_bits, |names| {
-            names.iter().filter_map(|n| n.parse::<Branch>().ok()).collect()
-        })
-        .unwrap_or_default();
-        let gated = set_of(field(&v, &["sensors_gated", "gated"]), SensorSet::from_bits, |names| {
-            names.iter().filter_map(|n| n.parse::<Sensor>().ok()).collect()
-        })
-        .unwrap_or_default();
-        let deadline_met = match field(&v, &["deadline_met"]) {
-            Some(Value::Bool(b)) => *b,
-            Some(Value::Number(n)) => n.as_u64() == Some(1),
-            _ => false,
-        };
-        let (detections, boxes) = match field(&v, &["detections"]) {
-            Some(Value::Array(a)) => (a.len(), a.iter().filter_map(parse_box).collect()),
-            _ => (num(&v, &["num_detections"]).map_or(0, |n| n as usize), Vec::new()),
-        };
-        let used = set_of(field(&v, &["sensors_used"]), SensorSet::from_bits, |names| {
-            names.iter().filter_map(|n| n.parse::<Sensor>().ok()).collect()
-        })
-        .unwrap_or_default();
-        let fresh = set_of(field(&v, &["sensors_fresh"]), SensorSet::from_bits, |names| {
-            names.iter().filter_map(|n| n.parse::<Sensor>().ok()).collect()
-        });
-        let per_sensor = |name: &str| {
-            let mut t = [0u64; 4];
-            if let Some(Value::Object(m)) = field(&v, &[name]) {
-                for s in Sensor::ALL {
-                    t[s.index()] = m.get(s.name()).and_then(Value::as_u64).filter(|&x| x != u64::MAX).unwrap_or(0);
-                }
-            }
-            t
-        };
-        let source_time_ns = per_sensor("source_time_ns");
-        let capture_time_ns = per_sensor("capture_time_ns");
+        let l: DetectionLine = serde_json::from_str(line).ok()?;
+        let per_sensor = |m: &PerSensor| Sensor::ALL.map(|s| m.get(&s).copied().flatten().unwrap_or(0));
+        let set = |v: &[Sensor]| v.iter().copied().collect::<SensorSet>();
         Some(Cycle {
-            cycle,
-            scene,
-            branches,
-            gated,
-            predicted_loss: num(&v, &["predicted_loss"]),
-            energy_j: num(&v, &["energy_j"]),
-            latency_ms: num(&v, &["latency_ms"]),
-            deadline_met,
-            detections,
-            used,
-            fresh,
+            cycle: l.cycle,
+            scene: l.scene,
+            branches: l.branches,
+            gated: set(&l.sensors_gated),
+            predicted_loss: l.predicted_loss.map(f64::from),
+            energy_j: l.energy_j.map(f64::from),
+            latency_ms: l.latency_ms.map(f64::from),
+            deadline_met: l.deadline_met,
+            detections: l.detections.len(),
+            used: set(&l.sensors_used),
+            fresh: Some(set(&l.sensors_fresh)),
             frame_leg: None,
-            source_time_ns,
-            capture_time_ns,
-            boxes,
+            source_time_ns: per_sensor(&l.source_time_ns),
+            capture_time_ns: per_sensor(&l.capture_time_ns),
+            // A box with a coordinate or score that is not finite is dropped.
+            boxes: l
+                .detections
+                .iter()
+                .filter_map(|d| {
+                    let c = |i: usize| d.bbox[i].map(f64::from);
+                    Some(BoxDet { bbox: [c(0)?, c(1)?, c(2)?, c(3)?], score: f64::from(d.score?), label: d.label })
+                })
+                .collect(),
         })
     }
-}
-
-/// One echoed detection (`{"box": [x1, y1, x2, y2], "score", "label"}`);
-/// `None` when a field is missing or not finite.
-fn parse_box(v: &Value) -> Option<BoxDet> {
-    let b = v.get("box")?.as_array()?;
-    if b.len() != 4 {
-        return None;
-    }
-    let mut bbox = [0.0; 4];
-    for (o, x) in bbox.iter_mut().zip(b) {
-        *o = x.as_f64().filter(|x| x.is_finite())?;
-    }
-    let score = v.get("score")?.as_f64().filter(|x| x.is_finite())?;
-    let label = u32::try_from(v.get("label")?.as_u64()?).ok()?;
-    Some(BoxDet { bbox, score, label })
 }
 
 /// Names of a branch set, `+`-joined, or `none`.
@@ -331,39 +263,48 @@ mod tests {
     }
 
     #[test]
-    fn parses_codes_and_masks() {
-        let line = r#"{"cycle":9,"scene":1,"branch_mask":9,"sensors_gated":8,"predicted_loss":0.25,
-            "energy_j":1.1,"latency_ms":12.5,"deadline_met":0,"num_detections":4}"#;
-        let x = Cycle::parse(line).unwrap();
+    fn parses_the_echo_line() {
+        use ecofusion_service::echo::detection_line;
+        use ecofusion_types::{Detection, DetectionFrame};
+        let mut f = DetectionFrame {
+            cycle: 9,
+            scene: SceneKind::Fog as u32,
+            branch_mask: 9,
+            sensors_gated: 8,
+            predicted_loss: 0.25,
+            energy_j: 1.1,
+            latency_ms: 12.5,
+            ..Default::default()
+        };
+        f.sensors_used = SensorSet::EMPTY.with(Sensor::CameraRight).with(Sensor::Radar).bits();
+        f.sensors_fresh = SensorSet::EMPTY.with(Sensor::CameraLeft).with(Sensor::Lidar).bits();
+        f.source_time_ns[Sensor::CameraRight.index()] = 1574867689816666667;
+        let d = Detection { x1: 1.0, y1: 2.0, x2: 30.5, y2: 40.0, score: 0.75, label: 1, branch_mask: 4, reserved: 0 };
+        f.push(d).unwrap();
+        f.push(Detection { y1: f32::NAN, label: 2, ..d }).unwrap();
+        let x = Cycle::parse(&detection_line(&f)).unwrap();
         assert_eq!(x.scene, Some(SceneKind::Fog));
         assert_eq!(branch_names(x.branches), "radar+lidar");
         assert_eq!(sensor_names(x.gated), "radar");
         assert!(!x.deadline_met);
-        assert_eq!(x.detections, 4);
         assert_eq!(x.predicted_loss, Some(0.25));
-        assert!(Cycle::parse(r#"{"scene":"fog"}"#).is_none(), "no cycle number");
-        assert!(Cycle::parse("[1,2]").is_none());
-        let named = Cycle::parse(r#"{"cycle":1,"branches":["camera_both","radar"],"sensors_gated":"none"}"#).unwrap();
-        assert_eq!(branch_names(named.branches), "radar+camera_both");
-        assert!(named.gated.is_empty());
-        // What the running mAP needs: the frames used, their recording times and the boxes.
-        let echo = r#"{"cycle":4,"sensors_used":["camera_right","radar"],
-            "source_time_ns":{"camera_left":null,"camera_right":1574867689816666667,"lidar":null,"radar":1574867689750000000},
-            "detections":[{"box":[1.0,2.0,30.5,40.0],"score":0.75,"class":"car","label":1,"branches":"camera_right"},
-                          {"box":[1.0,null,3.0,4.0],"score":0.5,"label":2}]}"#;
-        let x = Cycle::parse(echo).unwrap();
+        assert_eq!(x.energy_j, Some(f64::from(1.1f32)));
         assert_eq!(sensor_names(x.used), "camera_right+radar");
-        assert_eq!(x.fresh, None, "not said: unknown");
-        let f = Cycle::parse(r#"{"cycle":5,"sensors_fresh":["camera_left","lidar"]}"#).unwrap();
-        assert_eq!(f.fresh.map(sensor_names).as_deref(), Some("camera_left+lidar"));
+        assert_eq!(x.fresh.map(sensor_names).as_deref(), Some("camera_left+lidar"));
         assert_eq!(x.source_time_ns[Sensor::CameraRight.index()], 1574867689816666667);
-        assert_eq!(x.source_time_ns[Sensor::Lidar.index()], 0);
+        assert_eq!(x.source_time_ns[Sensor::Lidar.index()], 0, "no frame: 0");
         assert_eq!(x.detections, 2);
         assert_eq!(
             x.boxes,
             vec![BoxDet { bbox: [1.0, 2.0, 30.5, 40.0], score: 0.75, label: 1 }],
-            "a null coordinate drops the box"
+            "a NaN coordinate drops the box"
         );
+        // Not a detection line.
+        assert!(Cycle::parse(r#"{"scene":"fog"}"#).is_none());
+        assert!(Cycle::parse("[1,2]").is_none());
+        let mut bad: serde_json::Value = serde_json::from_str(&detection_line(&f)).unwrap();
+        bad["branches"] = "radar+nonsense".into();
+        assert!(Cycle::parse(&bad.to_string()).is_none(), "an unknown branch name is not read as none");
     }
 
     #[test]

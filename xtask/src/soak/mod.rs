@@ -22,6 +22,7 @@ use crate::{Error, Result, Workspace, cmd};
 use ecofusion_client::{
     DetectionSubscriber, FramePublisher, Ipc, StatusSubscriber, Transport, channels, read_counters,
 };
+use ecofusion_service::echo::line::DetectionLine;
 use ecofusion_types::counters::{DriverCounters, ServiceCounters};
 use ecofusion_types::{FrameHeader, Sensor, SensorGeometry, SensorStatus, monotonic_ns};
 use faults::{Fault, FaultKind};
@@ -976,7 +977,7 @@ fn finish(
         let mut back = 0;
         for line in text.lines() {
             // A line cut by kill -9 is not a frame the consumer saw.
-            let Ok(l) = serde_json::from_str::<EchoLine>(line) else { continue };
+            let Ok(l) = serde_json::from_str::<DetectionLine>(line) else { continue };
             if last.is_some_and(|c| l.cycle <= c) {
                 back += 1;
             }
@@ -1069,12 +1070,6 @@ fn finish(
         shm_left,
         failures,
     })
-}
-
-/// The one field of `ecofusion echo detections`' JSON lines the soak reads.
-#[derive(serde::Deserialize)]
-struct EchoLine {
-    cycle: u64,
 }
 
 /// Running (not a zombie).

@@ -1,0 +1,146 @@
+//! The JSON line `ecofusion echo detections` prints for each
+//! [`DetectionFrame`]: one type that the echo writes and readers (the demo,
+//! scripts in Rust) deserialise, instead of fields picked out of a
+//! `serde_json::Value`.
+//!
+//! ```
+//! use ecofusion_service::echo::line::DetectionLine;
+//! use ecofusion_types::{Detection, DetectionFrame, Sensor, SensorSet};
+//! let mut f = DetectionFrame { cycle: 7, ..Default::default() };
+//! f.push(Detection { x1: 1.0, y1: 2.0, x2: 30.0, y2: 40.0, score: 0.5, label: 1, branch_mask: 1, reserved: 0 }).unwrap();
+//! f.sensors_used = SensorSet::EMPTY.with(Sensor::Radar).bits();
+//! let text = serde_json::to_string(&DetectionLine::from(&f)).unwrap();
+//! let back: DetectionLine = serde_json::from_str(&text).unwrap();
+//! assert_eq!(back, DetectionLine::from(&f));
+//! assert_eq!(back.sensors_used, vec![Sensor::Radar]);
+//! assert_eq!(back.detections[0].bbox, [Some(1.0), Some(2.0), Some(30.0), Some(40.0)]);
+//! ```
+
+use ecofusion_types::{BranchSet, DetectionFrame, ObjectClass, SceneKind, Sensor, SensorSet};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Per sensor (by name), a value or `null` where none (the wire's `u64::MAX`).
+pub type PerSensor = BTreeMap<Sensor, Option<u64>>;
+
+/// One detection frame as a JSON line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectionLine {
+    /// Service cycle number.
+    pub cycle: u64,
+    /// When it was published, `CLOCK_MONOTONIC` ns.
+    pub publish_time_ns: u64,
+    /// Capture time of each sensor's frame used.
+    pub capture_time_ns: PerSensor,
+    /// Frame sequence number of each sensor's frame used.
+    pub frame_sequence: PerSensor,
+    /// Recording time of each sensor's frame used (replay drivers).
+    pub source_time_ns: PerSensor,
+    /// Index of the chosen configuration in Φ (`null`: none ran).
+    pub configuration: Option<u32>,
+    /// The branches run, `+`-joined (`none`).
+    #[serde(with = "branch_names")]
+    pub branches: BranchSet,
+    /// Sensors whose frames were used.
+    pub sensors_used: Vec<Sensor>,
+    /// Sensors gated by the advisory in force.
+    pub sensors_gated: Vec<Sensor>,
+    /// Sensors with a fresh frame this cycle.
+    pub sensors_fresh: Vec<Sensor>,
+    /// The driving context (`null`: unknown).
+    pub scene: Option<SceneKind>,
+    /// Gate code (`DetectionFrame::gate`).
+    pub gate: u32,
+    /// Predicted loss of the chosen configuration (`null`: none).
+    pub predicted_loss: Option<f32>,
+    /// Energy of what ran, joules.
+    pub energy_j: Option<f32>,
+    /// Cycle start to publish, ms.
+    pub latency_ms: Option<f32>,
+    /// Whether it was published by the deadline with every stage finished.
+    pub deadline_met: bool,
+    /// The fused boxes.
+    pub detections: Vec<BoxLine>,
+}
+
+/// One fused box.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BoxLine {
+    /// `[x1, y1, x2, y2]`, right-camera pixels (`null` where not finite).
+    #[serde(rename = "box")]
+    pub bbox: [Option<f32>; 4],
+    /// Fused score.
+    pub score: Option<f32>,
+    /// The class (`null`: a label outside RADIATE's eight).
+    pub class: Option<ObjectClass>,
+    /// The detector label.
+    pub label: u32,
+    /// The branches whose boxes it fused.
+    #[serde(with = "branch_names")]
+    pub branches: BranchSet,
+}
+
+fn finite(x: f32) -> Option<f32> {
+    x.is_finite().then_some(x)
+}
+
+fn per_sensor(a: &[u64; 4]) -> PerSensor {
+    Sensor::ALL.iter().map(|s| (*s, Some(a[s.index()]).filter(|&v| v != u64::MAX))).collect()
+}
+
+fn sensors(bits: u32) -> Vec<Sensor> {
+    SensorSet::from_bits(bits).iter().collect()
+}
+
+impl From<&DetectionFrame> for DetectionLine {
+    fn from(f: &DetectionFrame) -> Self {
+        DetectionLine {
+            cycle: f.cycle,
+            publish_time_ns: f.publish_time_ns,
+            capture_time_ns: per_sensor(&f.capture_time_ns),
+            frame_sequence: per_sensor(&f.frame_sequence),
+            source_time_ns: per_sensor(&f.source_time_ns),
+            configuration: (f.configuration != u32::MAX).then_some(f.configuration),
+            branches: f.branches(),
+            sensors_used: sensors(f.sensors_used),
+            sensors_gated: sensors(f.sensors_gated),
+            sensors_fresh: sensors(f.sensors_fresh),
+            scene: f.scene(),
+            gate: f.gate,
+            predicted_loss: finite(f.predicted_loss),
+            energy_j: finite(f.energy_j),
+            latency_ms: finite(f.latency_ms),
+            deadline_met: f.deadline_met != 0,
+            detections: f
+                .detections()
+                .iter()
+                .map(|d| BoxLine {
+                    bbox: [finite(d.x1), finite(d.y1), finite(d.x2), finite(d.y2)],
+                    score: finite(d.score),
+                    class: d.class().ok(),
+                    label: d.label,
+                    branches: d.branches(),
+                })
+                .collect(),
+        }
+    }
+}
+
+/// A branch set as its `+`-joined names (`none` for the empty set).
+mod branch_names {
+    use ecofusion_types::{Branch, BranchSet};
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(b: &BranchSet, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(b)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<BranchSet, D::Error> {
+        let text = String::deserialize(d)?;
+        text.split('+')
+            .map(str::trim)
+            .filter(|n| !n.is_empty() && *n != "none")
+            .map(|n| n.parse::<Branch>().map_err(serde::de::Error::custom))
+            .collect()
+    }
+}
