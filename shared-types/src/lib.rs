@@ -26,6 +26,7 @@ pub mod branch;
 pub mod calib;
 pub mod class;
 pub mod counters;
+pub mod gate;
 pub mod manifest;
 pub mod names;
 pub mod scene;
@@ -34,6 +35,7 @@ pub mod wire;
 
 pub use branch::{Branch, BranchFrame, BranchSet};
 pub use class::ObjectClass;
+pub use gate::GateKind;
 pub use names::ServiceNames;
 pub use scene::SceneKind;
 pub use sensor::{Encoding, Sensor, SensorGeometry, SensorSet};

@@ -304,16 +304,9 @@ pub fn image_annotations(frame: &DetectionFrame, image_time_ns: u64) -> Value {
     json!({"circles": [], "points": points, "texts": texts})
 }
 
-/// Name of a `DetectionFrame::gate` code.
+/// Name of a `DetectionFrame::gate` code ([`ecofusion_types::GateKind`]).
 pub fn gate_name(code: u32) -> Option<&'static str> {
-    Some(match code {
-        0 => "knowledge",
-        1 => "deep",
-        2 => "attention",
-        3 => "loss",
-        4 => "fixed",
-        _ => return None,
-    })
+    ecofusion_types::GateKind::try_from(code).ok().map(ecofusion_types::GateKind::name)
 }
 
 /// An `ecofusion.Decision`: what the service decided in one cycle.

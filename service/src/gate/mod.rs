@@ -23,68 +23,8 @@ use ort::session::{RunOptions, Session, SessionInputValue};
 use ort::value::TensorRef;
 use std::borrow::Cow;
 
-/// Which gate predicts the losses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
-pub enum GateKind {
-    /// Table by scene kind.
-    #[default]
-    Knowledge,
-    /// Deep gate (ONNX).
-    Deep,
-    /// Attention gate (ONNX).
-    Attention,
-    /// True losses (evaluation only).
-    LossBased,
-    /// A fixed configuration.
-    Fixed,
-}
-
-impl GateKind {
-    /// The code in `DetectionFrame::gate`.
-    pub const fn code(self) -> u32 {
-        match self {
-            GateKind::Knowledge => 0,
-            GateKind::Deep => 1,
-            GateKind::Attention => 2,
-            GateKind::LossBased => 3,
-            GateKind::Fixed => 4,
-        }
-    }
-    /// The CLI name.
-    pub const fn name(self) -> &'static str {
-        match self {
-            GateKind::Knowledge => "knowledge",
-            GateKind::Deep => "deep",
-            GateKind::Attention => "attention",
-            GateKind::LossBased => "loss",
-            GateKind::Fixed => "fixed",
-        }
-    }
-    /// Whether the gate needs every available stem's features first.
-    pub const fn needs_features(self) -> bool {
-        matches!(self, GateKind::Deep | GateKind::Attention)
-    }
-}
-
-impl std::str::FromStr for GateKind {
-    type Err = ecofusion_types::UnknownName;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        [GateKind::Knowledge, GateKind::Deep, GateKind::Attention, GateKind::LossBased, GateKind::Fixed]
-            .into_iter()
-            .find(|g| g.name() == s)
-            .ok_or_else(|| ecofusion_types::UnknownName {
-                kind: "gate",
-                name: s.into(),
-                expected: "knowledge, deep, attention, loss, fixed".into(),
-            })
-    }
-}
-
-impl std::fmt::Display for GateKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
+/// Which gate predicts the losses (the wire vocabulary, re-exported).
+pub use ecofusion_types::GateKind;
 
 /// The knowledge gate's predicted losses for `scene`.
 pub fn knowledge_losses(m: &Manifest, scene: Option<SceneKind>) -> Vec<f32> {
