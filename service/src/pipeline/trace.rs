@@ -147,7 +147,8 @@ impl Monitor for () {
 /// over all cycles: bounded memory for a service that runs for days.
 #[derive(Debug, Clone, Default)]
 pub struct StageStats {
-    by_stage: BTreeMap<String, (u64, VecDeque<f64>)>,
+    /// By stage (`None`: the whole cycle); named only when read, not per cycle.
+    by_stage: BTreeMap<Option<Stage>, (u64, VecDeque<f64>)>,
     cycles: u64,
     overruns: BTreeMap<String, u64>,
 }
@@ -158,8 +159,8 @@ impl StageStats {
 
     /// Adds one cycle's trace.
     pub fn add(&mut self, t: &CycleTrace) {
-        let mut push = |name: String, ms: f64| {
-            let (n, w) = self.by_stage.entry(name).or_default();
+        let mut push = |stage: Option<Stage>, ms: f64| {
+            let (n, w) = self.by_stage.entry(stage).or_default();
             *n += 1;
             if w.len() == Self::WINDOW {
                 w.pop_front();
@@ -167,9 +168,9 @@ impl StageStats {
             w.push_back(ms);
         };
         for s in &t.stages {
-            push(s.stage.to_string(), s.ms);
+            push(Some(s.stage), s.ms);
         }
-        push("cycle".into(), t.total_ms);
+        push(None, t.total_ms);
         self.cycles += 1;
         if let Some(o) = t.overrun {
             *self.overruns.entry(o.to_string()).or_default() += 1;
@@ -184,21 +185,24 @@ impl StageStats {
     /// Median duration of the stage named `name` (or `cycle`, the whole
     /// cycle) over its window, ms (`None`: it never ran).
     pub fn median_ms(&self, name: &str) -> Option<f64> {
-        self.by_stage.get(name).map(|(_, w)| median(w.iter().copied()))
+        self.by_stage.iter().find(|(k, _)| stage_name(**k) == name).map(|(_, (_, w))| median(w.iter().copied()))
     }
 
     /// Per stage name (and `cycle`): runs, then median and maximum over the
     /// window, ms.
     pub fn rows(&self) -> Vec<StageRow> {
-        self.by_stage
+        let mut rows: Vec<StageRow> = self
+            .by_stage
             .iter()
             .map(|(k, (n, w))| StageRow {
-                stage: k.clone(),
+                stage: stage_name(*k),
                 runs: *n,
                 median_ms: median(w.iter().copied()),
                 max_ms: w.iter().copied().fold(0.0, f64::max),
             })
-            .collect()
+            .collect();
+        rows.sort_by(|a, b| a.stage.cmp(&b.stage));
+        rows
     }
 
     /// Deadline overruns by the stage that overran.
@@ -211,6 +215,10 @@ impl Monitor for StageStats {
     fn observe(&mut self, _input: &super::CycleInput<'_>, output: &super::CycleOutput) {
         self.add(&output.trace);
     }
+}
+
+fn stage_name(s: Option<Stage>) -> String {
+    s.map(|s| s.to_string()).unwrap_or_else(|| "cycle".into())
 }
 
 /// One line of [`StageStats::rows`].
