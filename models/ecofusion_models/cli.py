@@ -1,17 +1,20 @@
 """``python -m ecofusion_models.cli train --profile smoke|full --data DIR --out DIR``, and
 ``python -m ecofusion_models.cli rescore --pack DIR --data DIR`` (:mod:`ecofusion_models.rescore`).
 
-Rebuilds a model pack from nothing: if ``--data`` holds no sequence, it is generated with
-the project's simulator (``$ECOFUSION_SIM`` if set, else ``cargo run --release -p
-ecofusion-drivers --bin ecofusion-sim``) using the profile's arguments; sequences are
-cached at model resolution (:mod:`ecofusion_models.dataset`), then
+Rebuilds a model pack from nothing: the profile's data plan (:mod:`ecofusion_models.dataplan`)
+is simulated with the project's simulator (``$ECOFUSION_SIM`` if set, else ``cargo run
+--release -p ecofusion-drivers --bin ecofusion-sim``) into ``--data``, one sequence at a
+time, and cached at model resolution (:mod:`ecofusion_models.dataset`); a ``--data`` folder
+of RADIATE-layout sequences that no plan built (real RADIATE) is cached as it is. Then
 :func:`ecofusion_models.train.run_pipeline` trains, evaluates and exports. Progress with
 ETAs goes to the console and to ``<work>/train.log``; every stage checkpoints under
 ``<work>`` (default ``models/runs/<profile>``), so rerunning the same command resumes.
 
 Splits: sequences whose ``meta.json`` says ``"set": "test"`` are the held-out test set;
-of the others, the last sequence (by name) of each scene kind with at least two becomes
-validation (for the knowledge table), the rest train.
+``"set": "validation"`` (the plan's calibration sequences) are validation: score
+calibration, the gates' targets and the knowledge table, on frames the detectors never
+saw. Without any validation sequence (real RADIATE), the last sequence (by name) of each
+scene kind with at least two becomes validation; the rest train.
 """
 
 from __future__ import annotations
@@ -35,10 +38,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import dataset as ds
+from . import dataplan, dataset as ds
 from .nets import FEATURES
 from .profiles import PROFILES, Profile
-from .train import Frame, TrainError, run_pipeline
+from .train import Frame, StageTimes, TrainError, run_pipeline
 
 log = logging.getLogger("ecofusion_models.cli")
 
@@ -59,18 +62,6 @@ def simulator_command() -> list[str]:
     if exe:
         return shlex.split(exe)
     return ["cargo", "run", "--release", "-q", "-p", "ecofusion-drivers", "--bin", "ecofusion-sim", "--"]
-
-
-def generate_data(data: Path, profile: Profile) -> None:
-    """Runs ``ecofusion-sim dataset --out DATA <profile args>``."""
-    data.mkdir(parents=True, exist_ok=True)
-    cmd = simulator_command() + ["dataset", "--out", str(data), *profile.sim_args]
-    log.info("data: %s is empty, generating: %s", data, shlex.join(cmd))
-    t0 = time.monotonic()
-    r = subprocess.run(cmd, cwd=REPO)
-    if r.returncode != 0:
-        raise TrainError(f"simulator failed (exit {r.returncode}): {shlex.join(cmd)}")
-    log.info("data: generated in %.0f s", time.monotonic() - t0)
 
 
 def _target(t: ds.Target, keep_difficult: bool) -> dict[str, torch.Tensor]:
@@ -94,19 +85,34 @@ def to_frame(item: ds.CachedItem, train: bool) -> Frame:
     return Frame(inputs, targets, item.scene, item.sequence, item.radar_index, cam.difficult.copy())
 
 
-def split_sequences(cache: Path) -> dict[str, list[str]]:
-    """Sequence names per split (see the module docstring)."""
+def split_sequences(cache: Path, only: set[str] | None = None) -> dict[str, list[str]]:
+    """Sequence names per split (see the module docstring), of the cached sequences in ``only``."""
     import json
 
     metas = [json.loads((p / "meta.json").read_text()) for p in sorted(cache.iterdir()) if (p / "meta.json").is_file()]
+    if only is not None:
+        metas = [m for m in metas if m["name"] in only]
     test = [m["name"] for m in metas if m.get("set") == "test"]
     rest = [m for m in metas if m.get("set") != "test"]
-    by_scene: dict[str, list[str]] = {}
-    for m in rest:
-        by_scene.setdefault(m["scene"], []).append(m["name"])
-    val = [sorted(v)[-1] for v in by_scene.values() if len(v) >= 2]
+    val = [m["name"] for m in rest if m.get("set") == dataplan.CALIB_SET]
+    if not val:  # no calibration set (real RADIATE): the last sequence of each scene kind
+        by_scene: dict[str, list[str]] = {}
+        for m in rest:
+            by_scene.setdefault(m["scene"], []).append(m["name"])
+        val = [sorted(v)[-1] for v in by_scene.values() if len(v) >= 2]
     train = [m["name"] for m in rest if m["name"] not in val]
     return {"train": sorted(train), "val": sorted(val), "test": sorted(test)}
+
+
+def frames_from_cache(cache: Path, names: dict[str, list[str]], what: str) -> dict[str, list[Frame]]:
+    """The cached sequences of each split as frames."""
+    if not names["train"]:
+        raise TrainError(f"{what}: no training sequence (every sequence is set=test?)")
+    splits = {}
+    for split, seq_names in names.items():
+        d = ds.CachedDataset(cache, sequences=seq_names) if seq_names else []
+        splits[split] = [to_frame(d[i], train=(split == "train")) for i in range(len(d))]
+    return splits
 
 
 def load_frames(data: Path, cache: Path) -> tuple[dict[str, list[Frame]], list[Path], dict[str, list[str]]]:
@@ -117,16 +123,37 @@ def load_frames(data: Path, cache: Path) -> tuple[dict[str, list[Frame]], list[P
     log.info("cache: %d sequences into %s", len(seqs), cache)
     cache.mkdir(parents=True, exist_ok=True)
     ds.build_cache(seqs, cache)
-    names = split_sequences(cache)
-    built = {p.name for p in seqs}
-    names = {k: [n for n in v if n in built] for k, v in names.items()}
-    if not names["train"]:
-        raise TrainError(f"{data}: no training sequence (every sequence is set=test?)")
-    splits = {}
-    for split, seq_names in names.items():
-        d = ds.CachedDataset(cache, sequences=seq_names) if seq_names else []
-        splits[split] = [to_frame(d[i], train=(split == "train")) for i in range(len(d))]
-    return splits, seqs, names
+    names = split_sequences(cache, {p.name for p in seqs})
+    return frames_from_cache(cache, names, str(data)), seqs, names
+
+
+PLAN_FILE = "plan.json"
+
+
+def load_planned(data: Path, cache: Path, profile: Profile, load: bool = True) -> tuple[dict[str, list[Frame]], list[Path], dict[str, list[str]]]:
+    """Builds the profile's data plan (:mod:`ecofusion_models.dataplan`) and loads it as frames per split.
+
+    ``data/plan.json`` records the plan the folder was built for; a folder built for
+    another plan is refused (its sequences would carry other seeds under the same names).
+    """
+    import json
+
+    plan = profile.data
+    want = {**plan.to_dict(), "sequences": [s.name for s in plan.sequences()]}
+    pf = data / PLAN_FILE
+    if pf.is_file() and json.loads(pf.read_text()) != want:
+        raise TrainError(f"{data} was built for another data plan ({pf}); remove the folder or pass another --data")
+    data.mkdir(parents=True, exist_ok=True)
+    pf.write_text(json.dumps(want, indent=1) + "\n")
+    building = bool(dataplan.pending(plan, data, cache))
+    t0 = time.monotonic()
+    seqs = dataplan.prepare(plan, data, cache, simulator_command(), cwd=REPO)
+    if building:  # a resumed build adds its time to the time the cut-off runs took
+        StageTimes(cache.parent / "timing.json").add("data", time.monotonic() - t0)
+    names = split_sequences(cache, {s.name for s in seqs})
+    log.info("data: cache %.1f GB, raw sequences kept %.1f GB", dataplan.disk_use(cache) / 1e9, dataplan.disk_use(data) / 1e9)
+    test_dirs = [data / s.name for s in seqs if s.purpose == "test"]
+    return (frames_from_cache(cache, names, str(data)) if load else {}), test_dirs, names
 
 
 def fixture_from(seq_dir: Path) -> tuple[dict[str, np.ndarray], dict]:
@@ -182,19 +209,37 @@ def cmd_train(args: argparse.Namespace) -> int:
     log.info("torch threads: %d (load average %.1f)", threads, os.getloadavg()[0])
     t0 = time.monotonic()
     log.info("train: profile %s, data %s, out %s, work %s", profile.name, args.data, args.out, work)
-    if not find_sequences(args.data):
-        generate_data(args.data, profile)
-    splits, seqs, names = load_frames(args.data, work / "cache")
-    test_dirs = [p for p in seqs if p.name in names["test"]] or [p for p in seqs if p.name in names["train"]]
+    existing = find_sequences(args.data)
+    if existing and not (args.data / PLAN_FILE).is_file():
+        # a folder of RADIATE-layout sequences the profile's plan did not build (real RADIATE)
+        splits, seqs, names = load_frames(args.data, work / "cache")
+        test_dirs = [p for p in seqs if p.name in names["test"]] or [p for p in seqs if p.name in names["train"]]
+        source = "RADIATE-layout sequences"
+    else:
+        splits, test_dirs, names = load_planned(args.data, work / "cache", profile)
+        source = f"simulated RADIATE-layout sequences, data plan {profile.data.to_dict()}"
+    n_seqs = sum(len(v) for v in names.values())
     provenance = {
-        "dataset": f"{_rel(args.data)}: {len(seqs)} simulated RADIATE-layout sequences ({', '.join(f'{k} {len(v)}' for k, v in names.items())}); "
-        f"frames train {len(splits['train'])}, val {len(splits['val'])}, test {len(splits['test'])}; "
-        f"simulator args: {' '.join(profile.sim_args)}",
+        "dataset": f"{_rel(args.data)}: {n_seqs} {source} ({', '.join(f'{k} {len(v)}' for k, v in names.items())}); "
+        f"frames train {len(splits['train'])}, val {len(splits['val'])}, test {len(splits['test'])}",
         "command": f"python -m ecofusion_models.cli train --profile {profile.name} --data {_rel(args.data)} --out {_rel(args.out)}",
         "commit": git_commit(),
     }
     run_pipeline(splits, profile, work, args.out, fixture=lambda: fixture_from(test_dirs[0]), provenance=provenance)
     log.info("train: done in %.0f s; pack in %s", time.monotonic() - t0, args.out)
+    return 0
+
+
+def cmd_prepare(args: argparse.Namespace) -> int:
+    """``prepare``: only the profile's data (simulate and cache), as ``train`` would build it."""
+    profile = PROFILES[args.profile]
+    work = args.work or (REPO / "models" / "runs" / profile.name)
+    work.mkdir(parents=True, exist_ok=True)
+    fh = logging.FileHandler(work / "train.log")
+    fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    logging.getLogger().addHandler(fh)
+    _, _, names = load_planned(args.data, work / "cache", profile, load=False)
+    log.info("prepare: %s", {k: len(v) for k, v in names.items()})
     return 0
 
 
@@ -211,6 +256,10 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--budget-s", type=float, help="override the profile's detector training budget, seconds")
     t.add_argument("--det-workers", type=int, help="override the profile's data-parallel detector processes (each takes its own batch)")
     t.add_argument("--calibrate-scores", action="store_true", help="fit each branch's score map on the validation frames (see ecofusion_models.calibration)")
+    pr = sub.add_parser("prepare", help="simulate and cache the profile's data plan only (train does it too)")
+    pr.add_argument("--profile", choices=sorted(PROFILES), default="smoke")
+    pr.add_argument("--data", type=Path, required=True, help="folder for the raw sequences the plan keeps")
+    pr.add_argument("--work", type=Path, help="work folder whose cache/ is filled (default models/runs/<profile>)")
     r = sub.add_parser("rescore", help="re-score an exported pack on the test split with its ONNX files (rewrites SCENES.md and rescore.json)")
     r.add_argument("--pack", type=Path, required=True, help="pack folder (manifest.json and its ONNX files)")
     r.add_argument("--data", type=Path, required=True, help="RADIATE-layout data folder holding the test sequences")
@@ -226,7 +275,9 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_train(args)
         if args.command == "rescore":
             return cmd_rescore(args)
-    except (TrainError, ds.DatasetError, RescoreError) as e:
+        if args.command == "prepare":
+            return cmd_prepare(args)
+    except (TrainError, ds.DatasetError, dataplan.DataPlanError, RescoreError) as e:
         log.error("%s", e)
         return 1
     return 2

@@ -275,6 +275,8 @@ def iter_samples(path: Path, raster_params: raster.LidarRaster = raster.DEFAULT)
 
 def _lossless_f16(kind: str) -> bool:
     h, w, _ = preprocess.NATIVE_SHAPE[kind]
+    if preprocess.STEM_CROP[kind] is not None:
+        h, w = preprocess.STEM_CROP[kind][2:]
     sh, sw = preprocess.STEM_SIZE[kind]
     return h % sh == 0 and w % sw == 0
 
@@ -289,6 +291,7 @@ def fingerprint(raster_params: raster.LidarRaster = raster.DEFAULT) -> str:
     d = {
         "version": CACHE_VERSION,
         "stem_size": preprocess.STEM_SIZE,
+        "stem_crop": preprocess.STEM_CROP,
         "sparse": sorted(preprocess.SPARSE_KINDS),
         "raster": raster_params.to_json(),
     }

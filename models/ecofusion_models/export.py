@@ -11,7 +11,7 @@ Graph names, which ``manifest.json`` repeats and the service checks:
 
 >>> import tempfile, os
 >>> from ecofusion_models.nets import NetConfig, EcoFusionNet
->>> net = EcoFusionNet(NetConfig(width=8, camera_hw=(94, 168), bev_hw=(96, 96)), n_configs=3).eval()
+>>> net = EcoFusionNet(NetConfig(width=8, camera_hw=(94, 168), bev_hw=(101, 101)), n_configs=3).eval()
 >>> d = tempfile.mkdtemp()
 >>> export_stem(net.stems["radar"], os.path.join(d, "s.onnx"))["output"]["shape"]
 [1, 8, 24, 24]

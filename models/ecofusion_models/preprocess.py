@@ -9,8 +9,10 @@ what the models train on is what the exported stems compute:
   [N, C, h, w]`` on the 0..255 scale at the stem's internal size
   (:data:`STEM_SIZE`): a cast, then for the lidar images a 3x3 max filter
   (stride 1, so each sparse return covers 3x3 pixels and survives the
-  down-sampling), then ``torch.nn.functional.interpolate(mode='bilinear',
-  align_corners=False, antialias=False)``.
+  down-sampling), then for the BEV images the forward crop
+  (:data:`STEM_CROP`: the region that holds the camera's scored boxes), then
+  ``torch.nn.functional.interpolate(mode='bilinear', align_corners=False,
+  antialias=False)``.
 - :func:`normalise` (``kind``, float NCHW) -> ``(x - mean) / std`` with
   HydraFusion's constants (:data:`MEAN`, :data:`STD`).
 - :func:`stem_input` = ``normalise(resize_for_stem(...))``: what the stem's
@@ -25,7 +27,7 @@ elementwise ``Sub``/``Div``.
 >>> tuple(resize_for_stem("camera", x).shape)
 (1, 3, 188, 336)
 >>> tuple(stem_input("radar", torch.zeros(2, 1152, 1152, 1, dtype=torch.uint8)).shape)
-(2, 1, 288, 288)
+(2, 1, 202, 202)
 """
 
 from __future__ import annotations
@@ -57,10 +59,32 @@ NATIVE_SHAPE: dict[str, tuple[int, int, int]] = {
 #: 0..255 scale; with integer factors they agree to float rounding.
 STEM_SIZE: dict[str, tuple[int, int]] = {
     "camera": (188, 336),
-    "radar": (288, 288),
-    "lidar_bev": (288, 288),
+    "radar": (202, 202),
+    "lidar_bev": (202, 202),
     "lidar_forward": (188, 336),
 }
+
+#: The BEV stems' forward crop, ``(top, left, height, width)`` in native radar
+#: pixels: 70 x 70 m from 3 m behind the radar to 67 m ahead, 35 m to either
+#: side. The fused output lives in the right camera's frame, so a BEV branch only
+#: has to cover what the camera can be scored on: measured on simulated
+#: sequences (2 per scene kind, 4 s, seed 901), 99.7 % of the non-difficult
+#: camera boxes' objects lie less than 60 m ahead and 30 m aside, the nearest
+#: 1 m behind the radar. 404 native px at 100/576 m make 202 model px at
+#: 0.347 m/px (an integer factor, see :data:`STEM_SIZE`). ``None``: the whole
+#: frame.
+STEM_CROP: dict[str, tuple[int, int, int, int] | None] = {
+    "camera": None,
+    "radar": (
+        geometry.RADAR_SIZE_PX // 2 - round(67.0 / geometry.LIDAR_BEV_CELL_M) + 1,
+        geometry.RADAR_SIZE_PX // 2 - 202,
+        404,
+        404,
+    ),
+    "lidar_bev": None,  # set below: the radar's (early fusion concatenates the two)
+    "lidar_forward": None,
+}
+STEM_CROP["lidar_bev"] = STEM_CROP["radar"]
 
 #: Per-channel mean on the 0..255 scale. Camera, radar and lidar_bev are
 #: HydraFusion's (docs/design.md §8). HydraFusion has no forward lidar image; its
@@ -113,9 +137,42 @@ def resize_for_stem(kind: str, uint8_nhwc: Tensorish) -> torch.Tensor:
         x = torch.as_tensor(uint8_nhwc)
         _check(kind, x)
     x = x.permute(0, 3, 1, 2).to(torch.float32)
-    if kind in SPARSE_KINDS:
-        x = F.max_pool2d(x, kernel_size=3, stride=1, padding=1)
+    x = filter_and_crop(x, STEM_CROP[kind], kind in SPARSE_KINDS)
     return F.interpolate(x, size=STEM_SIZE[kind], mode="bilinear", align_corners=False, antialias=False)
+
+
+def filter_and_crop(x: torch.Tensor, region: tuple[int, int, int, int] | None, sparse: bool) -> torch.Tensor:
+    """The crop, after the 3x3 max filter when ``sparse``: exactly ``crop(max_filter(x))``,
+    but the filter runs only on the region and its one-pixel margin.
+
+    >>> x = torch.zeros(1, 1, 6, 6); x[0, 0, 1, 1] = 9.0
+    >>> full = crop(F.max_pool2d(x, 3, stride=1, padding=1), (2, 2, 3, 3))
+    >>> torch.equal(filter_and_crop(x, (2, 2, 3, 3), True), full), float(full.sum())
+    (True, 9.0)
+    """
+    if not sparse:
+        return crop(x, region)
+    if region is None:
+        return F.max_pool2d(x, kernel_size=3, stride=1, padding=1)
+    top, left, h, w = region
+    t0, l0 = max(top - 1, 0), max(left - 1, 0)
+    # a slice past the frame's edge stops at the edge (the region itself fits the frame)
+    m = F.max_pool2d(x[:, :, t0 : top + h + 1, l0 : left + w + 1], kernel_size=3, stride=1, padding=1)
+    return m[:, :, top - t0 : top - t0 + h, left - l0 : left - l0 + w]
+
+
+def crop(x: torch.Tensor, region: tuple[int, int, int, int] | None) -> torch.Tensor:
+    """``x[..., top:top + height, left:left + width]`` of NCHW ``x`` (``None``: ``x``).
+
+    A static slice, which the ONNX exporter writes as ``Slice``.
+
+    >>> crop(torch.arange(16.0).view(1, 1, 4, 4), (1, 2, 2, 2)).flatten().tolist()
+    [6.0, 7.0, 10.0, 11.0]
+    """
+    if region is None:
+        return x
+    top, left, h, w = region
+    return x[:, :, top : top + h, left : left + w]
 
 
 def normalise(kind: str, x: torch.Tensor) -> torch.Tensor:

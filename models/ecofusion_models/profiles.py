@@ -1,7 +1,8 @@
 """Training profiles: how much data, how many steps, which widths.
 
 ``smoke`` proves the pipeline end to end in under 3 minutes on 2 cores (random-quality
-weights); ``full`` builds the reference pack within the 90-minute budget. Detector training
+weights); ``full`` builds the reference pack, data generation included, within the
+150-minute budget on 2 cores. Detector training
 is budgeted in wall-clock seconds: after a short warm-up the step count is fixed from the
 measured throughput, so the cosine schedule ends when the budget does (and a resumed run
 keeps the step count it fixed).
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+from .dataplan import DataPlan
 from .nets import NetConfig
 
 
@@ -22,8 +24,8 @@ class Profile:
     """One training profile."""
 
     name: str
-    #: ``ecofusion-sim dataset`` arguments when the data folder is empty.
-    sim_args: tuple[str, ...]
+    #: The sequences to simulate, by purpose (:mod:`ecofusion_models.dataplan`).
+    data: DataPlan
     #: Network widths and resolutions.
     net: NetConfig = field(default_factory=NetConfig)
     #: Detector (stems + branches) training: wall-clock budget, step cap, batch size.
@@ -40,6 +42,8 @@ class Profile:
     warmup_steps: int = 50
     #: Frames per split the gate targets are computed on (``None``: all).
     target_frames: int | None = None
+    #: Validation frames the score maps are fitted on (``None``: all).
+    calibration_frames: int | None = None
     #: Forked processes the gate targets are computed on (:func:`ecofusion_models.parallel.map_chunks`).
     target_workers: int = 1
     #: Gate training epochs and batch size.
@@ -60,14 +64,14 @@ class Profile:
     def to_dict(self) -> dict:
         """JSON-friendly form."""
         d = asdict(self)
-        d["sim_args"] = list(self.sim_args)
+        d["data"] = self.data.to_dict()
         return d
 
 
 PROFILES: dict[str, Profile] = {
     "smoke": Profile(
         name="smoke",
-        sim_args=("--sequences-per-scene", "2", "--seconds", "1.0", "--seed", "7"),
+        data=DataPlan(train=1, calib=1, test=1, seconds=1.0, seed=7, keep_raw=("train", "calib", "test")),
         net=NetConfig(width=8, head_channels=8, representation=64),
         det_budget_s=35.0,
         det_min_steps=8,
@@ -85,12 +89,20 @@ PROFILES: dict[str, Profile] = {
     ),
     "full": Profile(
         name="full",
-        sim_args=("--sequences-per-scene", "6", "--seconds", "6.0", "--seed", "1"),
-        det_budget_s=55 * 60.0,
+        # 20 detector-training sequences per scene kind (7680 frames, ten times the last
+        # pack's 768), 4 for score calibration, gate targets and the knowledge table,
+        # 3 held out; 12 s each
+        data=DataPlan(train=20, calib=4, test=3, seconds=12.0, seed=1),
+        det_budget_s=60 * 60.0,
+        # two single-threaded data-parallel processes train 1.7x the samples per second
+        # of one with two threads (models/README.md); with ten times the frames the run
+        # is short of samples, not of frames
         batch=4,
+        det_workers=2,
         warmup_steps=100,
         score_calibration=True,
-        target_frames=384,
+        calibration_frames=768,
+        target_frames=1024,
         target_workers=2,
         gate_epochs=60,
         gate_weight_decay=0.05,

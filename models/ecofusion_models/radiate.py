@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
@@ -193,8 +194,36 @@ def _read_text(path: Path) -> str:
 # ---------------------------------------------------------------------------
 
 
+def _parse_lidar_csv_fast(text: str) -> np.ndarray | None:
+    """The common case in C speed: ASCII, one point per line, five fields each (``None``: take the slow path)."""
+    t = text.strip()
+    if not t or "\r" in t or "\n\n" in t or not t.isascii():
+        return None
+    b = np.frombuffer(t.encode("ascii"), np.uint8)
+    ends = np.flatnonzero(b == 10)
+    commas = np.cumsum(b == 44)
+    per_line = np.diff(np.concatenate(([0], commas[ends], [commas[-1]])))
+    if not np.all(per_line == 4):
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            vals = np.fromstring(t.replace("\n", ","), dtype=np.float64, sep=",")
+        except (ValueError, DeprecationWarning):
+            return None
+    if vals.size != 5 * len(per_line):
+        return None
+    return vals.reshape(-1, 5)
+
+
 def parse_lidar_csv(path: Path, text: str) -> np.ndarray:
     """``x,y,z,intensity,ring`` lines (no header) to ``float32 [N, 5]``; errors name the line."""
+    vals = _parse_lidar_csv_fast(text)
+    if vals is not None:
+        finite = np.all(np.isfinite(vals), axis=1)
+        ring = vals[:, 4]
+        if np.all(finite) and np.all((ring == np.floor(ring)) & (ring >= 0) & (ring <= 255)):
+            return vals.astype(np.float32)
     rows = [(i + 1, ln.strip()) for i, ln in enumerate(text.splitlines()) if ln.strip()]
     for line_no, ln in rows:
         n = ln.count(",") + 1

@@ -90,6 +90,18 @@ def _fmt_s(s: float) -> str:
     return f"{s // 60}m{s % 60:02d}s"
 
 
+def spaced(frames: list, n: int | None) -> list:
+    """At most ``n`` evenly spaced items of ``frames`` (``None``: all).
+
+    >>> spaced(list(range(10)), 4)
+    [0, 2, 5, 7]
+    """
+    if n is None or len(frames) <= n:
+        return list(frames)
+    step = len(frames) / n
+    return [frames[int(i * step)] for i in range(n)]
+
+
 def normalised(kind: str, x: torch.Tensor) -> torch.Tensor:
     """Cached 0..255 input -> what the stem's ``conv1`` sees."""
     return preprocess.normalise(kind, x)
@@ -179,8 +191,8 @@ def schedule_steps(step: int, rate: float, elapsed_s: float, profile: Profile) -
     for the rest of ``profile.det_budget_s``, within the profile's step bounds.
 
     >>> from ecofusion_models.profiles import PROFILES
-    >>> schedule_steps(25, 0.5, 60.0, PROFILES["full"])  # 25 + 0.5 * (3300 - 60)
-    1645
+    >>> schedule_steps(25, 0.5, 60.0, PROFILES["full"])  # 25 + 0.5 * (3600 - 60)
+    1795
     >>> schedule_steps(25, 0.5, 4000.0, PROFILES["full"])  # over budget already: stop here
     25
     """
@@ -267,11 +279,12 @@ def _det_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], pro
 
 
 @torch.no_grad()
-def calibrate_branches(net: EcoFusionNet, frames: list[Frame], work: Path) -> dict[str, calibration.PlattFit]:
+def calibrate_branches(net: EcoFusionNet, frames: list[Frame], work: Path, max_frames: int | None = None, workers: int = 1) -> dict[str, calibration.PlattFit]:
     """Stage 2: each branch's score map, fitted on ``frames`` (validation); resumes from ``work/calibration.pt``.
 
     Sets every branch's ``score_calibration`` buffer, so the gate targets, the evaluation
-    and the exported graphs all see calibrated scores.
+    and the exported graphs all see calibrated scores. ``max_frames`` evenly spaced frames
+    at most, on ``workers`` forked processes.
     """
     ck_path = work / "calibration.pt"
     if ck_path.is_file():
@@ -281,12 +294,19 @@ def calibrate_branches(net: EcoFusionNet, frames: list[Frame], work: Path) -> di
         net.eval()
         for b in BRANCHES:
             net.branches[b].score_calibration.copy_(torch.tensor([1.0, 0.0]))
-        pairs = []
-        prog = Progress("calibration", len(frames))
-        for i, f in enumerate(frames):
-            pairs.append((tg.run_branches(net, net.features(batch_inputs([f])))[0], f.camera_gt()))
-            prog.update(i + 1)
-        prog.update(len(frames), "done", force=True)
+        frames = spaced(frames, max_frames)
+
+        def chunk(part: list[Frame]) -> list:
+            out = []
+            prog = Progress("calibration", len(part))
+            with torch.no_grad():
+                for i, f in enumerate(part):
+                    out.append((tg.run_branches(net, net.features(batch_inputs([f])))[0], f.camera_gt()))
+                    prog.update(i + 1)
+            prog.update(len(part), "done", force=True)
+            return out
+
+        pairs = [p for part in parallel.map_chunks(chunk, frames, workers) for p in part]
         fits = calibration.fit_branches(pairs, BRANCHES)
         _atomic_save({b: f.to_dict() for b, f in fits.items()}, ck_path)
     for b, f in fits.items():
@@ -636,6 +656,10 @@ class StageTimes:
         self.seconds[name] = round(float(seconds), 1)
         self.path.write_text(json.dumps(self.seconds, indent=1) + "\n")
 
+    def add(self, name: str, seconds: float) -> None:
+        """Adds to ``name``'s time (a stage that resumes where a cut-off run stopped) and saves."""
+        self.record(name, self.seconds.get(name, 0.0) + float(seconds))
+
     @contextlib.contextmanager
     def stage(self, name: str, cached: bool):
         """Times the block as ``name`` unless ``cached`` (the stage only loads its checkpoint;
@@ -673,7 +697,7 @@ def run_pipeline(
 
     if profile.score_calibration:
         with times.stage("calibration", cached=(work / "calibration.pt").is_file()):
-            fits = calibrate_branches(net, splits.get("val") or splits["train"], work)
+            fits = calibrate_branches(net, splits.get("val") or splits["train"], work, profile.calibration_frames, profile.target_workers)
     else:
         fits = {}
 
@@ -685,15 +709,17 @@ def run_pipeline(
             log.info("targets: loaded %s", tpath)
         else:
             targets = {}
+            # The gates learn from the validation frames, which the detectors never saw
+            # (on their own training frames the branches' losses are far lower than on
+            # any new frame); the training frames are scored only when there is no
+            # validation split.
+            scored = ("val", "test") if splits.get("val") else ("train", "val", "test")
             for split in ("train", "val", "test"):
-                frames = splits.get(split, [])
-                if profile.target_frames is not None and len(frames) > profile.target_frames:
-                    step = len(frames) / profile.target_frames
-                    frames = [frames[int(i * step)] for i in range(profile.target_frames)]
+                frames = spaced(splits.get(split, []) if split in scored else [], profile.target_frames)
                 targets[split] = compute_targets(net, frames, phi, split, workers=profile.target_workers)
             _atomic_save(targets, tpath)
 
-    gate_train = targets["train"]
+    gate_train = targets["val"] if len(targets["val"].dets) else targets["train"]
     with times.stage("gates", cached=(work / "gates.pt").is_file()):
         net = train_gates(net, gate_train, phi, profile, work)
     knowledge, knowledge_losses = knowledge_table(targets["val"], targets["train"])

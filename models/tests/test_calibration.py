@@ -64,7 +64,7 @@ def test_fit_branches_fits_each_branch_on_its_own_detections():
 
 def test_branch_applies_its_calibration_and_defaults_to_the_identity():
     torch.manual_seed(0)
-    b = DetBranch(BranchGeometry("radar", 1, (64, 64), (256, 256), (4, 8, 16)), width=8).eval()
+    b = DetBranch(BranchGeometry("radar", 1, (64, 64), (256, 256), ((4,), (8,), (16,))), width=8).eval()
     scores = torch.tensor([0.05, 0.3, 0.9])
     assert torch.allclose(b.calibrate(scores), scores, atol=1e-6)
     b.score_calibration.copy_(torch.tensor([0.8, -2.0]))

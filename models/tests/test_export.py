@@ -10,7 +10,7 @@ import torch
 from ecofusion_models.export import export_branch, export_gate, export_stem, stem_example
 from ecofusion_models.nets import BRANCH_INPUTS, FEATURES, EcoFusionNet, NetConfig
 
-CFG = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(96, 96), head_channels=8, representation=32)
+CFG = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(101, 101), head_channels=8, representation=32)
 
 
 def _session(path) -> ort.InferenceSession:

@@ -16,7 +16,7 @@ from ecofusion_models.nets import (
     resize_normalise,
 )
 
-CFG = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(96, 96), head_channels=8, representation=32)
+CFG = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(101, 101), head_channels=8, representation=32)
 
 
 def test_topology_tables_match_shared_types():
@@ -41,7 +41,7 @@ def test_resize_normalise_is_identity_shape_at_native():
     geo = CFG.stem_geometry("radar")
     x = torch.full((1, 1152, 1152, 1), 255, dtype=torch.uint8)
     y = resize_normalise(x, geo)
-    assert tuple(y.shape) == (1, 1, 96, 96)
+    assert tuple(y.shape) == (1, 1, 101, 101)
     assert torch.allclose(y, torch.full_like(y, (255 - geo.mean[0]) / geo.std[0]))
 
 
@@ -122,3 +122,48 @@ def test_in_graph_preprocessing_equals_the_training_cache_function():
         theirs = preprocess.stem_input(kind, x)
         assert ours.shape == theirs.shape, kind
         assert torch.max(torch.abs(ours - theirs)) < 1e-5, kind
+
+
+def test_doctests():
+    import doctest
+
+    from ecofusion_models import nets
+    from ecofusion_models.nets import branches, stems
+
+    for mod in (nets, stems, branches):
+        res = doctest.testmod(mod)
+        assert res.attempted > 0 and res.failed == 0, mod.__name__
+
+
+def test_bev_branch_reports_full_frame_pixels_and_trains_on_its_region():
+    from ecofusion_models.nets.branches import targets_to_model
+
+    geo = CFG.branch_geometry("radar")
+    top, left, h, w = CFG.bev_crop
+    # a box inside the crop maps into model pixels; one behind the radar is left out
+    inside = torch.tensor([[left + 100.0, top + 40.0, left + 120.0, top + 60.0]])
+    behind = torch.tensor([[500.0, 1000.0, 520.0, 1020.0]])
+    b, l = targets_to_model(torch.cat([inside, behind]), torch.tensor([1, 1]), geo)
+    sx, sy = geo.scale_xy()
+    assert l.tolist() == [1] and torch.allclose(b, torch.tensor([[100.0 / sx, 40.0 / sy, 120.0 / sx, 60.0 / sy]]))
+    # the detections come back in the full radar frame: model box * scale + crop offset
+    net = EcoFusionNet(CFG).eval()
+    branch = net.branches["radar"]
+    assert torch.equal(branch._offset, torch.tensor([float(left), float(top)] * 2))
+    with torch.no_grad():
+        boxes, _, _ = branch([torch.randn(CFG.feature_shape("radar"))])
+    if len(boxes):
+        assert float(boxes[:, 0].min()) >= left - 1e-3 and float(boxes[:, 2].max()) <= left + w + 1e-3
+        assert float(boxes[:, 1].min()) >= top - 1e-3 and float(boxes[:, 3].max()) <= top + h + 1e-3
+
+
+def test_heads_read_cells_fine_enough_for_cars_and_small_camera_boxes():
+    full = NetConfig()
+    # BEV: the finest pyramid level is at most 1.4 m per cell
+    bev = full.stem_geometry("radar")
+    m_per_px = bev.region()[3] / bev.model_hw[1] * (100.0 / 576.0)
+    assert m_per_px * bev.stride() <= 1.4
+    # camera: a 10 px tall box spans at least two cells of the finest level
+    cam = full.stem_geometry("camera")
+    native_px_per_cell = cam.native_hw[0] / cam.model_hw[0] * cam.stride()
+    assert 10.0 / native_px_per_cell >= 2.0

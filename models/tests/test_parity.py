@@ -16,7 +16,7 @@ from ecofusion_models import parity
 from ecofusion_models.export import write_pack
 from ecofusion_models.nets import FEATURES, EcoFusionNet, NetConfig
 
-CFG = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(96, 96), head_channels=8, representation=32)
+CFG = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(101, 101), head_channels=8, representation=32)
 
 
 def fixture_inputs(seed: int = 0) -> dict[str, np.ndarray]:

@@ -32,17 +32,34 @@ def test_camera_resize_is_plain_bilinear():
 
 def test_sparse_points_survive_resize():
     rng = np.random.default_rng(0)
+    top, left, h, w = pp.STEM_CROP["lidar_bev"]
     img = np.zeros((1, 1152, 1152, 1), np.uint8)
-    ys, xs = rng.integers(0, 1152, 300), rng.integers(0, 1152, 300)
+    ys, xs = rng.integers(top, top + h, 300), rng.integers(left, left + w, 300)
     img[0, ys, xs, 0] = 200
     out = pp.resize_for_stem("lidar_bev", img)[0, 0]
     n = pp.STEM_SIZE["lidar_bev"][0]
     for y, x in zip(ys, xs):
-        oy, ox = min(int(y * n / 1152), n - 1), min(int(x * n / 1152), n - 1)
+        oy, ox = min(int((y - top) * n / h), n - 1), min(int((x - left) * n / w), n - 1)
         assert out[max(0, oy - 1) : oy + 2, max(0, ox - 1) : ox + 2].max() > 0, (y, x)
     # Plain bilinear without the max filter loses many of them.
-    plain = F.interpolate(torch.from_numpy(img).permute(0, 3, 1, 2).float(), size=pp.STEM_SIZE["lidar_bev"], mode="bilinear", align_corners=False)
+    cropped = torch.from_numpy(img[:, top : top + h, left : left + w]).permute(0, 3, 1, 2).float()
+    plain = F.interpolate(cropped, size=pp.STEM_SIZE["lidar_bev"], mode="bilinear", align_corners=False)
     assert (plain > 0).sum() < (out > 0).sum()
+
+
+def test_bev_crop_is_the_forward_region_and_points_outside_it_are_left_out():
+    top, left, h, w = pp.STEM_CROP["radar"]
+    cell = 100.0 / 576.0
+    # 3 m behind the radar to 67 m ahead, 35 m to either side (pixel rows grow backwards)
+    assert abs((576 - top) * cell - 66.8) < 0.1 and abs((top + h - 576) * cell - 3.3) < 0.1
+    assert abs((576 - left) * cell - 35.07) < 0.01 and left + w - 576 == 576 - left
+    img = np.zeros((1, 1152, 1152, 1), np.uint8)
+    img[0, top + 100, left + 50, 0] = 255  # inside: model pixel (50, 25)
+    img[0, top + h + 10, left + 50, 0] = 255  # behind the crop
+    out = pp.resize_for_stem("radar", img)[0, 0]
+    # factor 2 bilinear averages 2x2 native pixels: the inside return alone, a quarter of it
+    assert float(out.sum()) == 255.0 / 4 and float(out[50, 25]) == 255.0 / 4
+    assert pp.STEM_CROP["lidar_bev"] == pp.STEM_CROP["radar"]
 
 
 def test_normalise():

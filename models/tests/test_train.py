@@ -12,7 +12,7 @@ from ecofusion_models import train
 from ecofusion_models.nets import FEATURES, EcoFusionNet, NetConfig
 from ecofusion_models.train import Frame, compute_targets
 
-CFG = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(96, 96), head_channels=8, representation=32)
+CFG = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(101, 101), head_channels=8, representation=32)
 
 
 def _frames(n: int) -> list[Frame]:

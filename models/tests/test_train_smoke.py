@@ -81,7 +81,7 @@ def test_smoke_profile_end_to_end(tmp_path):
     assert "eta" in log and "pack written" in log
 
     timing = dict(metrics["timing_s"])
-    assert set(timing) == {"detectors", "calibration", "targets", "gates", "this_run_before_export"}
+    assert set(timing) == {"data", "detectors", "calibration", "targets", "gates", "this_run_before_export"}
     assert 0 < timing["detectors"] < timing["this_run_before_export"]
 
     # Rerunning resumes: every stage is found complete, and the pack is rewritten identically.

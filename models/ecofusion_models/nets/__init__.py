@@ -4,7 +4,7 @@ Feature keys name a stem applied to a sensor (``camera_left`` = camera stem on t
 camera, ``lidar_bev`` = lidar BEV stem on the lidar, ...). Branch and gate inputs are lists
 of those keys, in graph-input order, matching ``shared-types/src/manifest.rs``.
 
->>> cfg = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(96, 96))
+>>> cfg = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(101, 101))
 >>> net = EcoFusionNet(cfg)
 >>> [b for b in BRANCHES]
 ['radar', 'camera_left', 'camera_right', 'lidar', 'camera_both', 'camera_lidar', 'radar_lidar']
@@ -77,10 +77,16 @@ class NetConfig:
     width: int = 12
     camera_hw: tuple[int, int] = _pp.STEM_SIZE["camera"]
     bev_hw: tuple[int, int] = _pp.STEM_SIZE["radar"]
-    camera_anchors: tuple[int, ...] = (8, 16, 32, 64, 128)
-    bev_anchors: tuple[int, ...] = (4, 8, 16, 32)
+    #: The BEV stems' native forward crop (:data:`ecofusion_models.preprocess.STEM_CROP`).
+    bev_crop: tuple[int, int, int, int] | None = _pp.STEM_CROP["radar"]
+    #: Anchor sizes per pyramid level (model px, finest level first). Camera levels sit at
+    #: stride 2, 4, 8, 16 of the half-resolution image (a 5 px tall box is a 10 px native one);
+    #: BEV levels at stride 4, 8, 16, 32 of 0.347 m/px (a car is about 13 x 5 px).
+    camera_anchors: tuple[tuple[int, ...], ...] = ((6, 12), (16, 24), (32, 48), (64, 128))
+    bev_anchors: tuple[tuple[int, ...], ...] = ((6, 12), (16, 24), (32, 48), (64, 128))
     head_channels: int = 16
     representation: int = 128
+    fpn_channels: int = 32
     gate_grid: int = 24
     gate_hidden: int = 64
     camera_mean: tuple[float, ...] = _pp.MEAN["camera"]
@@ -99,19 +105,22 @@ class NetConfig:
     @staticmethod
     def from_dict(d: dict) -> "NetConfig":
         """Inverse of :meth:`to_dict`."""
-        return NetConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+        def tup(v):
+            return tuple(tup(x) for x in v) if isinstance(v, list) else v
+
+        return NetConfig(**{k: tup(v) for k, v in d.items()})
 
     def stem_geometry(self, kind: str) -> StemGeometry:
         """The geometry of stem ``kind``."""
         if kind == "camera":
-            return StemGeometry(kind, 3, CAMERA_NATIVE_HW, self.camera_hw, self.camera_mean, self.camera_std)
+            return StemGeometry(kind, 3, CAMERA_NATIVE_HW, self.camera_hw, self.camera_mean, self.camera_std, pool=False)
         if kind == "radar":
-            return StemGeometry(kind, 1, BEV_NATIVE_HW, self.bev_hw, self.radar_mean, self.radar_std)
+            return StemGeometry(kind, 1, BEV_NATIVE_HW, self.bev_hw, self.radar_mean, self.radar_std, crop=self.bev_crop)
         if kind == "lidar_bev":
-            return StemGeometry(kind, 1, BEV_NATIVE_HW, self.bev_hw, self.lidar_bev_mean, self.lidar_bev_std)
+            return StemGeometry(kind, 1, BEV_NATIVE_HW, self.bev_hw, self.lidar_bev_mean, self.lidar_bev_std, crop=self.bev_crop)
         if kind == "lidar_forward":
             return StemGeometry(
-                kind, 1, CAMERA_NATIVE_HW, self.camera_hw, self.lidar_forward_mean, self.lidar_forward_std
+                kind, 1, CAMERA_NATIVE_HW, self.camera_hw, self.lidar_forward_mean, self.lidar_forward_std, pool=False
             )
         raise KeyError(f"unknown stem kind {kind!r}, expected one of {STEMS}")
 
@@ -119,8 +128,8 @@ class NetConfig:
         """The geometry of branch ``name``."""
         n = len(BRANCH_INPUTS[name])
         if BRANCH_FRAME[name] == "bev":
-            return BranchGeometry(name, n, self.bev_hw, BEV_NATIVE_HW, self.bev_anchors)
-        return BranchGeometry(name, n, self.camera_hw, CAMERA_NATIVE_HW, self.camera_anchors)
+            return BranchGeometry(name, n, self.bev_hw, BEV_NATIVE_HW, self.bev_anchors, region=self.bev_crop, stem_stride=4)
+        return BranchGeometry(name, n, self.camera_hw, CAMERA_NATIVE_HW, self.camera_anchors, stem_stride=2)
 
     def feature_shape(self, key: str) -> tuple[int, int, int, int]:
         """``[1, C, H, W]`` of feature ``key``."""
@@ -142,6 +151,7 @@ class EcoFusionNet(nn.Module):
                     cfg.width,
                     head_channels=cfg.head_channels,
                     representation=cfg.representation,
+                    fpn_channels=cfg.fpn_channels,
                 )
                 for b in BRANCHES
             }

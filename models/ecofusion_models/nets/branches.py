@@ -1,13 +1,14 @@
-"""Detector branches: ResNet-18 ``layer2 .. layer4`` + torchvision Faster R-CNN heads.
+"""Detector branches: ResNet-18 ``layer2 .. layer4``, a feature pyramid, torchvision Faster R-CNN heads.
 
 A branch takes one stem's features (single-sensor branches) or several (early-fusion
 branches: concatenated and reduced with a 3x3 conv first) and returns detections in
-*native* pixels of its frame: the radar's 1152 px grid for BEV branches, the right
-camera's 672x376 image for camera branches. Training targets are given in the same
-native pixels; the branch scales them to its model resolution itself.
+*native* pixels of its frame: the radar's 1152 px grid for BEV branches (though their
+stems saw only the forward crop), the right camera's 672x376 image for camera branches.
+Training targets are given in the same native pixels; the branch maps them into its
+region at model resolution itself (:func:`targets_to_model`).
 
 >>> import torch
->>> spec = BranchGeometry("radar", 1, (64, 64), (256, 256), (4, 8, 16))
+>>> spec = BranchGeometry("radar", 1, (64, 64), (256, 256), ((4,), (8,), (16,)))
 >>> b = DetBranch(spec, width=8).eval()
 >>> boxes, scores, labels = b([torch.zeros(1, 8, 16, 16)])
 >>> boxes.shape[1], boxes.dtype, labels.dtype
@@ -16,6 +17,7 @@ native pixels; the branch scales them to its model resolution itself.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -25,7 +27,7 @@ from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor
 from torchvision.models.detection.roi_heads import RoIHeads
 from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
-from torchvision.ops import MultiScaleRoIAlign
+from torchvision.ops import FeaturePyramidNetwork, MultiScaleRoIAlign
 
 from ..calibration import EPS as SCORE_EPS
 from .blocks import init_weights, make_layer
@@ -36,22 +38,66 @@ NUM_CLASSES = 9
 
 @dataclass(frozen=True)
 class BranchGeometry:
-    """A branch's frame: model-resolution image size, native frame size, anchor sizes.
+    """A branch's frame: model-resolution image size, native frame, the region seen, anchors.
 
     ``model_hw`` is the (height, width) its stems computed at; ``native_hw`` the frame its
-    boxes are reported in; ``anchor_sizes`` are in model-resolution pixels.
+    boxes are reported in; ``region`` the native ``(top, left, height, width)`` its stems
+    resized to ``model_hw`` (``None``: the whole frame); ``anchor_sizes`` are in
+    model-resolution pixels, one tuple per feature-pyramid level (finest first), all of
+    one length; ``stem_stride`` is the stem's (model pixels per stem-feature cell).
     """
 
     name: str
     n_inputs: int
     model_hw: tuple[int, int]
     native_hw: tuple[int, int]
-    anchor_sizes: tuple[int, ...]
+    anchor_sizes: tuple[tuple[int, ...], ...]
     aspect_ratios: tuple[float, ...] = (0.5, 1.0, 2.0)
+    region: tuple[int, int, int, int] | None = None
+    stem_stride: int = 4
 
     def scale_xy(self) -> tuple[float, float]:
         """Native pixels per model pixel, (x, y)."""
-        return (self.native_hw[1] / self.model_hw[1], self.native_hw[0] / self.model_hw[0])
+        _, _, h, w = self.native_region()
+        return (w / self.model_hw[1], h / self.model_hw[0])
+
+    def offset_xy(self) -> tuple[float, float]:
+        """Native position of the model image's top-left corner, (x, y)."""
+        top, left, _, _ = self.native_region()
+        return (float(left), float(top))
+
+    def native_region(self) -> tuple[int, int, int, int]:
+        """``region``, or the whole native frame."""
+        return self.region if self.region is not None else (0, 0, *self.native_hw)
+
+    def levels(self) -> int:
+        """Feature-pyramid levels the heads read (stem stride, then x2, x4, x8)."""
+        return len(self.anchor_sizes)
+
+
+#: A target box keeps a training target when at least this share of its area lies in
+#: the branch's region (it is then clipped to the region); the rest are left out.
+MIN_INSIDE_FRACTION = 0.5
+
+
+def targets_to_model(boxes: torch.Tensor, labels: torch.Tensor, geometry: BranchGeometry) -> tuple[torch.Tensor, torch.Tensor]:
+    """Native-frame target boxes -> model-resolution boxes inside the branch's region.
+
+    >>> g = BranchGeometry("radar", 1, (10, 10), (100, 100), ((4,),), region=(50, 50, 20, 20))
+    >>> b, l = targets_to_model(torch.tensor([[52., 52., 56., 56.], [10., 10., 20., 20.], [66., 60., 72., 64.]]), torch.tensor([1, 2, 3]), g)
+    >>> b.tolist(), l.tolist()
+    ([[1.0, 1.0, 3.0, 3.0], [8.0, 5.0, 10.0, 7.0]], [1, 3])
+    """
+    sx, sy = geometry.scale_xy()
+    ox, oy = geometry.offset_xy()
+    b = boxes.to(torch.float32).reshape(-1, 4)
+    m = (b - torch.tensor([ox, oy, ox, oy])) / torch.tensor([sx, sy, sx, sy])
+    h, w = geometry.model_hw
+    c = torch.stack([m[:, 0].clamp(0, w), m[:, 1].clamp(0, h), m[:, 2].clamp(0, w), m[:, 3].clamp(0, h)], dim=1)
+    area = (m[:, 2] - m[:, 0]).clamp(min=0) * (m[:, 3] - m[:, 1]).clamp(min=0)
+    inside = (c[:, 2] - c[:, 0]).clamp(min=0) * (c[:, 3] - c[:, 1]).clamp(min=0)
+    keep = (inside > 0) & (inside >= MIN_INSIDE_FRACTION * area) & (c[:, 2] - c[:, 0] >= 0.5) & (c[:, 3] - c[:, 1] >= 0.5)
+    return c[keep], labels.to(torch.int64).reshape(-1)[keep]
 
 
 class BoxHead(nn.Module):
@@ -73,19 +119,21 @@ class BoxHead(nn.Module):
 
 
 class DetBranch(nn.Module):
-    """One EcoFusion branch (Faster R-CNN over ResNet-18 ``layer2 .. layer4``).
+    """One EcoFusion branch: ResNet-18 ``layer2 .. layer4``, a feature pyramid, Faster R-CNN heads.
 
-    ``layer4_stride`` 1 (instead of ResNet's 2) keeps the heads at output stride 16, which
-    the small objects of a down-scaled BEV need; the layer structure is unchanged.
+    The pyramid (``torchvision.ops.FeaturePyramidNetwork``) runs over the stem's features
+    and ``layer2 .. layer4`` (or the first ``geometry.levels()`` of them), so the RPN and
+    the RoI heads read the stem's own resolution for small objects (1.39 m per cell in
+    BEV, 4 native px in the camera) and the deeper levels for large ones.
     """
 
     def __init__(
         self,
         geometry: BranchGeometry,
         width: int = 16,
-        layer4_stride: int = 1,
         head_channels: int = 32,
         representation: int = 128,
+        fpn_channels: int = 32,
         detections_per_img: int = 50,
         score_thresh: float = 0.05,
     ) -> None:
@@ -98,15 +146,20 @@ class DetBranch(nn.Module):
                 nn.BatchNorm2d(width),
                 nn.ReLU(inplace=True),
             )
+        n_levels = geometry.levels()
+        if not 1 <= n_levels <= 4:
+            raise ValueError(f"branch {geometry.name}: {n_levels} pyramid levels, expected 1 to 4")
         self.layer2 = make_layer(width, 2 * width, stride=2)
         self.layer3 = make_layer(2 * width, 4 * width, stride=2)
-        self.layer4 = make_layer(4 * width, 8 * width, stride=layer4_stride)
+        self.layer4 = make_layer(4 * width, 8 * width, stride=2)
         init_weights(self)
-        out_ch = 8 * width
-        anchors = AnchorGenerator(sizes=(tuple(geometry.anchor_sizes),), aspect_ratios=(tuple(geometry.aspect_ratios),))
+        chans = [width, 2 * width, 4 * width, 8 * width][:n_levels]
+        self.fpn = FeaturePyramidNetwork(chans, fpn_channels)
+        self._names = [str(i) for i in range(n_levels)]
+        anchors = AnchorGenerator(sizes=tuple(tuple(a) for a in geometry.anchor_sizes), aspect_ratios=(tuple(geometry.aspect_ratios),) * n_levels)
         self.rpn = RegionProposalNetwork(
             anchors,
-            RPNHead(out_ch, anchors.num_anchors_per_location()[0]),
+            RPNHead(fpn_channels, anchors.num_anchors_per_location()[0]),
             fg_iou_thresh=0.7,
             bg_iou_thresh=0.3,
             batch_size_per_image=128,
@@ -115,9 +168,9 @@ class DetBranch(nn.Module):
             post_nms_top_n=dict(training=300, testing=100),
             nms_thresh=0.7,
         )
-        box_head = BoxHead(out_ch, head_channels, representation)
+        box_head = BoxHead(fpn_channels, head_channels, representation)
         self.roi_heads = RoIHeads(
-            MultiScaleRoIAlign(featmap_names=["0"], output_size=7, sampling_ratio=2),
+            MultiScaleRoIAlign(featmap_names=self._names, output_size=7, sampling_ratio=2),
             box_head,
             FastRCNNPredictor(representation, NUM_CLASSES),
             fg_iou_thresh=0.5,
@@ -130,7 +183,9 @@ class DetBranch(nn.Module):
             detections_per_img=detections_per_img,
         )
         sx, sy = geometry.scale_xy()
+        ox, oy = geometry.offset_xy()
         self.register_buffer("_scale", torch.tensor([sx, sy, sx, sy], dtype=torch.float32), persistent=False)
+        self.register_buffer("_offset", torch.tensor([ox, oy, ox, oy], dtype=torch.float32), persistent=False)
         #: Platt map ``(a, b)`` on the output scores, ``sigmoid(a * logit(s) + b)``; ``(1, 0)``
         #: until :mod:`ecofusion_models.calibration` fits it on validation frames.
         self.register_buffer("score_calibration", torch.tensor([1.0, 0.0], dtype=torch.float32))
@@ -141,10 +196,13 @@ class DetBranch(nn.Module):
         s = scores.clamp(SCORE_EPS, 1.0 - SCORE_EPS)
         return torch.sigmoid(a * torch.log(s / (1.0 - s)) + b)
 
-    def backbone(self, feats: list[torch.Tensor]) -> torch.Tensor:
-        """Stem features -> ``layer4`` features."""
+    def backbone(self, feats: list[torch.Tensor]) -> "OrderedDict[str, torch.Tensor]":
+        """Stem features -> the pyramid the heads read, finest level first (``"0"``, ``"1"``, ...)."""
         x = feats[0] if self.fuse is None else self.fuse(torch.cat(feats, dim=1))
-        return self.layer4(self.layer3(self.layer2(x)))
+        levels = [x]
+        for layer in (self.layer2, self.layer3, self.layer4)[: len(self._names) - 1]:
+            levels.append(layer(levels[-1]))
+        return self.fpn(OrderedDict(zip(self._names, levels)))
 
     def _images(self, batch: int) -> SimpleNamespace:
         h, w = self.geometry.model_hw
@@ -153,22 +211,23 @@ class DetBranch(nn.Module):
 
     def losses(self, feats: list[torch.Tensor], targets: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
         """Training losses; ``targets[i]`` has ``boxes [K,4]`` (native px, x1y1x2y2) and ``labels [K]``."""
-        x = self.backbone(feats)
-        images = self._images(x.shape[0])
-        scaled = [{"boxes": t["boxes"].to(torch.float32) / self._scale, "labels": t["labels"].to(torch.int64)} for t in targets]
-        fmap = {"0": x}
+        fmap = self.backbone(feats)
+        images = self._images(feats[0].shape[0])
+        scaled = []
+        for t in targets:
+            b, l = targets_to_model(t["boxes"], t["labels"], self.geometry)
+            scaled.append({"boxes": b, "labels": l})
         proposals, rpn_losses = self.rpn(images, fmap, scaled)
         _, det_losses = self.roi_heads(fmap, proposals, images.image_sizes, scaled)
         return {**rpn_losses, **det_losses}
 
     def detect(self, feats: list[torch.Tensor]) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
         """Detections per image in native pixels: ``(boxes [N,4], calibrated scores [N], labels [N])``."""
-        x = self.backbone(feats)
-        images = self._images(x.shape[0])
-        fmap = {"0": x}
+        fmap = self.backbone(feats)
+        images = self._images(feats[0].shape[0])
         proposals, _ = self.rpn(images, fmap)
         dets, _ = self.roi_heads(fmap, proposals, images.image_sizes)
-        return [(d["boxes"] * self._scale, self.calibrate(d["scores"]), d["labels"]) for d in dets]
+        return [(d["boxes"] * self._scale + self._offset, self.calibrate(d["scores"]), d["labels"]) for d in dets]
 
     def forward(self, feats: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Batch-1 inference (the exported graph): ``boxes [N,4]``, ``scores [N]``, ``labels [N]``."""

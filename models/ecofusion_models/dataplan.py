@@ -1,0 +1,220 @@
+"""The training data, planned by purpose and built one sequence at a time.
+
+A :class:`DataPlan` names every sequence a profile trains on: per scene kind, how many
+sequences the detectors train on (``train``), how many calibrate the branches' scores and
+give the gates their targets and the knowledge table its losses (``calib``, sequences
+the detectors never saw), and how many the pack is judged on (``test``, seeds no stage
+used). Every sequence has its own seed, and the three purposes draw from disjoint seed
+ranges, so no test seed can appear in a training stage.
+
+:func:`prepare` builds the plan into the dataset cache one sequence at a time: it runs
+``ecofusion-sim generate`` for a sequence the data folder lacks, caches it at model
+resolution (:func:`ecofusion_models.dataset.cache_sequence`) and, for the purposes the
+plan does not keep (``keep_raw``), deletes the simulator's output again, so the disk
+holds the cache and the raw test sequences (which ``ecofusion eval`` and the parity
+fixture read), not the whole raw dataset (about 29 MB per simulated second). Rerunning
+resumes: a cached sequence is skipped, a raw one is cached without simulating again.
+
+>>> plan = DataPlan(train=2, calib=1, test=1, seconds=1.0, seed=7)
+>>> [s.name for s in plan.sequences()][:4]
+['city_1_0', 'city_2_0', 'city_3_0', 'city_4_0']
+>>> [s.set for s in plan.sequences()][:4]
+['train_good_weather', 'train_good_weather', 'validation', 'test']
+>>> len({s.seed for s in plan.sequences()}) == len(plan.sequences()) == 32
+True
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shlex
+import shutil
+import subprocess
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Sequence
+
+from . import dataset as ds
+from .radiate import SCENE_KINDS
+
+log = logging.getLogger(__name__)
+
+#: Purposes in plan order, and the ``meta.json`` set each one writes.
+PURPOSES: tuple[str, ...] = ("train", "calib", "test")
+#: RADIATE's training sets by weather (``drivers/src/sim/mod.rs`` ``set_for``).
+BAD_WEATHER = frozenset({"fog", "night", "rain", "snow"})
+#: The ``meta.json`` set of calibration sequences (RADIATE has none; its splits are
+#: train and test only).
+CALIB_SET = "validation"
+#: Seed ranges per purpose: ``seed * 1_000_003 + offset + kind * 1000 + i``.
+_SEED_OFFSET = {"train": 0, "calib": 100_000, "test": 200_000}
+
+
+class DataPlanError(RuntimeError):
+    """The simulator failed or the plan cannot be met; the message names the sequence."""
+
+
+@dataclass(frozen=True)
+class PlannedSequence:
+    """One sequence of the plan."""
+
+    name: str
+    scene: str
+    purpose: str
+    set: str
+    seed: int
+    seconds: float
+
+
+@dataclass(frozen=True)
+class DataPlan:
+    """Sequences per scene kind and purpose, their length and the base seed."""
+
+    train: int
+    calib: int
+    test: int
+    seconds: float
+    seed: int
+    #: Purposes whose raw (simulator) sequences stay on disk after caching.
+    keep_raw: tuple[str, ...] = ("test",)
+    #: Scene kinds (all eight unless a test asks for fewer).
+    scenes: tuple[str, ...] = SCENE_KINDS
+
+    def __post_init__(self) -> None:
+        if self.train < 1 or self.calib < 0 or self.test < 1 or self.seconds <= 0:
+            raise DataPlanError(f"data plan {self}: needs train >= 1, calib >= 0, test >= 1 sequences and seconds > 0")
+        if max(self.train, self.calib, self.test) >= 1000:
+            raise DataPlanError("data plan: at most 999 sequences per scene kind and purpose (the seed ranges are 1000 wide)")
+        unknown = [s for s in self.scenes if s not in SCENE_KINDS] + [p for p in self.keep_raw if p not in PURPOSES]
+        if unknown:
+            raise DataPlanError(f"data plan: unknown scene kinds or purposes {unknown}")
+
+    def to_dict(self) -> dict:
+        """JSON-friendly form."""
+        d = asdict(self)
+        d["keep_raw"] = list(self.keep_raw)
+        d["scenes"] = list(self.scenes)
+        return d
+
+    def count(self, purpose: str) -> int:
+        """Sequences per scene kind of ``purpose``."""
+        return {"train": self.train, "calib": self.calib, "test": self.test}[purpose]
+
+    def sequences(self) -> list[PlannedSequence]:
+        """Every planned sequence: per scene kind, train then calib then test, numbered from 1."""
+        out = []
+        for scene in self.scenes:
+            k = SCENE_KINDS.index(scene)
+            n = 0
+            for purpose in PURPOSES:
+                for i in range(self.count(purpose)):
+                    n += 1
+                    if purpose == "test":
+                        set_ = "test"
+                    elif purpose == "calib":
+                        set_ = CALIB_SET
+                    else:
+                        set_ = "train_good_and_bad_weather" if scene in BAD_WEATHER else "train_good_weather"
+                    seed = self.seed * 1_000_003 + _SEED_OFFSET[purpose] + k * 1000 + i
+                    out.append(PlannedSequence(f"{scene}_{n}_0", scene, purpose, set_, seed, self.seconds))
+        return out
+
+
+def _cached(cache_dir: Path, name: str) -> bool:
+    meta = cache_dir / name / "meta.json"
+    try:
+        return json.loads(meta.read_text()).get("fingerprint") == ds.fingerprint()
+    except (OSError, json.JSONDecodeError):
+        return False
+
+
+def pending(plan: DataPlan, data: Path, cache_dir: Path) -> list[PlannedSequence]:
+    """The planned sequences :func:`prepare` still has to build (cache, or a raw folder it keeps)."""
+    data, cache_dir = Path(data), Path(cache_dir)
+    return [
+        s
+        for s in plan.sequences()
+        if not (_cached(cache_dir, s.name) and (s.purpose not in plan.keep_raw or (data / s.name / "meta.json").is_file()))
+    ]
+
+
+class _Simulation:
+    """One ``ecofusion-sim generate`` run in the background (its log beside the folder)."""
+
+    def __init__(self, s: PlannedSequence, raw: Path, simulator: Sequence[str], cwd: Path | None) -> None:
+        if raw.exists():
+            shutil.rmtree(raw)  # a run cut off mid-sequence
+        self.name = s.name
+        self.cmd = [*simulator, "generate", "--scene", s.scene, "--seconds", str(s.seconds), "--seed", str(s.seed), "--out", str(raw), "--name", s.name, "--set", s.set]
+        self.log_path = raw.parent / f".{s.name}.sim.log"
+        self._log = open(self.log_path, "w")
+        self.proc = subprocess.Popen(self.cmd, cwd=cwd, stdout=subprocess.DEVNULL, stderr=self._log)
+
+    def wait(self) -> None:
+        rc = self.proc.wait()
+        self._log.close()
+        if rc != 0:
+            tail = self.log_path.read_text(errors="replace")[-2000:]
+            raise DataPlanError(f"{self.name}: simulator failed (exit {rc}): {shlex.join(self.cmd)}\n{tail}")
+        self.log_path.unlink(missing_ok=True)
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
+        self._log.close()
+
+
+def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str], cwd: Path | None = None) -> list[PlannedSequence]:
+    """Builds every planned sequence into ``cache_dir`` (see the module docstring); returns the plan.
+
+    ``simulator`` is the command that runs ``ecofusion-sim`` (its arguments follow). The
+    next sequence is simulated while the current one is cached (the simulator runs on its
+    own threads, caching on this one). Progress with an ETA goes to the log after every
+    sequence.
+    """
+    seqs = plan.sequences()
+    data, cache_dir = Path(data).resolve(), Path(cache_dir).resolve()  # the simulator runs in ``cwd``
+    data.mkdir(parents=True, exist_ok=True)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    for stale in list(cache_dir.glob(".*.tmp*")) + list(data.glob(".*.sim.log")):  # left by a run cut off
+        shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
+
+    def keep(s: PlannedSequence) -> bool:
+        return s.purpose in plan.keep_raw
+
+    def has_raw(s: PlannedSequence) -> bool:
+        return (data / s.name / "meta.json").is_file()
+
+    todo = pending(plan, data, cache_dir)
+    for s in seqs:
+        if s not in todo and not keep(s) and (data / s.name).exists():
+            shutil.rmtree(data / s.name)
+    t0 = time.monotonic()
+    running: dict[str, _Simulation] = {}
+    try:
+        for n, s in enumerate(todo):
+            raw = data / s.name
+            for ahead in todo[n : n + 2]:  # this sequence, and the next one in the background
+                if ahead.name not in running and not has_raw(ahead):
+                    running[ahead.name] = _Simulation(ahead, data / ahead.name, simulator, cwd)
+            if s.name in running:
+                running.pop(s.name).wait()
+            ds.cache_sequence(raw, cache_dir)
+            if not keep(s):
+                shutil.rmtree(raw)
+            el = time.monotonic() - t0
+            log.info("data: %s (%s, seed %d) cached, %d/%d; elapsed %.0f s, ETA %.0f s", s.name, s.purpose, s.seed, len(seqs) - len(todo) + n + 1, len(seqs), el, el / (n + 1) * (len(todo) - n - 1))
+    finally:
+        for sim in running.values():
+            sim.kill()
+    log.info("data: %d sequences planned, %d were ready, %d built in %.0f s", len(seqs), len(seqs) - len(todo), len(todo), time.monotonic() - t0)
+    return seqs
+
+
+def disk_use(path: Path) -> int:
+    """Bytes under ``path`` (0 if it does not exist)."""
+    if not path.exists():
+        return 0
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())

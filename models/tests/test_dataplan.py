@@ -1,0 +1,94 @@
+"""The data plan: disjoint seeds per purpose, and streaming generation that resumes."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from ecofusion_models import cli, dataplan
+from ecofusion_models.dataplan import DataPlan, DataPlanError
+from ecofusion_models.profiles import PROFILES
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_purposes_never_share_a_seed_and_names_are_unique():
+    plan = PROFILES["full"].data
+    seqs = plan.sequences()
+    by_purpose = {p: {s.seed for s in seqs if s.purpose == p} for p in dataplan.PURPOSES}
+    assert not (by_purpose["train"] & by_purpose["calib"]) and not (by_purpose["test"] & (by_purpose["train"] | by_purpose["calib"]))
+    assert len({s.name for s in seqs}) == len(seqs) == 8 * (20 + 4 + 3)
+    # ten times the 768 training frames of the previous pack (radar at 4 Hz)
+    assert plan.train * 8 * plan.seconds * 4 >= 7680
+    assert {s.set for s in seqs if s.purpose == "calib"} == {dataplan.CALIB_SET}
+    assert {s.set for s in seqs if s.purpose == "test"} == {"test"}
+
+
+def test_a_plan_rejects_what_it_cannot_build():
+    with pytest.raises(DataPlanError):
+        DataPlan(train=0, calib=1, test=1, seconds=1.0, seed=1)
+    with pytest.raises(DataPlanError, match="unknown"):
+        DataPlan(train=1, calib=1, test=1, seconds=1.0, seed=1, scenes=("mars",))
+
+
+def test_splits_follow_the_sets(tmp_path):
+    for name, scene, set_ in [("fog_1_0", "fog", "train_good_and_bad_weather"), ("fog_2_0", "fog", "validation"), ("fog_3_0", "fog", "test")]:
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "meta.json").write_text(json.dumps({"name": name, "scene": scene, "set": set_}))
+    assert cli.split_sequences(tmp_path) == {"train": ["fog_1_0"], "val": ["fog_2_0"], "test": ["fog_3_0"]}
+    assert cli.split_sequences(tmp_path, {"fog_1_0", "fog_3_0"}) == {"train": ["fog_1_0"], "val": [], "test": ["fog_3_0"]}
+
+
+def _simulator() -> list[str] | None:
+    exe = os.environ.get("ECOFUSION_SIM")
+    if exe:
+        return exe.split()
+    built = REPO / "target" / "release" / "ecofusion-sim"
+    if built.is_file():
+        return [str(built)]
+    return cli.simulator_command() if shutil.which("cargo") else None
+
+
+@pytest.mark.skipif(_simulator() is None, reason="needs ecofusion-sim ($ECOFUSION_SIM) or cargo")
+def test_prepare_streams_sequences_keeps_only_the_test_raw_and_resumes(tmp_path, caplog):
+    plan = DataPlan(train=1, calib=1, test=1, seconds=0.5, seed=3, scenes=("fog",))
+    data, cache = tmp_path / "data", tmp_path / "cache"
+    seqs = dataplan.prepare(plan, data, cache, _simulator(), cwd=REPO)
+    assert [s.name for s in seqs] == ["fog_1_0", "fog_2_0", "fog_3_0"]
+    assert sorted(p.name for p in data.iterdir()) == ["fog_3_0"]  # train and calib raw deleted
+    assert sorted(p.name for p in cache.iterdir() if not p.name.startswith(".")) == ["fog_1_0", "fog_2_0", "fog_3_0"]
+    assert json.loads((cache / "fog_2_0" / "meta.json").read_text())["set"] == "validation"
+    caplog.set_level("INFO")
+    dataplan.prepare(plan, data, cache, _simulator(), cwd=REPO)
+    assert "3 were ready, 0 built" in caplog.text
+    # a cut-off run: the test sequence's cache is gone, its raw folder is reused
+    shutil.rmtree(cache / "fog_3_0")
+    dataplan.prepare(plan, data, cache, _simulator(), cwd=REPO)
+    assert "2 were ready, 1 built" in caplog.text
+
+
+def test_doctests():
+    import doctest
+
+    from ecofusion_models import bands
+
+    for mod in (dataplan, bands):
+        res = doctest.testmod(mod)
+        assert res.attempted > 0 and res.failed == 0, mod.__name__
+
+
+def test_band_ap_ignores_boxes_outside_the_band_and_unranged_boxes():
+    import numpy as np
+
+    from ecofusion_models.bands import band_maps
+
+    gt = [(np.array([[0.0, 0.0, 10.0, 10.0], [20.0, 0.0, 30.0, 10.0], [40.0, 0.0, 50.0, 10.0]]), np.array([1, 1, 1]), np.array([False, False, False]))]
+    ranges = [np.array([5.0, 50.0, np.nan])]
+    # finds the near one and the camera-only one (no range: difficult, neither hit nor miss)
+    det = [(np.array([[0.0, 0.0, 10.0, 10.0], [40.0, 0.0, 50.0, 10.0]]), np.array([0.9, 0.8]), np.array([1, 1]))]
+    m = band_maps(det, gt, ranges, ((0, 20), (40, 70)))
+    assert m == {"0-20": 1.0, "40-70": 0.0}
