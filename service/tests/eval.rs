@@ -289,6 +289,10 @@ fn ecofusion_eval_end_to_end_on_simulated_sequences() {
         .unwrap();
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    // The file is the typed report: it reads back as `Report` and writes the same JSON.
+    let typed: ecofusion_service::eval::Report = serde_json::from_value(report.clone()).unwrap();
+    assert_eq!(serde_json::to_value(&typed).unwrap(), report);
+    assert!(!typed.per_scene.is_empty() && typed.per_scene.iter().any(|r| r.clock_gating.is_some()));
     assert_eq!(
         keys(&report),
         [

@@ -1,7 +1,7 @@
-//! The JSON line `ecofusion echo detections` prints for each
-//! [`DetectionFrame`]: one type that the echo writes and readers (the demo,
-//! scripts in Rust) deserialise, instead of fields picked out of a
-//! `serde_json::Value`.
+//! The JSON lines `ecofusion echo` prints: for each [`DetectionFrame`],
+//! sensor status, advisory and driving context one type that the echo
+//! writes and readers (the demo, scripts in Rust) deserialise, instead of
+//! fields picked out of a `serde_json::Value`.
 //!
 //! ```
 //! use ecofusion_service::echo::line::DetectionLine;
@@ -16,7 +16,10 @@
 //! assert_eq!(back.detections[0].bbox, [Some(1.0), Some(2.0), Some(30.0), Some(40.0)]);
 //! ```
 
-use ecofusion_types::{BranchSet, DetectionFrame, ObjectClass, SceneKind, Sensor, SensorSet};
+use ecofusion_types::{
+    BranchSet, ClockGatingAdvisory, DetectionFrame, DrivingContext, ObjectClass, SceneKind, Sensor, SensorSet,
+    SensorStatus,
+};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -142,5 +145,102 @@ mod branch_names {
             .filter(|n| !n.is_empty() && *n != "none")
             .map(|n| n.parse::<Branch>().map_err(serde::de::Error::custom))
             .collect()
+    }
+}
+
+/// The line `ecofusion echo status` prints for each [`SensorStatus`]: what a
+/// driver did and spent, as the demo and scripts read it back.
+///
+/// ```
+/// use ecofusion_service::echo::line::StatusLine;
+/// use ecofusion_types::{Sensor, SensorStatus};
+/// let s = SensorStatus { sensor: Sensor::Lidar as u32, frames_sent: 3, frames_suppressed: 2, measuring: 0, ..Default::default() };
+/// let back: StatusLine = serde_json::from_str(&serde_json::to_string(&StatusLine::from(&s)).unwrap()).unwrap();
+/// assert_eq!((back.sensor, back.frames_sent, back.measuring), (Some(Sensor::Lidar), 3, false));
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatusLine {
+    /// The sensor (`null`: a code this build does not know).
+    pub sensor: Option<Sensor>,
+    /// Publish time, `CLOCK_MONOTONIC` ns.
+    pub time_ns: u64,
+    /// Whether it is measuring (not gated).
+    pub measuring: bool,
+    /// Whether its motor runs.
+    pub motor_running: bool,
+    /// Frames published since the driver started.
+    pub frames_sent: u64,
+    /// Frame periods it did not measure in (gated).
+    pub frames_suppressed: u64,
+    /// Sequence number of the last frame sent.
+    pub last_sequence: u64,
+    /// Energy spent measuring since start, J.
+    pub measuring_energy_j: f64,
+    /// Energy spent by the motor since start, J.
+    pub motor_energy_j: f64,
+    /// Both, J.
+    pub energy_j: f64,
+}
+
+impl From<&SensorStatus> for StatusLine {
+    fn from(s: &SensorStatus) -> Self {
+        StatusLine {
+            sensor: s.sensor().ok(),
+            time_ns: s.time_ns,
+            measuring: s.measuring != 0,
+            motor_running: s.motor_running != 0,
+            frames_sent: s.frames_sent,
+            frames_suppressed: s.frames_suppressed,
+            last_sequence: s.last_sequence,
+            measuring_energy_j: s.measuring_energy_j,
+            motor_energy_j: s.motor_energy_j,
+            energy_j: s.energy_j(),
+        }
+    }
+}
+
+/// The line `ecofusion echo advisory` prints for each [`ClockGatingAdvisory`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdvisoryLine {
+    /// Advisory sequence number.
+    pub sequence: u64,
+    /// When it was issued, `CLOCK_MONOTONIC` ns.
+    pub issued_ns: u64,
+    /// How long it holds, ns.
+    pub lease_ns: u64,
+    /// The sensors asked to stop measuring.
+    pub gated: Vec<Sensor>,
+    /// Whether this is a probe (gated sensors measure once to refresh the gate's view).
+    pub probe: bool,
+}
+
+impl From<&ClockGatingAdvisory> for AdvisoryLine {
+    fn from(a: &ClockGatingAdvisory) -> Self {
+        AdvisoryLine {
+            sequence: a.sequence,
+            issued_ns: a.issued_ns,
+            lease_ns: a.lease_ns,
+            gated: a.gated_set().iter().collect(),
+            probe: a.probe != 0,
+        }
+    }
+}
+
+/// The line `ecofusion echo context` prints for each [`DrivingContext`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContextLine {
+    /// Context sequence number.
+    pub sequence: u64,
+    /// Publish time, `CLOCK_MONOTONIC` ns.
+    pub time_ns: u64,
+    /// The scene kind (`null`: a code this build does not know).
+    pub scene: Option<SceneKind>,
+    /// The scene's wire code, as sent.
+    pub scene_code: u32,
+}
+
+impl From<&DrivingContext> for ContextLine {
+    fn from(c: &DrivingContext) -> Self {
+        ContextLine { sequence: c.sequence, time_ns: c.time_ns, scene: c.scene().ok(), scene_code: c.scene }
     }
 }

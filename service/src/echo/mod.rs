@@ -202,36 +202,19 @@ pub fn detection_line(f: &DetectionFrame) -> String {
     serde_json::to_string(&line::DetectionLine::from(f)).unwrap_or_default()
 }
 
-/// An advisory as JSON.
+/// An advisory as JSON ([`line::AdvisoryLine`]).
 pub fn advisory_json(a: &ClockGatingAdvisory) -> Value {
-    json!({
-        "sequence": a.sequence,
-        "issued_ns": a.issued_ns,
-        "lease_ns": a.lease_ns,
-        "gated": a.gated_set().iter().map(Sensor::name).collect::<Vec<_>>(),
-        "probe": a.probe != 0,
-    })
+    serde_json::to_value(line::AdvisoryLine::from(a)).unwrap_or(Value::Null)
 }
 
-/// A driving context as JSON.
+/// A driving context as JSON ([`line::ContextLine`]).
 pub fn context_json(c: &DrivingContext) -> Value {
-    json!({"sequence": c.sequence, "time_ns": c.time_ns, "scene": c.scene().map(|s| s.name()).ok(), "scene_code": c.scene})
+    serde_json::to_value(line::ContextLine::from(c)).unwrap_or(Value::Null)
 }
 
-/// A sensor status as JSON.
+/// A sensor status as JSON ([`line::StatusLine`]).
 pub fn status_json(s: &SensorStatus) -> Value {
-    json!({
-        "sensor": s.sensor().map(|x| x.name()).ok(),
-        "time_ns": s.time_ns,
-        "measuring": s.measuring != 0,
-        "motor_running": s.motor_running != 0,
-        "frames_sent": s.frames_sent,
-        "frames_suppressed": s.frames_suppressed,
-        "last_sequence": s.last_sequence,
-        "measuring_energy_j": s.measuring_energy_j,
-        "motor_energy_j": s.motor_energy_j,
-        "energy_j": s.energy_j(),
-    })
+    serde_json::to_value(line::StatusLine::from(s)).unwrap_or(Value::Null)
 }
 
 /// A frame header (and payload length) as JSON, with the service's sensor.

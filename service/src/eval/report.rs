@@ -14,7 +14,7 @@ use crate::pack::ModelPack;
 use crate::runtime::{ExecutionProvider, Runtime, RuntimeConfig};
 use ecofusion_drivers::radiate::Sequence;
 use ecofusion_types::{Branch, BranchSet, Sensor};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -34,7 +34,7 @@ pub const GATES: [GateKind; 4] = [GateKind::Knowledge, GateKind::Deep, GateKind:
 pub const DEADLINE_MS: f64 = 100.0;
 
 /// One row of Table 2 or 3.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Row {
     /// Row label (`radar`, `early fusion`, `EcoFusion λ_E=0.01`, ...).
     pub name: String,
@@ -54,7 +54,7 @@ pub struct Row {
 }
 
 /// One point of Figure 4 or 5.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Point {
     /// Gate (Fig. 4) or method (Fig. 5).
     pub series: String,
@@ -69,7 +69,7 @@ pub struct Point {
 }
 
 /// Whether the bar is met.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Bar {
     /// EcoFusion attention λ_E 0.01 mAP.
     pub ecofusion_map: Option<f64>,
@@ -97,7 +97,7 @@ pub struct Bar {
 }
 
 /// `report.json`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
     /// [`REPORT_FORMAT`].
     pub format: String,
@@ -136,7 +136,7 @@ pub struct Report {
 
 /// One Table 2 or 3 row on one scene kind's frames (or `overall`): what
 /// `cargo xtask demo` compares its live figures with.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SceneRow {
     /// The row's name in Table 2 or 3.
     pub row: String,

@@ -16,7 +16,7 @@ use crate::fuse::loss::GroundTruth;
 use crate::gate::GateKind;
 use crate::optimize::{self, OptimizeParams, Problem};
 use ecofusion_types::{BranchSet, SceneKind, Sensor, SensorSet};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 use super::map::{ImageDets, voc_map};
@@ -79,7 +79,7 @@ impl FrameRecord {
 }
 
 /// Host latencies measured during the run (median per model, ms).
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct MeasuredLatency {
     /// Per stem kind.
     pub stems_ms: BTreeMap<String, f64>,
@@ -201,7 +201,7 @@ pub fn decide(setup: &EvalSetup, frame: &FrameRecord, setting: Setting, gated: S
 }
 
 /// Metrics of one setting over a set of frames.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
     /// mAP@0.5, right camera, VOC all-point; `null` without ground truth.
     pub map: Option<f64>,
@@ -261,7 +261,7 @@ fn metrics(setup: &EvalSetup, frames: &[&FrameRecord], results: &[CycleResult]) 
 }
 
 /// Sensor, platform and combined energy of a replay, J (sums over cycles).
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct EnergySplit {
     /// Sensor energy, J.
     pub sensor_j: f64,
@@ -272,7 +272,7 @@ pub struct EnergySplit {
 }
 
 /// One scene kind's row of Table 4.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GatingRow {
     /// Scene kind, or `overall`.
     pub scene: String,
@@ -335,7 +335,7 @@ pub fn replay_gated<'f>(
 
 /// A setting's figures with clock gating replayed ([`replay_gated`]): what
 /// a live run of the service over the same frames comes closest to.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GatedMetrics {
     /// mAP, energy and choices of the decisions made under gating.
     #[serde(flatten)]

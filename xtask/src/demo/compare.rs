@@ -89,8 +89,10 @@ use super::stats::{Cycle, SensorLedger, Window, branch_names};
 use super::truth::RunningMap;
 use crate::{Error, Result};
 use ecofusion_service::advisory::AdvisoryConfig;
+use ecofusion_service::eval::Report;
+use ecofusion_service::eval::report::SceneRow;
+use ecofusion_service::eval::tables::GatedMetrics;
 use ecofusion_types::{SceneKind, Sensor};
-use serde_json::Value;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -384,19 +386,20 @@ impl Comparison {
     }
 }
 
-fn f64_at(v: &Value, path: &[&str]) -> Option<f64> {
-    let mut x = v;
-    for p in path {
-        x = x.get(*p)?;
-    }
-    x.as_f64()
+/// A row's figures with clock gating replayed (eval's EcoFusion rows have them).
+fn gated(e: Option<&SceneRow>) -> Option<&GatedMetrics> {
+    e?.clock_gating.as_ref()
 }
 
 /// A `chosen` map of eval as shares.
-fn eval_shares(chosen: &Value) -> Option<BTreeMap<String, f64>> {
-    let m = chosen.as_object()?;
-    let n: f64 = m.values().filter_map(Value::as_f64).sum();
-    (n > 0.0).then(|| m.iter().filter_map(|(k, v)| Some((k.clone(), v.as_f64()? / n))).collect())
+fn eval_shares(chosen: &BTreeMap<String, usize>) -> Option<BTreeMap<String, f64>> {
+    let n: f64 = chosen.values().map(|&v| v as f64).sum();
+    (n > 0.0).then(|| chosen.iter().map(|(k, &v)| (k.clone(), v as f64 / n)).collect())
+}
+
+/// Eval's gated `chosen` shares of a row.
+fn gated_shares(e: Option<&SceneRow>) -> Option<BTreeMap<String, f64>> {
+    eval_shares(&gated(e)?.metrics.chosen)
 }
 
 fn top(m: &BTreeMap<String, f64>) -> Option<(String, f64)> {
@@ -432,22 +435,20 @@ fn bounded_row(
     Row { figure, demo: fmt(demo), eval: fmt(eval), diff, flagged, ratio }
 }
 
-/// Compares `demo` with eval's `report` (the parsed `report.json`).
-pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
-    let per_scene = report.get("per_scene").and_then(Value::as_array).ok_or_else(|| {
-        Error::Demo("eval's report.json has no `per_scene` rows (an older `ecofusion` binary?)".into())
-    })?;
-    let same_setting = |r: &&Value| {
-        r.get("gate").and_then(Value::as_str) == Some(demo.gate)
-            && r.get("lambda_e").and_then(Value::as_f64).is_some_and(|l| (l - demo.lambda_e).abs() < 1e-9)
-            && r.get("clock_gating").is_some_and(|g| !g.is_null())
+/// Compares `demo` with eval's per-scene rows (`report.json`'s `per_scene`).
+pub fn compare(demo: &DemoFigures<'_>, per_scene: &[SceneRow]) -> Result<Comparison> {
+    if per_scene.is_empty() {
+        return Err(Error::Demo("eval's report.json has no `per_scene` rows".into()));
+    }
+    let same_setting = |r: &&SceneRow| {
+        r.gate.as_deref() == Some(demo.gate)
+            && r.lambda_e.is_some_and(|l| (l - demo.lambda_e).abs() < 1e-9)
+            && r.clock_gating.is_some()
     };
-    let mine: Vec<&Value> = per_scene.iter().filter(same_setting).collect();
-    let Some(setting) = mine.first().and_then(|r| r.get("row")).and_then(Value::as_str).map(String::from) else {
-        let mut have: Vec<String> = per_scene
-            .iter()
-            .filter_map(|r| Some(format!("{} λ_E={}", r.get("gate")?.as_str()?, r.get("lambda_e")?.as_f64()?)))
-            .collect();
+    let mine: Vec<&SceneRow> = per_scene.iter().filter(same_setting).collect();
+    let Some(setting) = mine.first().map(|r| r.row.clone()) else {
+        let mut have: Vec<String> =
+            per_scene.iter().filter_map(|r| Some(format!("{} λ_E={}", r.gate.as_deref()?, r.lambda_e?))).collect();
         have.sort();
         have.dedup();
         return Err(Error::Demo(format!(
@@ -457,17 +458,10 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
             have.join(", ")
         )));
     };
-    let mine: Vec<&Value> =
-        mine.into_iter().filter(|r| r.get("row").and_then(Value::as_str) == Some(&setting)).collect();
-    let eval_of = |scene: &str| mine.iter().find(|r| r.get("scene").and_then(Value::as_str) == Some(scene)).copied();
+    let mine: Vec<&SceneRow> = mine.into_iter().filter(|r| r.row == setting).collect();
+    let eval_of = |scene: &str| mine.iter().find(|r| r.scene == scene).copied();
     let late_eval = |scene: &str| {
-        per_scene
-            .iter()
-            .find(|r| {
-                r.get("row").and_then(Value::as_str) == Some("late fusion")
-                    && r.get("scene").and_then(Value::as_str) == Some(scene)
-            })
-            .and_then(|r| f64_at(r, &["metrics", "energy_px2_j"]))
+        per_scene.iter().find(|r| r.row == "late fusion" && r.scene == scene).map(|r| r.metrics.energy_px2_j)
     };
     let classes = classified(demo.total);
     let mut cycles: BTreeMap<Class, usize> = BTreeMap::new();
@@ -482,8 +476,7 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
                 .map(|(_, c)| *c),
         )
     };
-    let eval_frames =
-        |e: Option<&Value>| e.and_then(|e| f64_at(e, &["clock_gating", "frames"])).unwrap_or(0.0) as usize;
+    let eval_frames = |e: Option<&SceneRow>| gated(e).map_or(0, |g| g.metrics.frames);
 
     let mut rows = Vec::new();
     // The same profile on both sides: a difference is a different pack.
@@ -491,8 +484,8 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
         bounded_row("late fusion J/cycle (px2)".into(), (demo.late_j, late_eval("overall")), Some(1e-3), true, false);
     rows.push(Row { ratio: None, ..late });
 
-    let map_row = |name: String, scene: Option<SceneKind>, e: Option<&Value>| {
-        let eval_map = e.and_then(|e| f64_at(e, &["clock_gating", "map"]));
+    let map_row = |name: String, scene: Option<SceneKind>, e: Option<&SceneRow>| {
+        let eval_map = gated(e).and_then(|g| g.metrics.map);
         let n_e = eval_frames(e);
         let n = demo.map.count(scene);
         let n_eff = n.min(n_e);
@@ -512,8 +505,8 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
     // A row over several scenes weights each scene by eval's frames in it (post-stratification),
     // so scenes whose live cycles were left out more often (slow configurations missing their
     // deadline under load) do not tilt the live figure away from eval's scene mix.
-    let strata = |scenes: &[SceneKind]| -> Vec<(f64, Sample<'_>, Option<&Value>, &'static str)> {
-        let parts: Vec<(Sample<'_>, Option<&Value>, &'static str)> =
+    let strata = |scenes: &[SceneKind]| -> Vec<(f64, Sample<'_>, Option<&SceneRow>, &'static str)> {
+        let parts: Vec<(Sample<'_>, Option<&SceneRow>, &'static str)> =
             scenes.iter().map(|&sc| (compared(Some(sc)), eval_of(sc.name()), sc.name())).collect();
         let total: f64 = parts.iter().filter(|(d, _, _)| d.n() > 0).map(|(_, e, _)| eval_frames(*e) as f64).sum();
         parts
@@ -522,14 +515,13 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
             .map(|(d, e, sc)| (eval_frames(e) as f64 / total.max(1.0), d, e, sc))
             .collect()
     };
-    let energy_row = |name: String, strata: &[(f64, Sample<'_>, Option<&Value>, &'static str)]| {
+    let energy_row = |name: String, strata: &[(f64, Sample<'_>, Option<&SceneRow>, &'static str)]| {
         let late = demo.late_j.filter(|l| *l > 0.0);
         let (mut d_sum, mut e_sum, mut var_sum, mut ok) = (0.0, 0.0, 0.0, !strata.is_empty());
         let (mut n_d_all, mut n_e_all) = (0, 0);
         for (w, sample, e, scene) in strata {
             let d = late.zip(sample.mean_energy_j()).map(|(l, m)| m / l);
-            let ev =
-                e.and_then(|e| f64_at(e, &["clock_gating", "energy_px2_j"])).zip(late_eval(scene)).map(|(a, l)| a / l);
+            let ev = gated(*e).map(|g| g.metrics.energy_px2_j).zip(late_eval(scene)).map(|(a, l)| a / l);
             let (n_d, n_e) = (sample.n(), eval_frames(*e));
             n_d_all += n_d;
             n_e_all += n_e;
@@ -538,8 +530,7 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
             for (k, p) in sample.shares() {
                 *pooled.entry(k).or_default() += p * n_d as f64;
             }
-            if let Some(sh) = e.and_then(|e| e.get("clock_gating")).and_then(|g| g.get("chosen")).and_then(eval_shares)
-            {
+            if let Some(sh) = gated_shares(*e) {
                 for (k, p) in sh {
                     *pooled.entry(k).or_default() += p * n_e as f64;
                 }
@@ -570,15 +561,14 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
             if ok { (Some(d_sum), Some(e_sum), Some(SIGMAS * var_sum.sqrt())) } else { (None, None, None) };
         bounded_row(name, (d, ev), bound, decidable(n_d_all, n_e_all), true)
     };
-    let share_row = |name: String, strata: &[(f64, Sample<'_>, Option<&Value>, &'static str)]| {
+    let share_row = |name: String, strata: &[(f64, Sample<'_>, Option<&SceneRow>, &'static str)]| {
         // Weighted shares per configuration on both sides, and each side's units per stratum.
         let mut mine: BTreeMap<String, f64> = BTreeMap::new();
         let mut theirs: BTreeMap<String, f64> = BTreeMap::new();
         let mut parts = Vec::new();
         let (mut n_d_all, mut n_e_all) = (0, 0);
         for (w, sample, e, _) in strata {
-            let Some(sh) = e.and_then(|e| e.get("clock_gating")).and_then(|g| g.get("chosen")).and_then(eval_shares)
-            else {
+            let Some(sh) = gated_shares(*e) else {
                 continue;
             };
             let m = sample.shares();
@@ -655,9 +645,8 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
     rows.push(share_row("most chosen, all".into(), &all_strata));
     let (used, measuring) = demo.sensors.energy_j();
     let demo_gating = (measuring > 0.0).then(|| (measuring - used) / measuring);
-    let eval_gating = all.and_then(|e| {
-        let s = f64_at(e, &["clock_gating", "sensor_j"])?;
-        let m = f64_at(e, &["clock_gating", "sensor_all_measuring_j"])?;
+    let eval_gating = gated(all).and_then(|g| {
+        let (s, m) = (g.sensor_j, g.sensor_all_measuring_j);
         (m > 0.0).then(|| (m - s) / m)
     });
     let gb = gating_bound(demo.total, &AdvisoryConfig::default(), measuring);
@@ -676,19 +665,12 @@ pub fn compare(demo: &DemoFigures<'_>, report: &Value) -> Result<Comparison> {
 /// check: every compared cycle is relabelled to run a configuration that
 /// eval's `report` chose least in its scene (never, where one exists), so a
 /// comparison of it must flag the most-chosen rows wherever they are decided.
-pub fn counterfeit(w: &Window, report: &Value, gate: &str, config_energy_j: &BTreeMap<String, f64>) -> Window {
-    let rows: Vec<&Value> =
-        report.get("per_scene").and_then(Value::as_array).map(|a| a.iter().collect()).unwrap_or_default();
+pub fn counterfeit(w: &Window, per_scene: &[SceneRow], gate: &str, config_energy_j: &BTreeMap<String, f64>) -> Window {
     let chosen_in = |scene: &str| -> BTreeMap<String, f64> {
-        rows.iter()
-            .find(|r| {
-                r.get("gate").and_then(Value::as_str) == Some(gate)
-                    && r.get("scene").and_then(Value::as_str) == Some(scene)
-                    && r.get("clock_gating").is_some_and(|g| !g.is_null())
-            })
-            .and_then(|r| r.get("clock_gating")?.get("chosen"))
-            .and_then(eval_shares)
-            .unwrap_or_default()
+        gated_shares(
+            per_scene.iter().find(|r| r.gate.as_deref() == Some(gate) && r.scene == scene && r.clock_gating.is_some()),
+        )
+        .unwrap_or_default()
     };
     let mut out = Window::default();
     let mut prev: Option<Cycle> = None;
@@ -714,8 +696,8 @@ pub fn counterfeit(w: &Window, report: &Value, gate: &str, config_energy_j: &BTr
     out
 }
 
-/// Reads `report.json` from eval's output folder.
-pub fn read_report(dir: &Path) -> Result<Value> {
+/// Reads `report.json` from eval's output folder (the typed [`Report`] eval writes).
+pub fn read_report(dir: &Path) -> Result<Report> {
     let p = dir.join("report.json");
     let text = std::fs::read_to_string(&p).map_err(crate::io_err(&p))?;
     serde_json::from_str(&text).map_err(|e| Error::Demo(format!("{}: {e}", p.display())))
@@ -725,24 +707,56 @@ pub fn read_report(dir: &Path) -> Result<Value> {
 mod tests {
     use super::super::truth::{FrameKey, Scored};
     use super::*;
+    use ecofusion_service::eval::tables::Metrics;
     use ecofusion_service::fuse::BoxDet;
     use ecofusion_service::fuse::loss::GroundTruth;
     use ecofusion_types::{Branch, BranchSet, SensorSet};
-    use serde_json::json;
+
+    /// A metrics block with the fields the comparison reads.
+    fn metrics(map: f64, energy: f64, frames: usize, chosen: &[(&str, usize)]) -> Metrics {
+        let chosen = chosen.iter().map(|(k, n)| (k.to_string(), *n)).collect();
+        Metrics { map: Some(map), energy_px2_j: energy, frames, chosen, ..Metrics::default() }
+    }
+
+    /// An EcoFusion row (knowledge gate, λ_E 0.01) of one scene, with clock gating replayed.
+    fn eco_row(scene: &str, map: f64, energy: f64, frames: usize, chosen: &[(&str, usize)]) -> SceneRow {
+        let m = metrics(map, energy, frames, chosen);
+        SceneRow {
+            row: "knowledge λ_E=0.01".into(),
+            gate: Some("knowledge".into()),
+            lambda_e: Some(0.01),
+            scene: scene.into(),
+            metrics: m.clone(),
+            clock_gating: Some(GatedMetrics {
+                metrics: m,
+                sensor_j: 90.0,
+                sensor_all_measuring_j: 100.0,
+                radar_gated_fraction: 0.0,
+                lidar_gated_fraction: 0.0,
+            }),
+        }
+    }
+
+    /// The late-fusion row of one scene.
+    fn late_row(scene: &str, frames: usize) -> SceneRow {
+        SceneRow {
+            row: "late fusion".into(),
+            gate: None,
+            lambda_e: None,
+            scene: scene.into(),
+            metrics: metrics(0.2, 2.0, frames, &[]),
+            clock_gating: None,
+        }
+    }
 
     /// Eval's per-scene rows as `report.json` writes them, for fog, over `frames` frames.
-    fn report(map: f64, energy: f64, chosen: Value, frames: usize) -> Value {
-        let eco = |scene: &str| {
-            json!({"row": "knowledge λ_E=0.01", "gate": "knowledge", "lambda_e": 0.01, "scene": scene,
-                "metrics": {"map": map, "energy_px2_j": energy, "frames": frames, "chosen": chosen},
-                "clock_gating": {"map": map, "energy_px2_j": energy, "frames": frames, "chosen": chosen,
-                    "sensor_j": 90.0, "sensor_all_measuring_j": 100.0}})
-        };
-        let late = |scene: &str| {
-            json!({"row": "late fusion", "gate": null, "lambda_e": null, "scene": scene,
-                "metrics": {"map": 0.2, "energy_px2_j": 2.0, "frames": frames, "chosen": {}}, "clock_gating": null})
-        };
-        json!({"per_scene": [eco("fog"), eco("overall"), late("fog"), late("overall")]})
+    fn report(map: f64, energy: f64, chosen: &[(&str, usize)], frames: usize) -> Vec<SceneRow> {
+        vec![
+            eco_row("fog", map, energy, frames, chosen),
+            eco_row("overall", map, energy, frames, chosen),
+            late_row("fog", frames),
+            late_row("overall", frames),
+        ]
     }
 
     fn energies() -> BTreeMap<String, f64> {
@@ -816,7 +830,7 @@ mod tests {
     fn agreeing_figures_pass_and_the_transition_cycles_are_left_out() {
         let (w, m) = demo_side(16, 3, CAM);
         let (s, e) = (SensorLedger::default(), energies());
-        let ok = compare(&figures(&w, &m, &s, &e), &report(1.0, 1.0, json!({"camera_right": 16}), 16)).unwrap();
+        let ok = compare(&figures(&w, &m, &s, &e), &report(1.0, 1.0, &[("camera_right", 16)], 16)).unwrap();
         assert_eq!(ok.setting, "knowledge λ_E=0.01");
         assert!(ok.flagged().is_empty(), "{}", ok.table());
         assert!(ok.table().contains("All rows within their bounds"), "{}", ok.table());
@@ -838,7 +852,7 @@ mod tests {
         let (w, m) = demo_side(40, 2, radar);
         let (s, e) = (SensorLedger::default(), energies());
         // Eval: camera_right in every frame, its energy 1.9 J, mAP 0.3.
-        let bad = compare(&figures(&w, &m, &s, &e), &report(0.3, 1.9, json!({"camera_right": 40}), 40)).unwrap();
+        let bad = compare(&figures(&w, &m, &s, &e), &report(0.3, 1.9, &[("camera_right", 40)], 40)).unwrap();
         let flagged: Vec<&str> = bad.flagged().iter().map(|r| r.figure.as_str()).collect();
         for want in
             ["mAP@0.5, all", "energy / late fusion, all", "most chosen, all", "mAP@0.5, fog", "most chosen, fog"]
@@ -849,10 +863,10 @@ mod tests {
         // A partial disagreement, 100% against 60% of 40: flagged as well.
         let (w, m) = demo_side(40, 2, CAM);
         let part =
-            compare(&figures(&w, &m, &s, &e), &report(1.0, 1.0, json!({"camera_right": 24, "radar": 16}), 40)).unwrap();
+            compare(&figures(&w, &m, &s, &e), &report(1.0, 1.0, &[("camera_right", 24), ("radar", 16)], 40)).unwrap();
         assert!(row(&part, "most chosen, fog").flagged, "{}", part.table());
         // The relabelled copy of agreeing figures is flagged (the suite's negative check).
-        let rep = report(1.0, 1.0, json!({"camera_right": 40}), 40);
+        let rep = report(1.0, 1.0, &[("camera_right", 40)], 40);
         let fake = counterfeit(&w, &rep, "knowledge", &e);
         let c = compare(&DemoFigures { total: &fake, ..figures(&w, &m, &s, &e) }, &rep).unwrap();
         assert!(row(&c, "most chosen, fog").flagged, "{}", c.table());
@@ -882,21 +896,14 @@ mod tests {
                 ..c.clone()
             });
         }
-        let eco = |scene: &str, energy: f64, chosen: Value| {
-            json!({"row": "knowledge λ_E=0.01", "gate": "knowledge", "lambda_e": 0.01, "scene": scene,
-                "metrics": {"map": 1.0, "energy_px2_j": energy, "frames": 80, "chosen": chosen},
-                "clock_gating": {"map": 1.0, "energy_px2_j": energy, "frames": 80, "chosen": chosen,
-                    "sensor_j": 90.0, "sensor_all_measuring_j": 100.0}})
-        };
-        let late = |scene: &str| {
-            json!({"row": "late fusion", "gate": null, "lambda_e": null, "scene": scene,
-                "metrics": {"map": 0.2, "energy_px2_j": 2.0, "frames": 80, "chosen": {}}, "clock_gating": null})
-        };
-        let rep = json!({"per_scene": [
-            eco("fog", 1.0, json!({"camera_right": 80})),
-            eco("city", 1.9, json!({"radar+camera_right": 80})),
-            eco("overall", 1.45, json!({"camera_right": 80, "radar+camera_right": 80})),
-            late("fog"), late("city"), late("overall")]});
+        let rep = vec![
+            eco_row("fog", 1.0, 1.0, 80, &[("camera_right", 80)]),
+            eco_row("city", 1.0, 1.9, 80, &[("radar+camera_right", 80)]),
+            eco_row("overall", 1.0, 1.45, 80, &[("camera_right", 80), ("radar+camera_right", 80)]),
+            late_row("fog", 80),
+            late_row("city", 80),
+            late_row("overall", 80),
+        ];
         let (s, e) = (SensorLedger::default(), energies());
         let c = compare(&figures(&w, &m, &s, &e), &rep).unwrap();
         let share = row(&c, "most chosen, all");
@@ -931,7 +938,7 @@ mod tests {
         let radar = BranchSet::EMPTY.with(Branch::Radar);
         let (w, m) = demo_side(6, 2, radar);
         let (s, e) = (SensorLedger::default(), energies());
-        let c = compare(&figures(&w, &m, &s, &e), &report(0.3, 1.9, json!({"camera_right": 8}), 8)).unwrap();
+        let c = compare(&figures(&w, &m, &s, &e), &report(0.3, 1.9, &[("camera_right", 8)], 8)).unwrap();
         let r = row(&c, "most chosen, fog");
         assert!(!r.flagged && r.ratio.is_none() && r.diff.contains("too few to decide"), "{}", c.table());
         assert!(c.flagged().iter().all(|r| !r.figure.starts_with("most chosen")), "{}", c.table());
@@ -965,8 +972,8 @@ mod tests {
         let (w, m) = demo_side(2, 1, CAM);
         let (s, e) = (SensorLedger::default(), energies());
         let other = DemoFigures { gate: "attention", ..figures(&w, &m, &s, &e) };
-        let err = compare(&other, &report(1.0, 1.0, json!({}), 16)).unwrap_err().to_string();
+        let err = compare(&other, &report(1.0, 1.0, &[], 16)).unwrap_err().to_string();
         assert!(err.contains("knowledge λ_E=0.01"), "{err}");
-        assert!(compare(&figures(&w, &m, &s, &e), &json!({})).is_err());
+        assert!(compare(&figures(&w, &m, &s, &e), &[]).is_err());
     }
 }

@@ -18,6 +18,7 @@ use crate::{Error, Result, Workspace, io_err, setup};
 use drive::Leg;
 use ecofusion_client::{NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, Transport, read_counters};
 use ecofusion_service::energy::CostModel;
+use ecofusion_service::eval::report::SceneRow;
 use ecofusion_service::gate::GateKind;
 use ecofusion_types::counters::ServiceCounters;
 use ecofusion_types::manifest::{Manifest, StemKind};
@@ -354,7 +355,7 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
             gate: args.gate.name(),
             lambda_e: args.lambda_e,
         };
-        let c = compare::compare(&figures, &report)?;
+        let c = compare::compare(&figures, &report.per_scene)?;
         println!("\n{}", c.table());
         let flagged = c.flagged();
         if args.require_agreement && !flagged.is_empty() {
@@ -365,7 +366,7 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
             )));
         }
         if args.negative_check {
-            negative_check(&figures, &report)?;
+            negative_check(&figures, &report.per_scene)?;
         }
     }
     Ok(())
@@ -375,9 +376,9 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
 /// in every compared cycle, a configuration eval chose least in its scene
 /// must be flagged, or the comparison checks nothing (e.g. a drive too short
 /// for any most-chosen row to be decided).
-fn negative_check(figures: &compare::DemoFigures<'_>, report: &serde_json::Value) -> Result<()> {
-    let fake = compare::counterfeit(figures.total, report, figures.gate, figures.config_energy_j);
-    let c = compare::compare(&compare::DemoFigures { total: &fake, ..*figures }, report)?;
+fn negative_check(figures: &compare::DemoFigures<'_>, per_scene: &[SceneRow]) -> Result<()> {
+    let fake = compare::counterfeit(figures.total, per_scene, figures.gate, figures.config_energy_j);
+    let c = compare::compare(&compare::DemoFigures { total: &fake, ..*figures }, per_scene)?;
     let flagged: Vec<&str> = c.flagged().iter().map(|r| r.figure.as_str()).collect();
     let shares = flagged.iter().filter(|f| f.starts_with("most chosen")).count();
     if shares == 0 {

@@ -2,10 +2,10 @@
 //! JSON lines: one line per second while the drive runs, totals at the end.
 
 use ecofusion_drivers::replay::DriverReport;
+use ecofusion_service::echo::line::StatusLine;
 use ecofusion_service::echo::line::{DetectionLine, PerSensor};
 use ecofusion_service::fuse::BoxDet;
 use ecofusion_types::{BranchSet, SceneKind, Sensor, SensorSet};
-use serde_json::Value;
 use std::collections::BTreeMap;
 use std::fmt;
 
@@ -343,27 +343,27 @@ pub struct Status {
 }
 
 impl Status {
-    /// Reads one echo status line: `(sensor, status)`.
+    /// Reads one echo status line ([`StatusLine`]): `(sensor, status)`.
     ///
     /// ```
+    /// use ecofusion_service::echo::line::StatusLine;
+    /// use ecofusion_types::{Sensor, SensorStatus};
     /// use xtask::demo::stats::Status;
-    /// let (s, st) = Status::parse(r#"{"sensor":"radar","frames_sent":3,"frames_suppressed":5,"energy_j":21.0,"measuring":false}"#).unwrap();
+    /// let wire = SensorStatus { sensor: Sensor::Radar as u32, frames_sent: 3, frames_suppressed: 5, measuring_energy_j: 21.0, ..Default::default() };
+    /// let (s, st) = Status::parse(&serde_json::to_string(&StatusLine::from(&wire)).unwrap()).unwrap();
     /// assert_eq!(s, ecofusion_types::Sensor::Radar);
-    /// assert_eq!((st.frames_sent, st.frames_suppressed, st.measuring), (3, 5, false));
+    /// assert_eq!((st.frames_sent, st.frames_suppressed, st.energy_j, st.measuring), (3, 5, 21.0, false));
     /// ```
     pub fn parse(line: &str) -> Option<(Sensor, Status)> {
-        let v: Value = serde_json::from_str(line).ok()?;
-        let sensor: Sensor = v.get("sensor")?.as_str()?.parse().ok()?;
-        let frames_sent = v.get("frames_sent")?.as_u64()?;
-        let frames_suppressed = v.get("frames_suppressed").and_then(Value::as_u64).unwrap_or(0);
+        let l: StatusLine = serde_json::from_str(line).ok()?;
         Some((
-            sensor,
+            l.sensor?,
             Status {
-                frames_sent,
-                frames_suppressed,
-                periods: frames_sent + frames_suppressed,
-                energy_j: v.get("energy_j")?.as_f64()?,
-                measuring: v.get("measuring").and_then(Value::as_bool).unwrap_or(true),
+                frames_sent: l.frames_sent,
+                frames_suppressed: l.frames_suppressed,
+                periods: l.frames_sent + l.frames_suppressed,
+                energy_j: l.energy_j,
+                measuring: l.measuring,
             },
         ))
     }
