@@ -8,6 +8,7 @@
 
 use crate::transport::{Ipc, service_name};
 use crate::{ClientError, iox};
+use ecofusion_types::trace::TraceFrame;
 use ecofusion_types::{ClockGatingAdvisory, DetectionFrame, DrivingContext, FrameHeader, SensorStatus};
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
@@ -114,6 +115,10 @@ impl MessageKind for DrivingContext {
 impl MessageKind for SensorStatus {
     const HISTORY: usize = 1;
     const WHAT: &'static str = "status";
+}
+impl MessageKind for TraceFrame {
+    const HISTORY: usize = 1;
+    const WHAT: &'static str = "trace";
 }
 
 /// Creates a notifier on `events`.

@@ -41,7 +41,8 @@ pub use counters::{CounterFile, read_counters};
 pub use frames::{FrameLoan, FramePublisher, FrameSample, FrameSubscriber};
 pub use messages::{
     AdvisoryPublisher, AdvisorySubscriber, ContextPublisher, ContextSubscriber, DetectionPublisher,
-    DetectionSubscriber, MessagePublisher, StatusPublisher, StatusSubscriber, Subscription, Topic,
+    DetectionSubscriber, MessagePublisher, StatusPublisher, StatusSubscriber, Subscription, Topic, TracePublisher,
+    TraceSubscriber,
 };
 pub use sensor::{EnergyMeter, MeasureDecision, SensorPublisher};
 pub use transport::{ACCESS_ENV, Ipc, NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, SegmentAccess, Transport};

@@ -7,6 +7,7 @@
 use crate::channels::{self, MessageKind};
 use crate::transport::{Ipc, waitset};
 use crate::{ClientError, iox};
+use ecofusion_types::trace::TraceFrame;
 use ecofusion_types::{ClockGatingAdvisory, DetectionFrame, DrivingContext, Sensor, SensorStatus, ServiceNames};
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
@@ -33,6 +34,10 @@ pub type AdvisoryPublisher = MessagePublisher<ClockGatingAdvisory>;
 pub type ContextPublisher = MessagePublisher<DrivingContext>;
 /// Publishes one sensor's status.
 pub type StatusPublisher = MessagePublisher<SensorStatus>;
+/// Subscribes to `{ns}/trace`: the service's per-cycle [`TraceFrame`].
+pub type TraceSubscriber = Subscription<TraceFrame>;
+/// Publishes `{ns}/trace`.
+pub type TracePublisher = MessagePublisher<TraceFrame>;
 
 /// Which service of a system a message type travels on.
 pub trait Topic: MessageKind {
@@ -54,6 +59,11 @@ impl Topic for ClockGatingAdvisory {
 impl Topic for DrivingContext {
     fn service_names(n: &ServiceNames, _: Option<Sensor>) -> Result<(String, String), ClientError> {
         Ok((n.context(), n.context_events()))
+    }
+}
+impl Topic for TraceFrame {
+    fn service_names(n: &ServiceNames, _: Option<Sensor>) -> Result<(String, String), ClientError> {
+        Ok((n.trace(), n.trace_events()))
     }
 }
 impl Topic for SensorStatus {

@@ -31,6 +31,7 @@ pub mod manifest;
 pub mod names;
 pub mod scene;
 pub mod sensor;
+pub mod trace;
 pub mod wire;
 
 pub use branch::{Branch, BranchFrame, BranchSet};

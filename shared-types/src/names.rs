@@ -48,6 +48,14 @@ impl ServiceNames {
     pub fn detection_events(&self) -> String {
         format!("{}/detections/event", self.ns)
     }
+    /// `{ns}/trace`: `TraceFrame`, one per service cycle.
+    pub fn trace(&self) -> String {
+        format!("{}/trace", self.ns)
+    }
+    /// The event service paired with the trace.
+    pub fn trace_events(&self) -> String {
+        format!("{}/trace/event", self.ns)
+    }
     /// `{ns}/advisory`: `ClockGatingAdvisory`, history 1.
     pub fn advisory(&self) -> String {
         format!("{}/advisory", self.ns)

@@ -1,11 +1,16 @@
 //! The cycle loop's bookkeeping, with a frame from a real driver process:
 //! deadline misses are flagged and counted, a failing pipeline publishes
-//! nothing, the published frame carries the sources of the frames used.
+//! nothing, the published frame carries the sources of the frames used, and
+//! each published cycle's trace goes out on `{ns}/trace` with its stages,
+//! decision and overrun stage.
 
-use ecofusion_client::DetectionSubscriber;
+use ecofusion_client::{DetectionSubscriber, TraceSubscriber};
+use ecofusion_service::optimize::{Decision, Exclusion};
+use ecofusion_service::pipeline::trace::{CycleTrace, Stage};
 use ecofusion_service::pipeline::{CycleInput, CycleOutput, Monitor, Pipeline};
 use ecofusion_service::serve::{ServeConfig, serve_with};
 use ecofusion_tests::{System, binary, fixture_sequence, wait_for};
+use ecofusion_types::trace::{Excluded, StageKey, TraceFrame};
 use ecofusion_types::wire::NO_FRAME;
 use ecofusion_types::{Branch, BranchSet, Detection, Sensor, SensorSet};
 use std::sync::Arc;
@@ -45,11 +50,26 @@ impl Pipeline for Moody {
         if input.cycle.is_multiple_of(5) {
             return Err(Failed);
         }
+        let mut trace = CycleTrace::start();
+        trace.decision = Some(Decision {
+            chosen: Some(0),
+            best: Some(0),
+            candidates: vec![0],
+            excluded: vec![None, Some(Exclusion::Gated), Some(Exclusion::OverBudget)],
+            wanted: Some(0),
+        });
+        trace.time(Stage::Branch(Branch::Radar), || {
+            if input.cycle % 2 == 1 {
+                std::thread::sleep(
+                    input.deadline.saturating_duration_since(std::time::Instant::now()) + Duration::from_millis(20),
+                );
+            }
+        });
         if input.cycle % 2 == 1 {
-            std::thread::sleep(
-                input.deadline.saturating_duration_since(std::time::Instant::now()) + Duration::from_millis(20),
-            );
+            trace.overrun = Some(Stage::Branch(Branch::Radar));
         }
+        trace.time(Stage::Fuse, || ());
+        trace.finish();
         Ok(CycleOutput {
             detections: vec![Detection {
                 x1: 1.0,
@@ -68,7 +88,7 @@ impl Pipeline for Moody {
             predicted_loss: Some(1.5),
             energy_j: 0.9,
             gate: 4,
-            trace: Default::default(),
+            trace,
         })
     }
 }
@@ -83,6 +103,8 @@ fn deadline_misses_and_failures_are_counted_and_sources_carried() {
     cfg.advisory.enabled = false;
     let node = sys.transport.node("consumer").unwrap();
     let det = DetectionSubscriber::new(&node, &sys.transport.names(), None).unwrap();
+    let traces = TraceSubscriber::new(&node, &sys.transport.names(), None).unwrap();
+    let mut trace_frames: Vec<TraceFrame> = Vec::new();
     let server = {
         let stop = stop.clone();
         std::thread::spawn(move || {
@@ -99,6 +121,9 @@ fn deadline_misses_and_failures_are_counted_and_sources_carried() {
     let got = wait_for(Duration::from_secs(30), || {
         while let Some(f) = det.try_receive().unwrap() {
             frames.push(f);
+        }
+        while let Some(t) = traces.try_receive().unwrap() {
+            trace_frames.push(t);
         }
         let with_radar = frames.iter().filter(|f| f.sensors_used != 0).count();
         let met = frames.iter().filter(|f| f.deadline_met == 1).count();
@@ -139,6 +164,29 @@ fn deadline_misses_and_failures_are_counted_and_sources_carried() {
     assert_eq!(seen.cycles, report.published);
     assert!(seen.late >= report.deadline_misses, "{} late seen, {} misses", seen.late, report.deadline_misses);
     assert_eq!(report.stages.cycles(), report.published);
+    // The trace topic: one per published cycle, the same cycle numbers, the
+    // pipeline's stages in order, its decision, and the overrun of the late ones.
+    assert!(trace_frames.len() >= 8, "{} traces for {} frames", trace_frames.len(), frames.len());
+    assert!(trace_frames.iter().all(|t| t.cycle % 5 != 0), "a failed cycle's trace was published");
+    for t in &trace_frames {
+        let keys: Vec<StageKey> = t.stages().iter().map(|s| s.key).collect();
+        assert_eq!(keys, [StageKey::branch(Branch::Radar), StageKey::step(ecofusion_types::trace::StageKind::Fuse)]);
+        assert_eq!((t.decided, t.chosen, t.best, t.wanted, t.num_configurations), (1, 0, 0, 0, 3));
+        assert_eq!(
+            [t.excluded(0), t.excluded(1), t.excluded(2)],
+            [Some(Excluded::Candidate), Some(Excluded::Gated), Some(Excluded::OverBudget)]
+        );
+        if t.cycle % 2 == 1 {
+            assert_eq!(t.overrun, StageKey::branch(Branch::Radar), "cycle {}", t.cycle);
+            assert!(t.stages()[0].ms >= 20.0 && t.total_ms >= t.stages()[0].ms, "cycle {}: {:?}", t.cycle, t.stages());
+        } else {
+            assert_eq!(t.overrun, StageKey::NONE, "cycle {}", t.cycle);
+        }
+    }
+    // Every cycle seen on both topics agrees on what it is.
+    let both = trace_frames.iter().filter(|t| frames.iter().any(|f| f.cycle == t.cycle)).count();
+    assert!(both >= 4, "only {both} cycles seen on both topics");
+    drop(traces);
     drop(det);
     drop(node);
     sys.finish();

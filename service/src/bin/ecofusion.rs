@@ -99,7 +99,7 @@ struct ServeArgs {
 
 #[derive(Args, Debug)]
 struct EchoArgs {
-    /// detections, advisory, context, status or frames.
+    /// detections, trace, advisory, context, status or frames.
     topic: EchoTopic,
     /// Namespace of the services (default: $ECOFUSION_NAMESPACE or `ecofusion`).
     #[arg(long)]

@@ -1,5 +1,5 @@
 //! The JSON lines `ecofusion echo` prints: for each [`DetectionFrame`],
-//! sensor status, advisory and driving context one type that the echo
+//! cycle trace, sensor status, advisory and driving context one type that the echo
 //! writes and readers (the demo, scripts in Rust) deserialise, instead of
 //! fields picked out of a `serde_json::Value`.
 //!
@@ -16,8 +16,10 @@
 //! assert_eq!(back.detections[0].bbox, [Some(1.0), Some(2.0), Some(30.0), Some(40.0)]);
 //! ```
 
+use ecofusion_types::manifest::StemKind;
+use ecofusion_types::trace::{Excluded, StageKey, StageKind, TraceFrame};
 use ecofusion_types::{
-    BranchSet, ClockGatingAdvisory, DetectionFrame, DrivingContext, ObjectClass, SceneKind, Sensor, SensorSet,
+    Branch, BranchSet, ClockGatingAdvisory, DetectionFrame, DrivingContext, ObjectClass, SceneKind, Sensor, SensorSet,
     SensorStatus,
 };
 use serde::{Deserialize, Serialize};
@@ -242,5 +244,101 @@ pub struct ContextLine {
 impl From<&DrivingContext> for ContextLine {
     fn from(c: &DrivingContext) -> Self {
         ContextLine { sequence: c.sequence, time_ns: c.time_ns, scene: c.scene().ok(), scene_code: c.scene }
+    }
+}
+
+/// The line `ecofusion echo trace` prints for each [`TraceFrame`]: a
+/// cycle's stages by name, the decision and the overrun stage.
+///
+/// ```
+/// use ecofusion_service::echo::line::TraceLine;
+/// use ecofusion_types::trace::{Excluded, StageKey, StageKind, TraceFrame};
+/// use ecofusion_types::Branch;
+/// let mut t = TraceFrame { cycle: 3, chosen: 0, decided: 1, ..Default::default() };
+/// t.push(StageKey::branch(Branch::Radar), 0.5, 12.0).unwrap();
+/// t.set_excluded(0, Excluded::Candidate);
+/// t.set_excluded(1, Excluded::Gated);
+/// let line = TraceLine::from(&t);
+/// assert_eq!(line.stages[0].stage, "branch radar");
+/// assert_eq!(line.excluded.get("gated"), Some(&1));
+/// let back: TraceLine = serde_json::from_str(&serde_json::to_string(&line).unwrap()).unwrap();
+/// assert_eq!(back, line);
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TraceLine {
+    /// Service cycle number.
+    pub cycle: u64,
+    /// When it was published, `CLOCK_MONOTONIC` ns.
+    pub publish_time_ns: u64,
+    /// The whole cycle, ms.
+    pub total_ms: f32,
+    /// The stages in run order.
+    pub stages: Vec<StageLine>,
+    /// The stage the deadline cut short (`null`: none).
+    pub overrun: Option<String>,
+    /// Whether there was a decision to make.
+    pub decided: bool,
+    /// φ* (`null`: none).
+    pub chosen: Option<u32>,
+    /// φ', the feasible configuration of lowest loss (`null`: none).
+    pub best: Option<u32>,
+    /// What would be chosen were no sensor gated (`null`: none).
+    pub wanted: Option<u32>,
+    /// How many configurations each reason left out (and `candidate`: how many were candidates).
+    pub excluded: BTreeMap<String, u32>,
+}
+
+/// One stage of a [`TraceLine`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageLine {
+    /// `stem camera@camera_right`, `gate`, `decide`, `branch radar`, `fuse`.
+    pub stage: String,
+    /// Start, ms after the cycle's start.
+    pub start_ms: f32,
+    /// Duration, ms.
+    pub ms: f32,
+}
+
+/// A stage key's name, as the service's `Stage` displays it.
+fn stage_name(k: &StageKey) -> Option<String> {
+    let kind = k.kind().ok()?;
+    Some(match kind {
+        StageKind::Stem => {
+            let stem = StemKind::ALL.get(k.stem as usize).map_or("?".to_string(), |s| format!("{s:?}"));
+            format!("stem {stem}@{}", k.sensor().map_or("?", Sensor::name))
+        }
+        StageKind::Branch => format!("branch {}", k.branch_of().map_or("?", Branch::name)),
+        other => other.name().to_string(),
+    })
+}
+
+impl From<&TraceFrame> for TraceLine {
+    fn from(t: &TraceFrame) -> Self {
+        let idx = |v: u32| (v != u32::MAX).then_some(v);
+        let mut excluded = BTreeMap::new();
+        for i in 0..(t.num_configurations as usize).min(ecofusion_types::trace::MAX_CONFIGURATIONS) {
+            let name = t.excluded(i).map_or("unknown", Excluded::name);
+            *excluded.entry(name.to_string()).or_insert(0) += 1;
+        }
+        TraceLine {
+            cycle: t.cycle,
+            publish_time_ns: t.publish_time_ns,
+            total_ms: t.total_ms,
+            stages: t
+                .stages()
+                .iter()
+                .map(|s| StageLine {
+                    stage: stage_name(&s.key).unwrap_or_else(|| "unknown".into()),
+                    start_ms: s.start_ms,
+                    ms: s.ms,
+                })
+                .collect(),
+            overrun: stage_name(&t.overrun),
+            decided: t.decided != 0,
+            chosen: idx(t.chosen),
+            best: idx(t.best),
+            wanted: idx(t.wanted),
+            excluded,
+        }
     }
 }

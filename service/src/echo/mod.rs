@@ -6,8 +6,9 @@ pub mod line;
 
 use ecofusion_client::{
     AdvisorySubscriber, ClientError, ContextSubscriber, DetectionSubscriber, FrameSubscriber, Ipc, StatusSubscriber,
-    Transport,
+    TraceSubscriber, Transport,
 };
+use ecofusion_types::trace::TraceFrame;
 use ecofusion_types::{
     ClockGatingAdvisory, DetectionFrame, DrivingContext, FrameHeader, Sensor, SensorSet, SensorStatus,
 };
@@ -23,6 +24,8 @@ use std::time::{Duration, Instant};
 pub enum EchoTopic {
     /// `{ns}/detections`.
     Detections,
+    /// `{ns}/trace`: each cycle's stages and decision.
+    Trace,
     /// `{ns}/advisory`.
     Advisory,
     /// `{ns}/context`.
@@ -38,11 +41,16 @@ impl std::str::FromStr for EchoTopic {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Ok(match s {
             "detections" => EchoTopic::Detections,
+            "trace" => EchoTopic::Trace,
             "advisory" => EchoTopic::Advisory,
             "context" => EchoTopic::Context,
             "status" => EchoTopic::Status,
             "frames" => EchoTopic::Frames,
-            _ => return Err(format!("unknown topic `{s}` (expected detections, advisory, context, status, frames)")),
+            _ => {
+                return Err(format!(
+                    "unknown topic `{s}` (expected detections, trace, advisory, context, status, frames)"
+                ));
+            }
         })
     }
 }
@@ -72,6 +80,7 @@ pub enum EchoError {
 
 enum Source {
     Detections(DetectionSubscriber),
+    Trace(TraceSubscriber),
     Advisory(AdvisorySubscriber),
     Context(ContextSubscriber),
     Status(StatusSubscriber),
@@ -82,6 +91,7 @@ impl Source {
     fn listener(&self) -> &Listener<Ipc> {
         match self {
             Source::Detections(s) => s.listener(),
+            Source::Trace(s) => s.listener(),
             Source::Advisory(s) => s.listener(),
             Source::Context(s) => s.listener(),
             Source::Status(s) => s.listener(),
@@ -108,6 +118,7 @@ impl Source {
         }
         match self {
             Source::Detections(s) => each!(s, detection_line),
+            Source::Trace(s) => each!(s, trace_line),
             Source::Advisory(s) => each!(s, advisory_json),
             Source::Context(s) => each!(s, context_json),
             Source::Status(s) => each!(s, status_json),
@@ -145,6 +156,7 @@ pub fn echo(
     let mut sources = Vec::new();
     match topic {
         EchoTopic::Detections => sources.push(Source::Detections(DetectionSubscriber::new(&node, &names, None)?)),
+        EchoTopic::Trace => sources.push(Source::Trace(TraceSubscriber::new(&node, &names, None)?)),
         EchoTopic::Advisory => sources.push(Source::Advisory(AdvisorySubscriber::new(&node, &names, None)?)),
         EchoTopic::Context => sources.push(Source::Context(ContextSubscriber::new(&node, &names, None)?)),
         EchoTopic::Status => {
@@ -200,6 +212,11 @@ pub fn detection_json(f: &DetectionFrame) -> Value {
 /// compact JSON, floats as their shortest `f32` text.
 pub fn detection_line(f: &DetectionFrame) -> String {
     serde_json::to_string(&line::DetectionLine::from(f)).unwrap_or_default()
+}
+
+/// The line `ecofusion echo trace` prints: [`line::TraceLine`] as compact JSON.
+pub fn trace_line(t: &TraceFrame) -> String {
+    serde_json::to_string(&line::TraceLine::from(t)).unwrap_or_default()
 }
 
 /// An advisory as JSON ([`line::AdvisoryLine`]).

@@ -106,6 +106,20 @@ pub struct Decision {
     pub wanted: Option<usize>,
 }
 
+impl Exclusion {
+    /// The wire's code for it (`ecofusion_types::trace::Excluded`).
+    pub fn wire(self) -> ecofusion_types::trace::Excluded {
+        use ecofusion_types::trace::Excluded;
+        match self {
+            Exclusion::Gated => Excluded::Gated,
+            Exclusion::Stale => Excluded::Stale,
+            Exclusion::OverBudget => Excluded::OverBudget,
+            Exclusion::NoPrediction => Excluded::NoPrediction,
+            Exclusion::OutsideGamma => Excluded::OutsideGamma,
+        }
+    }
+}
+
 impl Decision {
     /// How many configurations were excluded for `why`.
     pub fn count(&self, why: Exclusion) -> usize {

@@ -21,8 +21,9 @@
 //! assert_eq!(stats.median_ms("branch radar"), Some(14.0));
 //! ```
 
-use crate::optimize::Decision;
+use crate::optimize::{Decision, Exclusion};
 use ecofusion_types::manifest::StemKind;
+use ecofusion_types::trace::{Excluded, StageKey, StageKind, TraceFrame};
 use ecofusion_types::{Branch, Sensor};
 use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
@@ -114,6 +115,56 @@ impl CycleTrace {
     /// Summed duration of the stages `which` selects, ms.
     pub fn ms(&self, which: impl Fn(&Stage) -> bool) -> f64 {
         self.stages.iter().filter(|s| which(&s.stage)).map(|s| s.ms).sum()
+    }
+}
+
+impl Stage {
+    /// The stage as the wire names it ([`StageKey`]).
+    pub fn key(&self) -> StageKey {
+        match *self {
+            Stage::Stem(k, s) => StageKey::stem(StemKind::ALL.iter().position(|x| *x == k).unwrap_or(0) as u32, s),
+            Stage::Gate => StageKey::step(StageKind::Gate),
+            Stage::Decide => StageKey::step(StageKind::Decide),
+            Stage::Branch(b) => StageKey::branch(b),
+            Stage::Fuse => StageKey::step(StageKind::Fuse),
+        }
+    }
+}
+
+impl CycleTrace {
+    /// The trace as cycle `cycle`'s [`TraceFrame`] on `{ns}/trace` (publish
+    /// time left 0 for the publisher). Stages past [`ecofusion_types::trace::MAX_STAGES`]
+    /// are left out.
+    ///
+    /// ```
+    /// use ecofusion_service::pipeline::trace::{CycleTrace, Stage};
+    /// use ecofusion_types::trace::StageKind;
+    /// let mut t = CycleTrace::start();
+    /// t.record(Stage::Fuse, 1.0, 0.5);
+    /// t.overrun = Some(Stage::Fuse);
+    /// let w = t.to_wire(4);
+    /// assert_eq!((w.cycle, w.stages().len(), w.decided), (4, 1, 0));
+    /// assert_eq!(w.overrun.kind(), Ok(StageKind::Fuse));
+    /// ```
+    pub fn to_wire(&self, cycle: u64) -> TraceFrame {
+        let mut w = TraceFrame { cycle, total_ms: self.total_ms as f32, ..Default::default() };
+        for s in &self.stages {
+            if w.push(s.stage.key(), s.start_ms as f32, s.ms as f32).is_err() {
+                break;
+            }
+        }
+        w.overrun = self.overrun.map_or(StageKey::NONE, |s| s.key());
+        if let Some(d) = &self.decision {
+            let code = |i: Option<usize>| i.map_or(u32::MAX, |i| i as u32);
+            w.decided = 1;
+            w.chosen = code(d.chosen);
+            w.best = code(d.best);
+            w.wanted = code(d.wanted);
+            for (i, e) in d.excluded.iter().enumerate() {
+                w.set_excluded(i, e.map_or(Excluded::Candidate, Exclusion::wire));
+            }
+        }
+        w
     }
 }
 

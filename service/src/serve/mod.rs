@@ -9,7 +9,9 @@ use crate::ingest::{DropReason, FrameCounters, FrameInputs, IngestState};
 use crate::pipeline::trace::StageStats;
 use crate::pipeline::{CycleInput, CycleOutput, Monitor, Pipeline, SensorView};
 use ecofusion_client::CounterFile;
-use ecofusion_client::{AdvisoryPublisher, ClientError, ContextSubscriber, DetectionPublisher, Ipc, Transport};
+use ecofusion_client::{
+    AdvisoryPublisher, ClientError, ContextSubscriber, DetectionPublisher, Ipc, TracePublisher, Transport,
+};
 use ecofusion_types::counters::ServiceCounters;
 use ecofusion_types::wire::NO_FRAME;
 use ecofusion_types::{DetectionFrame, MAX_DETECTIONS, SceneKind, Sensor, SensorSet, monotonic_ns};
@@ -209,7 +211,9 @@ pub fn serve_with<P: Pipeline>(
     let inputs = FrameInputs::new(&node, &names)?;
     let context = ContextSubscriber::new(&node, &names, None)?;
     let detections = DetectionPublisher::new(&node, &names, None)?;
+    let traces = TracePublisher::new(&node, &names, None)?;
     let advisory = AdvisoryPublisher::new(&node, &names, None)?;
+    let outputs = Outputs { detections: &detections, traces: &traces, advisory: &advisory };
 
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -262,7 +266,7 @@ pub fn serve_with<P: Pipeline>(
                 next_cycle += cfg.cycle;
             }
             report.cycles += 1;
-            run_cycle(cfg, pipeline, monitor, &mut state, &mut policy, scene, &detections, &advisory, &mut report)?;
+            run_cycle(cfg, pipeline, monitor, &mut state, &mut policy, scene, &outputs, &mut report)?;
             // A driver that started since the last advisory gets it (history 1)
             // within a cycle, not at the next change.
             advisory.update_connections()?;
@@ -278,6 +282,7 @@ pub fn serve_with<P: Pipeline>(
             last_cleanup = now;
             report.dead_nodes_cleaned += cleanup_dead_nodes(&node);
             detections.update_connections()?;
+            traces.update_connections()?;
         }
         if now.duration_since(last_log) >= cfg.log_every {
             last_log = now;
@@ -299,6 +304,13 @@ pub fn serve_with<P: Pipeline>(
     Ok(report)
 }
 
+/// What a cycle publishes on.
+struct Outputs<'a> {
+    detections: &'a DetectionPublisher,
+    traces: &'a TracePublisher,
+    advisory: &'a AdvisoryPublisher,
+}
+
 #[allow(clippy::too_many_arguments)]
 fn run_cycle<P: Pipeline>(
     cfg: &ServeConfig,
@@ -307,8 +319,7 @@ fn run_cycle<P: Pipeline>(
     state: &mut IngestState,
     policy: &mut AdvisoryPolicy,
     scene: Option<SceneKind>,
-    detections: &DetectionPublisher,
-    advisory: &AdvisoryPublisher,
+    outputs: &Outputs<'_>,
     report: &mut ServeReport,
 ) -> Result<(), ServeError> {
     let started = Instant::now();
@@ -335,8 +346,11 @@ fn run_cycle<P: Pipeline>(
             frame.publish_time_ns = monotonic_ns();
             frame.latency_ms = started.elapsed().as_secs_f32() * 1e3;
             frame.deadline_met = (Instant::now() <= input.deadline && out.overrun_stage().is_none()) as u32;
-            detections.publish(&frame)?;
+            outputs.detections.publish(&frame)?;
             report.published += 1;
+            let mut trace = out.trace.to_wire(input.cycle);
+            trace.publish_time_ns = monotonic_ns();
+            outputs.traces.publish(&trace)?;
             if frame.deadline_met == 0 {
                 report.deadline_misses += 1;
                 tracing::warn!(
@@ -361,7 +375,7 @@ fn run_cycle<P: Pipeline>(
         state.mark_used(s);
     }
     if let Some(a) = policy.observe(monotonic_ns(), wanted) {
-        advisory.publish(&a)?;
+        outputs.advisory.publish(&a)?;
         report.advisories += 1;
         tracing::debug!(seq = a.sequence, gated = a.gated, probe = a.probe, "advisory");
     }
