@@ -20,6 +20,7 @@
 //! assert_eq!(t.excluded(200), None);
 //! ```
 
+use crate::manifest::StemKind;
 use crate::{Branch, Sensor, UnknownCode};
 use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
@@ -121,6 +122,37 @@ impl StageKey {
 impl Default for StageKey {
     fn default() -> Self {
         StageKey::NONE
+    }
+}
+
+impl core::fmt::Display for StageKey {
+    /// As the service's stages display: `stem Camera@camera_right`, `gate`,
+    /// `decide`, `branch radar`, `fuse`; `none` for [`StageKey::NONE`], `?`
+    /// for a code this build does not know.
+    ///
+    /// ```
+    /// use ecofusion_types::trace::StageKey;
+    /// use ecofusion_types::{Branch, Sensor};
+    /// assert_eq!(StageKey::stem(0, Sensor::CameraRight).to_string(), "stem Camera@camera_right");
+    /// assert_eq!(StageKey::branch(Branch::RadarLidar).to_string(), "branch radar_lidar");
+    /// assert_eq!(StageKey::NONE.to_string(), "none");
+    /// ```
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        if *self == StageKey::NONE {
+            return f.write_str("none");
+        }
+        match self.kind() {
+            Ok(StageKind::Stem) => {
+                match StemKind::ALL.get(self.stem as usize) {
+                    Some(k) => write!(f, "stem {k:?}@")?,
+                    None => f.write_str("stem ?@")?,
+                }
+                f.write_str(self.sensor().map_or("?", Sensor::name))
+            }
+            Ok(StageKind::Branch) => write!(f, "branch {}", self.branch_of().map_or("?", Branch::name)),
+            Ok(k) => f.write_str(k.name()),
+            Err(_) => f.write_str("?"),
+        }
     }
 }
 

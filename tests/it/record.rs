@@ -5,7 +5,7 @@
 //! manners on the bus (frame slots, never slowing a driver) are checked too.
 
 use ecofusion_client::record::foxglove::{
-    ADVISORY, COMPRESSED_IMAGE, DECISION, IMAGE_ANNOTATIONS, POINT_CLOUD, SENSOR_STATUS,
+    ADVISORY, COMPRESSED_IMAGE, DECISION, IMAGE_ANNOTATIONS, POINT_CLOUD, SENSOR_STATUS, TRACE,
 };
 use ecofusion_client::{DetectionSubscriber, FrameSubscriber, StatusSubscriber};
 use ecofusion_tests::{System, binary, fixture_sequence, note, wait_for};
@@ -187,6 +187,12 @@ fn check_messages(rec: &Recording) -> HashMap<String, BTreeSet<u64>> {
                         assert!(m.get(k).is_some(), "{topic}: `{k}` missing");
                     }
                 }
+                TRACE => {
+                    let t = has_time(&m["timestamp"], topic);
+                    assert_eq!(t, *log_time, "{topic}: log time is the publish time");
+                    assert!(m["stages"].is_array() && m["stages_ms"].is_object() && m["decided"].is_boolean(), "{m}");
+                    assert!(m.get("overrun").is_some() && m.get("chosen").is_some(), "{m}");
+                }
                 ADVISORY => {
                     has_time(&m["timestamp"], topic);
                     assert!(m["gated"].is_array() && m["probe"].is_boolean() && m["lease_ns"].is_u64());
@@ -222,7 +228,7 @@ fn recording_of_a_running_system_reads_back_with_foxglove_schemas() {
             SensorSet::from_bits(f.sensors_used).contains(Sensor::CameraRight).then_some(())
         });
         assert!(up.is_some(), "the service never used a camera frame\n{}", sys.logs());
-        let topics = "camera_right,radar,lidar,detections,advisory,status";
+        let topics = "camera_right,radar,lidar,detections,trace,advisory,status";
         let cam_status = StatusSubscriber::new(&node, &sys.transport.names(), Some(Sensor::CameraRight)).unwrap();
         sys.spawn("record", &ecofusion, &["record", "--out", out.to_str().unwrap(), "--topics", topics]);
         // Record for 60 camera frames (4 s at 15 Hz) counted by the driver
@@ -248,6 +254,7 @@ fn recording_of_a_running_system_reads_back_with_foxglove_schemas() {
             ("/lidar/points", POINT_CLOUD),
             ("/camera_right/detections", IMAGE_ANNOTATIONS),
             ("/ecofusion/decision", DECISION),
+            ("/ecofusion/trace", TRACE),
             ("/ecofusion/advisory", ADVISORY),
             ("/sensor/camera_right/status", SENSOR_STATUS),
             ("/sensor/radar/status", SENSOR_STATUS),
@@ -296,6 +303,20 @@ fn recording_of_a_running_system_reads_back_with_foxglove_schemas() {
         assert!(decisions.iter().any(|(_, d)| !d["branches"].as_array().unwrap().is_empty()), "no cycle ran a branch");
         let cycles: Vec<u64> = decisions.iter().map(|(_, d)| d["cycle"].as_u64().unwrap()).collect();
         assert!(cycles.windows(2).all(|w| w[0] < w[1]), "decisions out of order");
+        // The real service's traces: its stages by name, and the cycles the decisions have.
+        let traces = &rec.messages["/ecofusion/trace"];
+        let ran_branch = traces.iter().any(|(_, t)| {
+            t["stages"].as_array().unwrap().iter().any(|s| s["stage"].as_str().unwrap().starts_with("branch "))
+        });
+        assert!(ran_branch, "no trace shows a branch stage");
+        assert!(
+            traces
+                .iter()
+                .all(|(_, t)| t["excluded"].as_object().is_some_and(|m| !m.is_empty() || t["decided"] == false))
+        );
+        let traced: Vec<u64> = traces.iter().map(|(_, t)| t["cycle"].as_u64().unwrap()).collect();
+        let both = cycles.iter().filter(|c| traced.contains(c)).count();
+        assert!(both * 2 >= cycles.len().min(traced.len()), "{both} of {} decisions have a trace", cycles.len());
         drop(det);
         drop(node);
     }

@@ -13,6 +13,7 @@
 
 use super::RecordError;
 use base64::Engine as _;
+use ecofusion_types::trace::{Excluded, StageKey, TraceFrame};
 use ecofusion_types::wire::NO_FRAME;
 use ecofusion_types::{
     ClockGatingAdvisory, DetectionFrame, Encoding, FrameHeader, ObjectClass, Sensor, SensorSet, SensorStatus,
@@ -27,6 +28,8 @@ pub const IMAGE_ANNOTATIONS: &str = "foxglove.ImageAnnotations";
 pub const POINT_CLOUD: &str = "foxglove.PointCloud";
 /// Schema name of the per-cycle decision of the service.
 pub const DECISION: &str = "ecofusion.Decision";
+/// Schema name of a service cycle's trace.
+pub const TRACE: &str = "ecofusion.CycleTrace";
 /// Schema name of the clock-gating advisory.
 pub const ADVISORY: &str = "ecofusion.ClockGatingAdvisory";
 /// Schema name of a driver's status.
@@ -341,6 +344,50 @@ pub fn decision(f: &DetectionFrame) -> Value {
     })
 }
 
+/// An `ecofusion.CycleTrace`: a cycle's stages in order, each stage's
+/// duration by name (`stages_ms`, for a plot panel), the overrun stage and
+/// the decision, with how many configurations each reason left out.
+///
+/// ```
+/// use ecofusion_types::trace::{Excluded, StageKey, TraceFrame};
+/// use ecofusion_types::Branch;
+/// let mut t = TraceFrame { cycle: 5, publish_time_ns: 2_000_000_001, ..Default::default() };
+/// t.push(StageKey::branch(Branch::Radar), 0.5, 12.5).unwrap();
+/// t.set_excluded(0, Excluded::Gated);
+/// let j = ecofusion_client::record::foxglove::trace(&t);
+/// assert_eq!(j["stages_ms"]["branch radar"], 12.5);
+/// assert_eq!(j["excluded"]["gated"], 1);
+/// assert!(j["overrun"].is_null() && j["chosen"].is_null());
+/// ```
+pub fn trace(t: &TraceFrame) -> Value {
+    let idx = |v: u32| if v == u32::MAX { Value::Null } else { json!(v) };
+    let mut by_name = serde_json::Map::new();
+    for s in t.stages() {
+        let name = s.key.to_string();
+        let sum = by_name.get(&name).and_then(Value::as_f64).unwrap_or(0.0) + f64::from(s.ms);
+        by_name.insert(name, json!(sum));
+    }
+    let mut excluded = serde_json::Map::new();
+    for i in 0..(t.num_configurations as usize).min(ecofusion_types::trace::MAX_CONFIGURATIONS) {
+        let name = t.excluded(i).map_or("unknown", Excluded::name);
+        let n = excluded.get(name).and_then(Value::as_u64).unwrap_or(0) + 1;
+        excluded.insert(name.into(), json!(n));
+    }
+    json!({
+        "timestamp": time(t.publish_time_ns),
+        "cycle": t.cycle,
+        "total_ms": num(t.total_ms),
+        "stages": t.stages().iter().map(|s| json!({"stage": s.key.to_string(), "start_ms": num(s.start_ms), "ms": num(s.ms)})).collect::<Vec<_>>(),
+        "stages_ms": by_name,
+        "overrun": if t.overrun == StageKey::NONE { Value::Null } else { json!(t.overrun.to_string()) },
+        "decided": t.decided != 0,
+        "chosen": idx(t.chosen),
+        "best": idx(t.best),
+        "wanted": idx(t.wanted),
+        "excluded": excluded,
+    })
+}
+
 /// An `ecofusion.ClockGatingAdvisory`.
 ///
 /// ```
@@ -535,6 +582,29 @@ pub fn schema(name: &str) -> Option<Value> {
             "required": ["timestamp", "cycle", "configuration", "branches", "gate", "predicted_loss", "energy_j",
                 "latency_ms", "deadline_met", "sensors_used", "sensors_gated", "scene", "num_detections"],
         }),
+        TRACE => json!({
+            "title": TRACE, "type": "object",
+            "description": "One EcoFusion service cycle's stages, overrun and decision",
+            "properties": {
+                "timestamp": time_schema("Publish time of the trace (CLOCK_MONOTONIC)"),
+                "cycle": {"type": "integer", "minimum": 0},
+                "total_ms": nullable("number"),
+                "stages": {"type": "array", "items": {"type": "object", "properties": {
+                    "stage": {"type": "string"}, "start_ms": nullable("number"), "ms": nullable("number")},
+                    "required": ["stage", "start_ms", "ms"]}},
+                "stages_ms": {"type": "object", "additionalProperties": {"type": "number"},
+                    "description": "Duration of each stage by name, ms"},
+                "overrun": {"type": ["string", "null"], "description": "The stage the deadline cut short"},
+                "decided": {"type": "boolean"},
+                "chosen": {"type": ["integer", "null"]},
+                "best": {"type": ["integer", "null"]},
+                "wanted": {"type": ["integer", "null"]},
+                "excluded": {"type": "object", "additionalProperties": {"type": "integer"},
+                    "description": "How many configurations each reason left out (candidate: how many were candidates)"},
+            },
+            "required": ["timestamp", "cycle", "total_ms", "stages", "stages_ms", "overrun", "decided", "chosen",
+                "best", "wanted", "excluded"],
+        }),
         ADVISORY => json!({
             "title": ADVISORY, "type": "object", "description": "Which sensors should stop measuring, and until when",
             "properties": {
@@ -711,7 +781,17 @@ mod tests {
         assert_eq!(s["sensor"], "lidar");
         let bad = sensor_status(&SensorStatus { sensor: 77, measuring_energy_j: f64::INFINITY, ..Default::default() });
         assert!(bad["sensor"].is_null() && bad["measuring_energy_j"].is_null());
-        for name in [COMPRESSED_IMAGE, IMAGE_ANNOTATIONS, POINT_CLOUD, DECISION, ADVISORY, SENSOR_STATUS] {
+        let mut t = ecofusion_types::trace::TraceFrame { cycle: 3, decided: 1, chosen: 1, ..Default::default() };
+        t.push(ecofusion_types::trace::StageKey::step(ecofusion_types::trace::StageKind::Fuse), 1.0, 0.25).unwrap();
+        t.push(ecofusion_types::trace::StageKey::step(ecofusion_types::trace::StageKind::Fuse), 2.0, 0.5).unwrap();
+        t.overrun = ecofusion_types::trace::StageKey::step(ecofusion_types::trace::StageKind::Fuse);
+        let j = trace(&t);
+        required_present(TRACE, &j);
+        assert_eq!(
+            (j["stages_ms"]["fuse"].as_f64(), j["overrun"].as_str(), j["chosen"].as_u64()),
+            (Some(0.75), Some("fuse"), Some(1))
+        );
+        for name in [COMPRESSED_IMAGE, IMAGE_ANNOTATIONS, POINT_CLOUD, DECISION, TRACE, ADVISORY, SENSOR_STATUS] {
             assert_eq!(schema(name).unwrap()["title"], name);
         }
     }

@@ -35,7 +35,10 @@ mod sink;
 
 use crate::channels::{self, FRAME_MAX_SUBSCRIBERS};
 use crate::transport::Ipc;
-use crate::{AdvisorySubscriber, ClientError, DetectionSubscriber, FrameSubscriber, StatusSubscriber, Transport};
+use crate::{
+    AdvisorySubscriber, ClientError, DetectionSubscriber, FrameSubscriber, StatusSubscriber, TraceSubscriber, Transport,
+};
+use ecofusion_types::trace::TraceFrame;
 use ecofusion_types::wire::NO_FRAME;
 use ecofusion_types::{ClockGatingAdvisory, DetectionFrame, Encoding, FrameHeader, Sensor, SensorStatus};
 use iceoryx2::node::{Node, NodeState, NodeView};
@@ -93,6 +96,8 @@ pub enum RecordTopic {
     Lidar,
     /// `{ns}/detections`: boxes as `/camera_right/detections` annotations and `/ecofusion/decision`.
     Detections,
+    /// `{ns}/trace`: each cycle's stages and decision (`/ecofusion/trace`).
+    Trace,
     /// `{ns}/advisory` (`/ecofusion/advisory`).
     Advisory,
     /// Every sensor's status (`/sensor/<s>/status`).
@@ -101,21 +106,23 @@ pub enum RecordTopic {
 
 impl RecordTopic {
     /// Every topic.
-    pub const ALL: [RecordTopic; 7] = [
+    pub const ALL: [RecordTopic; 8] = [
         RecordTopic::CameraLeft,
         RecordTopic::CameraRight,
         RecordTopic::Radar,
         RecordTopic::Lidar,
         RecordTopic::Detections,
+        RecordTopic::Trace,
         RecordTopic::Advisory,
         RecordTopic::Status,
     ];
     /// What is recorded unless `--topics` says otherwise (no left camera, no lidar:
     /// they would multiply the file size; name them to add them).
-    pub const DEFAULT: [RecordTopic; 5] = [
+    pub const DEFAULT: [RecordTopic; 6] = [
         RecordTopic::CameraRight,
         RecordTopic::Radar,
         RecordTopic::Detections,
+        RecordTopic::Trace,
         RecordTopic::Advisory,
         RecordTopic::Status,
     ];
@@ -128,6 +135,7 @@ impl RecordTopic {
             RecordTopic::Radar => "radar",
             RecordTopic::Lidar => "lidar",
             RecordTopic::Detections => "detections",
+            RecordTopic::Trace => "trace",
             RecordTopic::Advisory => "advisory",
             RecordTopic::Status => "status",
         }
@@ -168,6 +176,8 @@ pub const ANNOTATIONS_TOPIC: &str = "/camera_right/detections";
 pub const DECISION_TOPIC: &str = "/ecofusion/decision";
 /// MCAP topic of the advisory.
 pub const ADVISORY_TOPIC: &str = "/ecofusion/advisory";
+/// MCAP topic of the per-cycle traces.
+pub const TRACE_TOPIC: &str = "/ecofusion/trace";
 /// MCAP topic of a sensor's status.
 pub fn status_topic(sensor: Sensor) -> String {
     format!("/sensor/{}/status", sensor.name())
@@ -326,6 +336,7 @@ enum Item {
         data: Vec<u8>,
     },
     Detections(Box<DetectionFrame>),
+    Trace(Box<TraceFrame>),
     Advisory(ClockGatingAdvisory),
     Status(SensorStatus),
     /// Counters of the bus side, written as the file's `ecofusion.recorder` metadata.
@@ -335,6 +346,7 @@ enum Item {
 enum Source {
     Frames { sensor: Sensor, sub: FrameSubscriber },
     Detections(DetectionSubscriber),
+    Trace(TraceSubscriber),
     Advisory(AdvisorySubscriber),
     Status(Sensor, StatusSubscriber),
 }
@@ -344,6 +356,7 @@ impl Source {
         match self {
             Source::Frames { sub, .. } => sub.listener(),
             Source::Detections(s) => s.listener(),
+            Source::Trace(s) => s.listener(),
             Source::Advisory(s) => s.listener(),
             Source::Status(_, s) => s.listener(),
         }
@@ -403,6 +416,9 @@ fn specs(cfg: &RecordConfig) -> Vec<ChannelSpec> {
                     metadata: meta(&[("frame_id", "camera_right"), ("image_topic", "/camera_right/image")]),
                 });
                 v.push(ChannelSpec { topic: DECISION_TOPIC.into(), schema: foxglove::DECISION, metadata: meta(&[]) });
+            }
+            RecordTopic::Trace => {
+                v.push(ChannelSpec { topic: TRACE_TOPIC.into(), schema: foxglove::TRACE, metadata: meta(&[]) })
             }
             RecordTopic::Advisory => {
                 v.push(ChannelSpec { topic: ADVISORY_TOPIC.into(), schema: foxglove::ADVISORY, metadata: meta(&[]) })
@@ -464,6 +480,9 @@ pub fn record(transport: &Transport, cfg: &RecordConfig, stop: &AtomicBool) -> R
     // the camera frame it was computed from.
     if cfg.has(RecordTopic::Detections) {
         sources.push(Source::Detections(DetectionSubscriber::new(&node, &names, None)?));
+    }
+    if cfg.has(RecordTopic::Trace) {
+        sources.push(Source::Trace(TraceSubscriber::new(&node, &names, None)?));
     }
     if cfg.has(RecordTopic::Advisory) {
         sources.push(Source::Advisory(AdvisorySubscriber::new(&node, &names, None)?));
@@ -634,6 +653,16 @@ fn drain(
                 stat(stats, ANNOTATIONS_TOPIC).dropped += dropped;
             }
         }
+        Source::Trace(sub) => {
+            sub.drain_events()?;
+            while let Some(t) = sub.try_receive()? {
+                let st = stat(stats, TRACE_TOPIC);
+                st.received += 1;
+                if !offer(tx, Item::Trace(Box::new(t)), st)? {
+                    return Ok(false);
+                }
+            }
+        }
         Source::Advisory(sub) => {
             sub.drain_events()?;
             while let Some(a) = sub.try_receive()? {
@@ -800,6 +829,9 @@ fn write_item(
             put(sink, ANNOTATIONS_TOPIC, f.publish_time_ns, Ok(foxglove::image_annotations(&f, stamp)), t0)?;
             let t0 = Instant::now();
             put(sink, DECISION_TOPIC, f.publish_time_ns, Ok(foxglove::decision(&f)), t0)?;
+        }
+        Item::Trace(t) => {
+            put(sink, TRACE_TOPIC, t.publish_time_ns, Ok(foxglove::trace(&t)), Instant::now())?;
         }
         Item::Advisory(a) => {
             put(sink, ADVISORY_TOPIC, a.issued_ns, Ok(foxglove::advisory(&a)), Instant::now())?;

@@ -49,8 +49,8 @@ struct RecordArgs {
     /// Stop after this many seconds (default: on Ctrl-C / SIGTERM).
     #[arg(long)]
     seconds: Option<f64>,
-    /// Comma-separated: camera_left, camera_right, radar, lidar, detections, advisory, status
-    /// (default: camera_right,radar,detections,advisory,status).
+    /// Comma-separated: camera_left, camera_right, radar, lidar, detections, trace, advisory, status
+    /// (default: camera_right,radar,detections,trace,advisory,status).
     #[arg(long, value_delimiter = ',')]
     topics: Option<Vec<ecofusion_client::record::RecordTopic>>,
     /// Record every N-th camera and radar image.

@@ -16,10 +16,9 @@
 //! assert_eq!(back.detections[0].bbox, [Some(1.0), Some(2.0), Some(30.0), Some(40.0)]);
 //! ```
 
-use ecofusion_types::manifest::StemKind;
-use ecofusion_types::trace::{Excluded, StageKey, StageKind, TraceFrame};
+use ecofusion_types::trace::{Excluded, StageKey, TraceFrame};
 use ecofusion_types::{
-    Branch, BranchSet, ClockGatingAdvisory, DetectionFrame, DrivingContext, ObjectClass, SceneKind, Sensor, SensorSet,
+    BranchSet, ClockGatingAdvisory, DetectionFrame, DrivingContext, ObjectClass, SceneKind, Sensor, SensorSet,
     SensorStatus,
 };
 use serde::{Deserialize, Serialize};
@@ -299,17 +298,9 @@ pub struct StageLine {
     pub ms: f32,
 }
 
-/// A stage key's name, as the service's `Stage` displays it.
+/// A stage's name (`None`: no stage).
 fn stage_name(k: &StageKey) -> Option<String> {
-    let kind = k.kind().ok()?;
-    Some(match kind {
-        StageKind::Stem => {
-            let stem = StemKind::ALL.get(k.stem as usize).map_or("?".to_string(), |s| format!("{s:?}"));
-            format!("stem {stem}@{}", k.sensor().map_or("?", Sensor::name))
-        }
-        StageKind::Branch => format!("branch {}", k.branch_of().map_or("?", Branch::name)),
-        other => other.name().to_string(),
-    })
+    (*k != StageKey::NONE).then(|| k.to_string())
 }
 
 impl From<&TraceFrame> for TraceLine {
@@ -327,11 +318,7 @@ impl From<&TraceFrame> for TraceLine {
             stages: t
                 .stages()
                 .iter()
-                .map(|s| StageLine {
-                    stage: stage_name(&s.key).unwrap_or_else(|| "unknown".into()),
-                    start_ms: s.start_ms,
-                    ms: s.ms,
-                })
+                .map(|s| StageLine { stage: s.key.to_string(), start_ms: s.start_ms, ms: s.ms })
                 .collect(),
             overrun: stage_name(&t.overrun),
             decided: t.decided != 0,
