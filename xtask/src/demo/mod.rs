@@ -23,7 +23,7 @@ use ecofusion_service::gate::GateKind;
 use ecofusion_types::counters::ServiceCounters;
 use ecofusion_types::manifest::{Manifest, StemKind};
 use ecofusion_types::{Branch, BranchSet, SceneKind, Sensor, monotonic_ns};
-use stats::{Cycle, SecondLine, SensorLedger, Status, Window};
+use stats::{Cycle, SecondLine, SensorLedger, Status, TraceStats, Window};
 use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -333,6 +333,12 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
     }
     let live = outcome?;
     summary(&live.total, &live.sensors, &live.map, late_j);
+    if live.stages.cycles > 0 {
+        println!("  stages of {} traced cycles ({{ns}}/trace):", live.stages.cycles);
+        for line in live.stages.table().lines() {
+            println!("    {line}");
+        }
+    }
     say("demo", format_args!("logs in {}", ws.rel(&logs)));
     if !left.is_empty() {
         return Err(Error::Demo(format!("{} shared-memory files left behind (see above)", left.len())));
@@ -528,6 +534,9 @@ impl Run<'_> {
         let mut echo = self.command(&self.bins.ecofusion);
         echo.args(["echo", "status", "--namespace", ns]);
         let (echo_st, st_lines) = sup.spawn_piped("echo status", echo, &self.log("echo-status"))?;
+        let mut echo = self.command(&self.bins.ecofusion);
+        echo.args(["echo", "trace", "--namespace", ns]);
+        let (echo_tr, tr_lines) = sup.spawn_piped("echo trace", echo, &self.log("echo-trace"))?;
         let recorder = match self.recording {
             Some(path) => {
                 if let Some(dir) = path.parent() {
@@ -539,7 +548,7 @@ impl Run<'_> {
             }
             None => None,
         };
-        let mut live = Live::new(det_lines, st_lines, truth);
+        let mut live = Live::new(det_lines, st_lines, tr_lines, truth);
         let started = Instant::now();
         let mut next_tick = started + Duration::from_secs(1);
         let mut result = Ok(());
@@ -669,6 +678,7 @@ impl Run<'_> {
         live.drain();
         sup.stop(echo_det, GRACE);
         sup.stop(echo_st, GRACE);
+        sup.stop(echo_tr, GRACE);
         for (name, how) in sup.stop_all(GRACE) {
             say("demo", format_args!("stopped {name}: {how:?}"));
         }
@@ -685,6 +695,9 @@ impl Run<'_> {
 struct Live<'t> {
     detections: mpsc::Receiver<String>,
     status: mpsc::Receiver<String>,
+    traces: mpsc::Receiver<String>,
+    /// The service's per-cycle traces (`{ns}/trace`).
+    stages: TraceStats,
     total: Window,
     second: Window,
     sensors: SensorLedger,
@@ -697,10 +710,17 @@ struct Live<'t> {
 }
 
 impl<'t> Live<'t> {
-    fn new(detections: mpsc::Receiver<String>, status: mpsc::Receiver<String>, truth: &'t DriveTruth) -> Self {
+    fn new(
+        detections: mpsc::Receiver<String>,
+        status: mpsc::Receiver<String>,
+        traces: mpsc::Receiver<String>,
+        truth: &'t DriveTruth,
+    ) -> Self {
         Self {
             detections,
             status,
+            traces,
+            stages: TraceStats::default(),
             total: Window::default(),
             second: Window::default(),
             sensors: SensorLedger::default(),
@@ -730,6 +750,9 @@ impl<'t> Live<'t> {
             if let Some((s, st)) = Status::parse(&line) {
                 self.sensors.update(s, st);
             }
+        }
+        while let Ok(line) = self.traces.try_recv() {
+            self.stages.push_line(&line);
         }
     }
 

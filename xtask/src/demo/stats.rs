@@ -2,12 +2,12 @@
 //! JSON lines: one line per second while the drive runs, totals at the end.
 
 use ecofusion_drivers::replay::DriverReport;
-use ecofusion_service::echo::line::StatusLine;
-use ecofusion_service::echo::line::{DetectionLine, PerSensor};
+use ecofusion_service::echo::line::{DetectionLine, PerSensor, StatusLine, TraceLine};
 use ecofusion_service::fuse::BoxDet;
 use ecofusion_types::{BranchSet, SceneKind, Sensor, SensorSet};
 use std::collections::BTreeMap;
 use std::fmt;
+use std::fmt::Write as _;
 
 /// The fields of one published `DetectionFrame` the demo shows.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -243,6 +243,90 @@ impl fmt::Display for SecondLine<'_> {
             write!(f, "  latency p50 {p50:.1} p99 {p99:.1} ms")?;
         }
         write!(f, "  misses {}  boxes {}", w.misses(), last.detections)
+    }
+}
+
+/// The service's per-cycle traces as the demo saw them (`ecofusion echo
+/// trace`): every stage's durations, which stage the deadline cut short, and
+/// how often each reason left a configuration out.
+///
+/// ```
+/// use ecofusion_service::echo::line::TraceLine;
+/// use ecofusion_types::trace::{StageKey, TraceFrame};
+/// use ecofusion_types::Branch;
+/// use xtask::demo::stats::TraceStats;
+/// let mut t = TraceFrame { cycle: 1, ..Default::default() };
+/// t.push(StageKey::branch(Branch::Radar), 0.0, 14.0).unwrap();
+/// let mut s = TraceStats::default();
+/// assert!(s.push_line(&serde_json::to_string(&TraceLine::from(&t)).unwrap()));
+/// assert!(!s.push_line("not json"));
+/// assert_eq!(s.median_ms("branch radar"), Some(14.0));
+/// ```
+#[derive(Debug, Clone, Default)]
+pub struct TraceStats {
+    /// Cycles traced.
+    pub cycles: u64,
+    /// Durations by stage name, ms, in arrival order.
+    pub stages: BTreeMap<String, Vec<f32>>,
+    /// Cycles whose deadline each stage cut short.
+    pub overruns: BTreeMap<String, u64>,
+    /// Configurations each reason left out, summed over the cycles that decided.
+    pub excluded: BTreeMap<String, u64>,
+}
+
+impl TraceStats {
+    /// Adds one `ecofusion echo trace` line; `false` if it is not a [`TraceLine`].
+    pub fn push_line(&mut self, line: &str) -> bool {
+        let Ok(t) = serde_json::from_str::<TraceLine>(line) else {
+            return false;
+        };
+        self.cycles += 1;
+        for s in t.stages {
+            self.stages.entry(s.stage).or_default().push(s.ms);
+        }
+        if let Some(o) = t.overrun {
+            *self.overruns.entry(o).or_default() += 1;
+        }
+        for (why, n) in t.excluded {
+            *self.excluded.entry(why).or_default() += u64::from(n);
+        }
+        true
+    }
+
+    /// The median duration of a stage, ms.
+    pub fn median_ms(&self, stage: &str) -> Option<f32> {
+        let mut v = self.stages.get(stage)?.clone();
+        v.sort_by(f32::total_cmp);
+        v.get(v.len() / 2).copied()
+    }
+
+    /// One line per stage (runs, median, maximum; slowest median first), then the overruns.
+    pub fn table(&self) -> String {
+        let mut rows: Vec<(&String, &Vec<f32>)> = self.stages.iter().collect();
+        rows.sort_by(|a, b| {
+            let m = |v: &Vec<f32>| {
+                let mut v = v.clone();
+                v.sort_by(f32::total_cmp);
+                v[v.len() / 2]
+            };
+            m(b.1).total_cmp(&m(a.1)).then(a.0.cmp(b.0))
+        });
+        let mut out = String::new();
+        for (name, v) in rows {
+            let max = v.iter().copied().fold(f32::MIN, f32::max);
+            let _ = writeln!(
+                out,
+                "{name:<28} {:>6} runs  median {:>7.1} ms  max {:>7.1} ms",
+                v.len(),
+                self.median_ms(name).unwrap_or(f32::NAN),
+                max
+            );
+        }
+        if !self.overruns.is_empty() {
+            let o: Vec<String> = self.overruns.iter().map(|(k, n)| format!("{k} {n}")).collect();
+            let _ = writeln!(out, "deadline cut short: {}", o.join(", "));
+        }
+        out
     }
 }
 
