@@ -85,6 +85,10 @@ enum Cmd {
         /// Instead: the decoders' property tests with 100 000 cases each.
         #[arg(long)]
         fuzz: bool,
+        /// Serve with `ecofusion serve` on this model pack (configuration
+        /// camera_both+radar) instead of the scripted test service.
+        #[arg(long)]
+        pack: Option<PathBuf>,
     },
     /// A simulated drive through every scene kind, served live.
     Demo {
@@ -145,11 +149,11 @@ fn main() -> ExitCode {
             &ws,
             &xtask::bench_check::BenchCheckArgs { pack, cycles, only, ..Default::default() },
         ),
-        Cmd::Soak { minutes, seed, no_build, fuzz } => {
+        Cmd::Soak { minutes, seed, no_build, fuzz, pack } => {
             if fuzz {
                 xtask::soak::fuzz(&ws, 100_000)
             } else {
-                xtask::soak::soak(&ws, &xtask::soak::SoakArgs { minutes, seed, build: !no_build })
+                xtask::soak::soak(&ws, &xtask::soak::SoakArgs { minutes, seed, build: !no_build, pack })
             }
         }
         Cmd::Demo { pack, scenes, seconds, speed, seed, no_build, no_eval, gate, lambda_e, dashboard, no_record } => {

@@ -44,7 +44,14 @@ pub struct SoakArgs {
     pub seed: u64,
     /// Build the release binaries first.
     pub build: bool,
+    /// Serve with `ecofusion serve` on this model pack (the real pipeline,
+    /// fixed to [`PACK_CONFIGURATION`]) instead of `ecofusion-test-service`.
+    pub pack: Option<PathBuf>,
 }
+
+/// The configuration `ecofusion serve` runs under `--pack`: it uses the
+/// sensors of [`WANTED`], so the lidar is gated as with the test service.
+pub const PACK_CONFIGURATION: &str = "camera_both+radar";
 
 /// The recovery bounds, in milliseconds. The bounds plus a stated
 /// margin for a loaded 2-core machine (other builds, CI).
@@ -156,6 +163,8 @@ pub struct Summary {
     pub bounds: Bounds,
     /// Frames by fate, per sensor.
     pub frames: BTreeMap<&'static str, FrameFates>,
+    /// What served: `ecofusion-test-service` or `ecofusion serve --pack <dir> --configuration ...`.
+    pub service: String,
     /// Cycles run, published, missed (pipeline errors) over every service life.
     pub cycles: BTreeMap<&'static str, u64>,
     /// Detection frames whose cycle number did not increase within one service life.
@@ -224,6 +233,8 @@ struct Role {
 }
 
 struct Soak {
+    /// `Some`: serve with `ecofusion serve` on this pack.
+    pack: Option<PathBuf>,
     sup: Supervisor,
     transport: Transport,
     dir: PathBuf,
@@ -395,9 +406,20 @@ impl Soak {
     fn start_service(&mut self) -> Result<()> {
         let life = self.service.lives.len();
         let path = self.counters_path("service", life);
-        let mut c = self.cmd(&self.bins.service.clone());
         let lease = self.bounds.lease_ms.to_string();
-        c.args(["--want", "camera_left,camera_right,radar", "--lease-ms", &lease, "--counters"]).arg(&path);
+        let mut c = match &self.pack {
+            Some(pack) => {
+                let mut c = self.cmd(&self.bins.ecofusion.clone());
+                c.arg("serve").arg("--pack").arg(pack).args(["--configuration", PACK_CONFIGURATION]);
+                c
+            }
+            None => {
+                let mut c = self.cmd(&self.bins.service.clone());
+                c.args(["--want", "camera_left,camera_right,radar"]);
+                c
+            }
+        };
+        c.args(["--lease-ms", &lease, "--counters"]).arg(&path);
         self.monitor.new_service_life();
         let id = self.sup.spawn_logged("service", c, &self.log("service"))?;
         self.spawned_pids.push(self.sup.pid(id));
@@ -773,7 +795,19 @@ pub fn run(ws: &Workspace, args: &SoakArgs) -> Result<Summary> {
     let transport = Transport::new(format!("soak{pid}")).with_prefix(&prefix).with_root(&root);
     let monitor = Monitor::new(&transport)?;
     let role = |_: &str| Role { id: None, lives: Vec::new() };
+    let pack = match &args.pack {
+        Some(p) if !p.join("manifest.json").is_file() => {
+            return Err(Error::Missing {
+                what: "a model pack".into(),
+                path: p.join("manifest.json"),
+                hint: "train one with `cargo xtask train` or pass another --pack".into(),
+            });
+        }
+        Some(p) => Some(std::path::absolute(p).map_err(crate::io_err(p))?),
+        None => None,
+    };
     let mut s = Soak {
+        pack,
         sup: Supervisor::new(),
         transport: transport.clone(),
         dir: dir.clone(),
@@ -1036,6 +1070,10 @@ fn finish(
     }
     let transport = s.transport.clone();
     let dir = s.dir.clone();
+    let service = match &s.pack {
+        Some(p) => format!("ecofusion serve --pack {} --configuration {PACK_CONFIGURATION}", p.display()),
+        None => "ecofusion-test-service".into(),
+    };
     s.cleanup_dead();
     drop(s);
     if let Ok(node) = transport.node("soak-cleanup") {
@@ -1057,6 +1095,7 @@ fn finish(
     Ok(Summary {
         seed: args.seed,
         seconds,
+        service,
         faults_total: done.len(),
         faults: by_kind,
         recovery,
@@ -1105,6 +1144,6 @@ pub fn fuzz(ws: &Workspace, cases: u64) -> Result<()> {
 
 /// The suite's step (`cargo xtask test`): a 2-minute soak, seed 1.
 pub fn smoke(ws: &Workspace, build: bool) -> Result<Option<String>> {
-    soak(ws, &SoakArgs { minutes: 2.0, seed: 1, build })?;
+    soak(ws, &SoakArgs { minutes: 2.0, seed: 1, build, pack: None })?;
     Ok(None)
 }
