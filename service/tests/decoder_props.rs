@@ -7,11 +7,14 @@
 //! Cases: proptest's default (256 per property) in `cargo xtask test`; the
 //! long run sets `PROPTEST_CASES=100000` (see docs/trust.md).
 
-use ecofusion_service::echo::line::DetectionLine;
-use ecofusion_service::echo::{advisory_json, context_json, detection_json, detection_line, frame_json, status_json};
+use ecofusion_service::echo::line::{DetectionLine, TraceLine};
+use ecofusion_service::echo::{
+    advisory_json, context_json, detection_json, detection_line, frame_json, status_json, trace_line,
+};
 use ecofusion_service::ingest::{DropReason, validate};
 use ecofusion_service::raster::{RasterError, Rasterizer};
 use ecofusion_types::manifest::LidarRaster;
+use ecofusion_types::trace::TraceFrame;
 use ecofusion_types::{
     ClockGatingAdvisory, DetectionFrame, DrivingContext, FrameHeader, LidarPoint, Sensor, SensorGeometry, SensorStatus,
 };
@@ -96,6 +99,7 @@ proptest! {
         c in prop::collection::vec(any::<u8>(), 24),
         st in prop::collection::vec(any::<u8>(), 64),
         h in prop::collection::vec(any::<u8>(), 56),
+        tr in prop::collection::vec(any::<u8>(), std::mem::size_of::<TraceFrame>()),
         s in sensor(),
         len in any::<usize>(),
     ) {
@@ -109,6 +113,13 @@ proptest! {
             let text = v.to_string();
             prop_assert!(serde_json::from_str::<serde_json::Value>(&text).is_ok(), "{}", text);
         }
+        // The trace line likewise, from any bytes of a trace frame.
+        let t: TraceFrame = bytemuck::pod_read_unaligned(&tr);
+        let tl = trace_line(&t);
+        let back = serde_json::from_str::<TraceLine>(&tl);
+        prop_assert!(back.is_ok(), "{} -> {:?}", tl, back);
+        let (x, y) = (serde_json::to_value(TraceLine::from(&t)).unwrap(), serde_json::to_value(back.unwrap()).unwrap());
+        prop_assert!(close(&x, &y), "{} vs {}", x, y);
         // And the detection line reads back as the type it was written from, equal to it (floats
         // within one f32 step: the JSON parser reads an f32 through an f64).
         let line = detection_line(&d);

@@ -9,6 +9,7 @@
 //! long run sets `PROPTEST_CASES=100000` (see docs/trust.md).
 
 use ecofusion_types::manifest::Manifest;
+use ecofusion_types::trace::{MAX_CONFIGURATIONS, MAX_STAGES, TraceFrame};
 use ecofusion_types::{
     ClockGatingAdvisory, DetectionFrame, DrivingContext, Encoding, FrameHeader, MAX_DETECTIONS, SceneKind, Sensor,
     SensorStatus,
@@ -128,6 +129,27 @@ proptest! {
             let _ = det.branches().to_string();
         }
         let _ = (f.branches().to_string(), f.gated().iter().count(), f.scene());
+    }
+
+    #[test]
+    fn trace_frame_any_bytes(
+        bytes in prop::collection::vec(any::<u8>(), std::mem::size_of::<TraceFrame>()),
+        n in any::<u32>(),
+        c in any::<u32>(),
+    ) {
+        let mut t: TraceFrame = pod(&bytes);
+        t.num_stages = n;
+        t.num_configurations = c;
+        let s = t.stages();
+        prop_assert_eq!(s.len(), (n as usize).min(MAX_STAGES));
+        for r in s {
+            let _ = (r.key.to_string(), r.key.kind(), r.key.sensor(), r.key.branch_of());
+        }
+        let _ = t.overrun.to_string();
+        for i in 0..(MAX_CONFIGURATIONS + 2) {
+            let e = t.excluded(i);
+            prop_assert!(e.is_none() || i < (c as usize).min(MAX_CONFIGURATIONS));
+        }
     }
 
     #[test]

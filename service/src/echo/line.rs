@@ -269,8 +269,8 @@ pub struct TraceLine {
     pub cycle: u64,
     /// When it was published, `CLOCK_MONOTONIC` ns.
     pub publish_time_ns: u64,
-    /// The whole cycle, ms.
-    pub total_ms: f32,
+    /// The whole cycle, ms (`null` where not finite).
+    pub total_ms: Option<f32>,
     /// The stages in run order.
     pub stages: Vec<StageLine>,
     /// The stage the deadline cut short (`null`: none).
@@ -292,10 +292,10 @@ pub struct TraceLine {
 pub struct StageLine {
     /// `stem camera@camera_right`, `gate`, `decide`, `branch radar`, `fuse`.
     pub stage: String,
-    /// Start, ms after the cycle's start.
-    pub start_ms: f32,
-    /// Duration, ms.
-    pub ms: f32,
+    /// Start, ms after the cycle's start (`null` where not finite).
+    pub start_ms: Option<f32>,
+    /// Duration, ms (`null` where not finite).
+    pub ms: Option<f32>,
 }
 
 /// A stage's name (`None`: no stage).
@@ -314,11 +314,11 @@ impl From<&TraceFrame> for TraceLine {
         TraceLine {
             cycle: t.cycle,
             publish_time_ns: t.publish_time_ns,
-            total_ms: t.total_ms,
+            total_ms: finite(t.total_ms),
             stages: t
                 .stages()
                 .iter()
-                .map(|s| StageLine { stage: s.key.to_string(), start_ms: s.start_ms, ms: s.ms })
+                .map(|s| StageLine { stage: s.key.to_string(), start_ms: finite(s.start_ms), ms: finite(s.ms) })
                 .collect(),
             overrun: stage_name(&t.overrun),
             decided: t.decided != 0,

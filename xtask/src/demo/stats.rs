@@ -282,7 +282,9 @@ impl TraceStats {
         };
         self.cycles += 1;
         for s in t.stages {
-            self.stages.entry(s.stage).or_default().push(s.ms);
+            if let Some(ms) = s.ms {
+                self.stages.entry(s.stage).or_default().push(ms);
+            }
         }
         if let Some(o) = t.overrun {
             *self.overruns.entry(o).or_default() += 1;
