@@ -741,7 +741,12 @@ impl Soak {
             } else {
                 c.undelivered += 1;
             }
-            std::thread::sleep(Duration::from_millis(20));
+            // Far enough apart that the service polls between two of them: the
+            // connection queues two frames, and a third arriving while one long
+            // cycle runs (the real pipeline: 50-150 ms under load) would
+            // overwrite one unread, a frame then counted as overflowed, not as
+            // the drop it was sent to cause.
+            std::thread::sleep(Duration::from_millis(150));
         }
         // Keep the publisher until the service has taken the frames out.
         self.wait(Duration::from_millis(300));
