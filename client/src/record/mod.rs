@@ -862,7 +862,9 @@ mod tests {
         let topics: Vec<&str> = s.iter().map(|c| c.topic.as_str()).collect();
         assert!(topics.contains(&"/camera_right/image") && topics.contains(&"/lidar/points"));
         assert!(topics.contains(&ANNOTATIONS_TOPIC) && topics.contains(&"/sensor/radar/status"));
-        assert_eq!(s.len(), 4 + 2 + 1 + 4);
+        assert!(topics.contains(&TRACE_TOPIC));
+        // frames, detections (annotations and decision), trace, advisory, status
+        assert_eq!(s.len(), 4 + 2 + 1 + 1 + 4);
         let ann = s.iter().find(|c| c.topic == ANNOTATIONS_TOPIC).unwrap();
         let img = s.iter().find(|c| c.topic == "/camera_right/image").unwrap();
         assert_eq!(ann.metadata["frame_id"], img.metadata["frame_id"]);
@@ -897,21 +899,26 @@ mod tests {
         sink.flush().unwrap();
         let f = DetectionFrame { publish_time_ns: 2_000, ..Default::default() };
         sink.write(DECISION_TOPIC, 2_000, &serde_json::to_vec(&foxglove::decision(&f)).unwrap()).unwrap();
+        let t = TraceFrame { cycle: 1, publish_time_ns: 2_500, ..Default::default() };
+        sink.write(TRACE_TOPIC, 2_500, &serde_json::to_vec(&foxglove::trace(&t)).unwrap()).unwrap();
         assert!(sink.write("/nope", 1, b"{}").is_err());
         sink.metadata("ecofusion.recorder", BTreeMap::from([("a".into(), "b".into())])).unwrap();
-        assert_eq!(sink.finish().unwrap(), 2);
+        assert_eq!(sink.finish().unwrap(), 3);
         let buf = std::fs::read(&path).unwrap();
         let _ = std::fs::remove_file(&path);
         let summary = mcap::Summary::read(&buf).unwrap().expect("summary");
-        assert_eq!(summary.channels.len(), 11);
+        assert_eq!(summary.channels.len(), 12);
         assert_eq!(summary.chunk_indexes.len(), 2, "a flush finishes a chunk");
         assert!(summary.schemas.values().all(|s| s.encoding == "jsonschema"));
         assert_eq!(summary.metadata_indexes.len(), 1);
         let msgs: Vec<_> = mcap::MessageStream::new(&buf).unwrap().collect::<Result<_, _>>().unwrap();
-        assert_eq!(msgs.len(), 2);
+        assert_eq!(msgs.len(), 3);
         assert_eq!(msgs[0].channel.schema.as_ref().unwrap().name, foxglove::COMPRESSED_IMAGE);
         assert_eq!(msgs[0].channel.message_encoding, "json");
         let v: Value = serde_json::from_slice(&msgs[1].data).unwrap();
         assert_eq!(v["timestamp"]["nsec"], 2_000);
+        assert_eq!(msgs[2].channel.schema.as_ref().unwrap().name, foxglove::TRACE);
+        let v: Value = serde_json::from_slice(&msgs[2].data).unwrap();
+        assert_eq!(v["cycle"], 1);
     }
 }
