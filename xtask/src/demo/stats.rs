@@ -304,25 +304,18 @@ impl TraceStats {
 
     /// One line per stage (runs, median, maximum; slowest median first), then the overruns.
     pub fn table(&self) -> String {
-        let mut rows: Vec<(&String, &Vec<f32>)> = self.stages.iter().collect();
-        rows.sort_by(|a, b| {
-            let m = |v: &Vec<f32>| {
-                let mut v = v.clone();
-                v.sort_by(f32::total_cmp);
-                v[v.len() / 2]
-            };
-            m(b.1).total_cmp(&m(a.1)).then(a.0.cmp(b.0))
-        });
+        let mut rows: Vec<(&String, usize, f32, f32)> = self
+            .stages
+            .iter()
+            .map(|(name, v)| {
+                let max = v.iter().copied().fold(f32::MIN, f32::max);
+                (name, v.len(), self.median_ms(name).unwrap_or(f32::NAN), max)
+            })
+            .collect();
+        rows.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.0.cmp(b.0)));
         let mut out = String::new();
-        for (name, v) in rows {
-            let max = v.iter().copied().fold(f32::MIN, f32::max);
-            let _ = writeln!(
-                out,
-                "{name:<28} {:>6} runs  median {:>7.1} ms  max {:>7.1} ms",
-                v.len(),
-                self.median_ms(name).unwrap_or(f32::NAN),
-                max
-            );
+        for (name, runs, median, max) in rows {
+            let _ = writeln!(out, "{name:<28} {runs:>6} runs  median {median:>7.1} ms  max {max:>7.1} ms");
         }
         if !self.overruns.is_empty() {
             let o: Vec<String> = self.overruns.iter().map(|(k, n)| format!("{k} {n}")).collect();
