@@ -75,10 +75,13 @@ fn advisory_history_and_lease() {
         let node = t.node("svc").unwrap();
         let adv = AdvisoryPublisher::new(&node, &t.names(), None).unwrap();
         let now = monotonic_ns();
+        // A lease far longer than this test takes even on a loaded machine:
+        // expiry is checked below at a given instant, not by waiting for it.
+        let lease_ns = 60_000_000_000;
         let a = ClockGatingAdvisory {
             sequence: 1,
             issued_ns: now,
-            lease_ns: 300_000_000,
+            lease_ns,
             gated: SensorSet::EMPTY.with(Sensor::Radar).with(Sensor::CameraLeft).bits(),
             probe: 0,
         };
@@ -103,8 +106,9 @@ fn advisory_history_and_lease() {
         // Cameras are never gated, even when asked.
         std::thread::sleep(Duration::from_millis(20));
         assert!(cam.poll_advisory().unwrap().measure());
-        // The lease runs out: measure again.
-        assert_eq!(radar.decide(now + 300_000_000), MeasureDecision::LeaseExpired);
+        // The lease runs out: measure again, at the instant it ends and not before.
+        assert_eq!(radar.decide(now + lease_ns - 1), MeasureDecision::Gated);
+        assert_eq!(radar.decide(now + lease_ns), MeasureDecision::LeaseExpired);
         // Status goes out with the energy accounting.
         let node3 = t.node("watch").unwrap();
         let st = StatusSubscriber::new(&node3, &t.names(), Some(Sensor::Radar)).unwrap();
