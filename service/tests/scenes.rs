@@ -23,7 +23,9 @@
 //! `cargo test -p ecofusion-service --test scenes -- --ignored` after
 //! retraining the pack; it must pass before issue 5 is closed.
 
-use serde_json::Value;
+use ecofusion_service::echo::line::{AdvisoryLine, DetectionLine};
+use ecofusion_types::{BranchSet, SceneKind, Sensor, SensorSet};
+use serde::de::DeserializeOwned;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -99,14 +101,20 @@ fn spawn(env: &[(String, String)], log: &Path, bin: &Path, args: &[&str]) -> Chi
     cmd.spawn().unwrap_or_else(|e| panic!("spawn {}: {e}", bin.display()))
 }
 
-fn lines(path: &Path) -> Vec<Value> {
-    std::fs::read_to_string(path).unwrap_or_default().lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+/// Every line of `path` as `T`; a line that does not parse fails the test,
+/// naming it (echo writes nothing else to stdout).
+fn lines<T: DeserializeOwned>(path: &Path) -> Vec<T> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{}: {e}: {l}", path.display())))
+        .collect()
 }
 
-fn camera_only(branches: &str) -> bool {
-    !branches.is_empty()
-        && branches != "none"
-        && branches.split('+').all(|b| matches!(b, "camera_left" | "camera_right" | "camera_both"))
+/// Whether the branches run use no sensor but the cameras.
+fn camera_only(branches: BranchSet) -> bool {
+    let cameras = SensorSet::EMPTY.with(Sensor::CameraLeft).with(Sensor::CameraRight);
+    !branches.is_empty() && cameras.is_superset(branches.sensors())
 }
 
 #[test]
@@ -198,16 +206,17 @@ fn fog_avoids_cameras_and_gating_follows_the_scene() {
     }
     kids.0.clear();
     eprintln!("scenes: ran {:.1} s, logs in {}", start.elapsed().as_secs_f64(), work.display());
-    let dets = lines(&work.join("det.out"));
-    let advs = lines(&work.join("adv.out"));
+    let dets: Vec<DetectionLine> = lines(&work.join("det.out"));
+    let advs: Vec<AdvisoryLine> = lines(&work.join("adv.out"));
     assert!(dets.len() > 50, "only {} detection frames published", dets.len());
-    let share = |scene: &str| {
-        let f: Vec<&Value> = dets.iter().filter(|d| d["scene"] == scene && !d["configuration"].is_null()).collect();
-        let cam = f.iter().filter(|d| camera_only(d["branches"].as_str().unwrap_or(""))).count();
+    let share = |scene: SceneKind| {
+        let f: Vec<&DetectionLine> =
+            dets.iter().filter(|d| d.scene == Some(scene) && d.configuration.is_some()).collect();
+        let cam = f.iter().filter(|d| camera_only(d.branches)).count();
         (cam as f64 / f.len().max(1) as f64, f.len())
     };
-    let (clear, n_clear) = share("motorway");
-    let (fog, n_fog) = share("fog");
+    let (clear, n_clear) = share(SceneKind::Motorway);
+    let (fog, n_fog) = share(SceneKind::Fog);
     eprintln!("scenes: camera-only share motorway {clear:.2} ({n_clear} frames), fog {fog:.2} ({n_fog} frames)");
     assert!(n_clear > 20 && n_fog > 20, "too few decided frames: motorway {n_clear}, fog {n_fog}");
     assert!(clear > 0.0, "the motorway never chose a camera-only configuration: nothing to compare");
@@ -216,23 +225,14 @@ fn fog_avoids_cameras_and_gating_follows_the_scene() {
         "fog chose camera-only configurations {fog:.2} of the time vs {clear:.2} on the motorway"
     );
 
-    let gated = |a: &Value| a["gated"].as_array().map(|g| !g.is_empty()).unwrap_or(false);
-    let engaged = advs.iter().any(|a| gated(a) && a["issued_ns"].as_u64().unwrap_or(0) < switch_ns);
+    let engaged = advs.iter().any(|a| !a.gated.is_empty() && a.issued_ns < switch_ns);
     assert!(engaged, "clock gating never engaged on the motorway ({} advisories)", advs.len());
     // Sensors fog configurations need: those of the frames decided in fog.
-    let fog_needs: Vec<String> = dets
-        .iter()
-        .filter(|d| d["scene"] == "fog")
-        .flat_map(|d| d["sensors_used"].as_array().cloned().unwrap_or_default())
-        .filter_map(|s| s.as_str().map(String::from))
-        .collect();
-    let released = advs.iter().find(|a| {
-        let t = a["issued_ns"].as_u64().unwrap_or(0);
-        t >= switch_ns
-            && !a["gated"].as_array().unwrap().iter().any(|g| fog_needs.iter().any(|n| Some(n.as_str()) == g.as_str()))
-    });
+    let fog_needs: Vec<Sensor> =
+        dets.iter().filter(|d| d.scene == Some(SceneKind::Fog)).flat_map(|d| d.sensors_used.iter().copied()).collect();
+    let released = advs.iter().find(|a| a.issued_ns >= switch_ns && !a.gated.iter().any(|g| fog_needs.contains(g)));
     let released = released.expect("no advisory after the switch released the sensors fog needs");
-    let after_ms = (released["issued_ns"].as_u64().unwrap() - switch_ns) as f64 / 1e6;
+    let after_ms = (released.issued_ns - switch_ns) as f64 / 1e6;
     eprintln!("scenes: sensors fog needs measuring again {after_ms:.0} ms after the switch");
     assert!(
         after_ms <= (HOLD_MS + PROBE_MS) as f64,
