@@ -20,6 +20,30 @@ pub struct Baseline {
     pub service_args: Vec<String>,
 }
 
+/// A baseline as `ecofusion-bench-e2e baselines` lists it and `cargo xtask
+/// bench-check` reads it: what selects it.
+///
+/// ```
+/// use ecofusion_benches::baselines::{BaselineFlags, table2};
+/// let rows: Vec<BaselineFlags> = table2().iter().map(BaselineFlags::from).collect();
+/// let text = serde_json::to_string(&rows).unwrap();
+/// let back: Vec<BaselineFlags> = serde_json::from_str(&text).unwrap();
+/// assert_eq!(back, rows);
+/// ```
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BaselineFlags {
+    /// Short label.
+    pub label: String,
+    /// The `ecofusion serve` pipeline flags.
+    pub service_args: Vec<String>,
+}
+
+impl From<&Baseline> for BaselineFlags {
+    fn from(b: &Baseline) -> Self {
+        BaselineFlags { label: b.label.clone(), service_args: b.service_args.clone() }
+    }
+}
+
 fn forced(label: &str, branches: &[Branch]) -> Baseline {
     let set: BranchSet = branches.iter().copied().collect();
     let names: Vec<&str> = branches.iter().map(|b| b.name()).collect();

@@ -30,9 +30,11 @@
 //! `/proc/<pid>/status` when the cycle counter passes two marks.
 
 use ecofusion_client::{ClientError, DetectionSubscriber};
+use ecofusion_service::serve::ServeSummary;
 use ecofusion_tests::{System, binary};
 use ecofusion_types::wire::NO_FRAME;
 use ecofusion_types::{DetectionFrame, Sensor, monotonic_ns};
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -68,6 +70,9 @@ pub enum E2eError {
         /// What was wrong.
         why: String,
     },
+    /// A result could not be written as JSON.
+    #[error("JSON: {0}")]
+    Json(#[from] serde_json::Error),
     /// The simulator failed to write the replay sequence.
     #[error("ecofusion-sim failed writing {}: {status}", dir.display())]
     Sim {
@@ -113,6 +118,13 @@ impl Binaries {
             sim: binary("ecofusion-drivers", "ecofusion-sim"),
         }
     }
+}
+
+/// What `ecofusion-bench-e2e sequence` prints: where the replay sequence is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SequenceLine {
+    /// The sequence folder.
+    pub sequence: PathBuf,
 }
 
 /// Writes the replay sequence (a simulated `city` drive, seed 11) into `dir`
@@ -189,7 +201,7 @@ impl FrameTiming {
 }
 
 /// Median, 99th percentile (nearest rank) and maximum.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Stats {
     /// Number of values.
     pub n: usize,
@@ -219,11 +231,6 @@ impl Stats {
         let rank = ((0.99 * n as f64).ceil() as usize).clamp(1, n);
         Some(Stats { n, median, p99: v[rank - 1], max: v[n - 1] })
     }
-
-    /// As JSON.
-    pub fn to_json(&self) -> serde_json::Value {
-        serde_json::json!({"n": self.n, "median": self.median, "p99": self.p99, "max": self.max})
-    }
 }
 
 /// What a latency run measured.
@@ -237,8 +244,8 @@ pub struct LatencyReport {
     pub frames: Vec<FrameTiming>,
     /// Cycles whose number the consumer never saw (lost or failed cycles).
     pub missing_cycles: u64,
-    /// The service's final report (its stdout JSON), if it printed one.
-    pub service_report: Option<serde_json::Value>,
+    /// The service's final report (its last stdout line), if it printed one.
+    pub service_report: Option<ServeSummary>,
     /// Wall time of the measured part, s.
     pub seconds: f64,
 }
@@ -261,22 +268,60 @@ impl LatencyReport {
         self.frames.iter().filter(|f| !f.deadline_met).count()
     }
 
-    /// As JSON (one line per run in `ecofusion-bench-e2e latency`).
-    pub fn to_json(&self) -> serde_json::Value {
-        let j = |s: Option<Stats>| s.map(|s| s.to_json()).unwrap_or(serde_json::Value::Null);
-        serde_json::json!({
-            "label": self.label,
-            "service_args": self.service_args,
-            "frames": self.frames.len(),
-            "seconds": self.seconds,
-            "missing_cycles": self.missing_cycles,
-            "deadline_misses": self.deadline_misses(),
-            "end_to_end_ms": j(self.end_to_end()),
-            "capture_to_detection_ms": j(self.capture()),
-            "service_ms": j(self.service()),
-            "service_report": self.service_report.clone().unwrap_or(serde_json::Value::Null),
-        })
+    /// What `ecofusion-bench-e2e latency` prints: the figures without the
+    /// per-frame timings.
+    pub fn summary(&self) -> LatencySummary {
+        LatencySummary {
+            label: self.label.clone(),
+            service_args: self.service_args.clone(),
+            frames: self.frames.len(),
+            seconds: self.seconds,
+            missing_cycles: self.missing_cycles,
+            deadline_misses: self.deadline_misses(),
+            end_to_end_ms: self.end_to_end(),
+            capture_to_detection_ms: self.capture(),
+            service_ms: self.service(),
+            service_report: self.service_report.clone(),
+        }
     }
+}
+
+/// One latency run as `ecofusion-bench-e2e latency` prints it and `cargo
+/// xtask bench-check` reads it back (`None`: no frame measured).
+///
+/// ```
+/// use ecofusion_benches::e2e::{LatencySummary, Stats};
+/// let s = LatencySummary {
+///     label: "late".into(), service_args: vec![], frames: 2, seconds: 1.0, missing_cycles: 0,
+///     deadline_misses: 0, end_to_end_ms: Stats::of([40.0, 60.0]), capture_to_detection_ms: None,
+///     service_ms: None, service_report: None,
+/// };
+/// let back: LatencySummary = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
+/// assert_eq!(back, s);
+/// assert_eq!(back.end_to_end_ms.unwrap().median, 50.0);
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LatencySummary {
+    /// The run's label.
+    pub label: String,
+    /// The service flags.
+    pub service_args: Vec<String>,
+    /// Frames measured.
+    pub frames: usize,
+    /// Wall time of the measured part, s.
+    pub seconds: f64,
+    /// Cycles whose number the consumer never saw.
+    pub missing_cycles: u64,
+    /// Measured frames the service flagged late.
+    pub deadline_misses: usize,
+    /// End-to-end latency, ms.
+    pub end_to_end_ms: Option<Stats>,
+    /// Capture-to-detection latency, ms.
+    pub capture_to_detection_ms: Option<Stats>,
+    /// The service's own latency, ms.
+    pub service_ms: Option<Stats>,
+    /// The service's final report.
+    pub service_report: Option<ServeSummary>,
 }
 
 fn tag() -> String {
@@ -310,14 +355,14 @@ fn spawn_drivers(sys: &mut System, bins: &Binaries, seq: &Path, speed: f64) {
     }
 }
 
-/// Stops the drivers (if `drivers`) then the service; returns the service's report JSON.
-fn stop_all(mut sys: System, drivers: bool) -> Option<serde_json::Value> {
+/// Stops the drivers (if `drivers`) then the service; returns the service's report.
+fn stop_all(mut sys: System, drivers: bool) -> Option<ServeSummary> {
     for s in Sensor::ALL.into_iter().filter(|_| drivers) {
         let _ = sys.stop(s.name());
     }
     let (_, out) = sys.stop("service");
     sys.finish();
-    out.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+    out.lines().rev().find_map(|l| serde_json::from_str::<ServeSummary>(l).ok())
 }
 
 /// Runs one latency measurement: service with `run.service_args`, four
@@ -419,8 +464,8 @@ pub fn clock_ticks_per_s() -> f64 {
     if t > 0 { t as f64 } else { 100.0 }
 }
 
-/// What the idle measurement found.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// What the idle measurement found (`ecofusion-bench-e2e idle` prints it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct IdleReport {
     /// Seconds measured.
     pub seconds: f64,
@@ -428,6 +473,8 @@ pub struct IdleReport {
     pub cpu_fraction: f64,
     /// Detection frames received meanwhile (the loop kept cycling).
     pub frames: u64,
+    /// The service flags.
+    pub service_args: Vec<String>,
 }
 
 /// The service alone (no driver, so no frame), after its loop is up and a
@@ -461,11 +508,17 @@ pub fn measure_idle(
     drop(det);
     drop(node);
     stop_all(sys, false);
-    Ok(IdleReport { seconds: secs, cpu_fraction: (c1 - c0) as f64 / clock_ticks_per_s() / secs, frames })
+    Ok(IdleReport {
+        seconds: secs,
+        cpu_fraction: (c1 - c0) as f64 / clock_ticks_per_s() / secs,
+        frames,
+        service_args: service_args.to_vec(),
+    })
 }
 
-/// What the memory measurement found.
-#[derive(Debug, Clone, PartialEq)]
+/// What the memory measurement found (`ecofusion-bench-e2e memory` prints
+/// it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MemoryReport {
     /// Cycle marks at which RSS was read.
     pub marks: Vec<u64>,
@@ -475,8 +528,10 @@ pub struct MemoryReport {
     pub frames_with_branches: u64,
     /// Wall time, s.
     pub seconds: f64,
+    /// The service flags.
+    pub service_args: Vec<String>,
     /// The service's final report.
-    pub service_report: Option<serde_json::Value>,
+    pub service_report: Option<ServeSummary>,
 }
 
 impl MemoryReport {
@@ -536,6 +591,7 @@ pub fn measure_memory(
         rss_kib: rss,
         frames_with_branches: with_branches,
         seconds,
+        service_args: service_args.to_vec(),
         service_report,
     })
 }

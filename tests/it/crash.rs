@@ -1,6 +1,7 @@
 //! `kill -9` of the service and of a driver, with real processes.
 
 use ecofusion_client::{AdvisorySubscriber, DetectionSubscriber, FrameSubscriber, StatusSubscriber};
+use ecofusion_service::serve::ServeSummary;
 use ecofusion_tests::{SchedProbe, System, binary, fixture_sequence, wait_for};
 use ecofusion_types::{ClockGatingAdvisory, DetectionFrame, Sensor, SensorSet};
 use std::time::Duration;
@@ -148,9 +149,9 @@ fn killed_driver_is_cleaned_up_others_served_and_restart_taken_back() {
         assert!(back.is_some(), "restarted radar driver not taken back\n{}", sys.logs());
         let (ok, out) = sys.stop("service");
         assert!(ok, "service did not exit cleanly\n{}", sys.logs());
-        let report: serde_json::Value = serde_json::from_str(out.trim()).expect("service report");
-        assert!(report["dead_nodes_cleaned"].as_u64().unwrap() >= 1, "{report}");
-        assert_eq!(report["pipeline_errors"], 0);
+        let report: ServeSummary = serde_json::from_str(out.trim()).expect("service report");
+        assert!(report.dead_nodes_cleaned >= 1, "{report}");
+        assert_eq!(report.pipeline_errors, 0, "{report}");
     }
     sys.finish();
 }

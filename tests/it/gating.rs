@@ -2,6 +2,7 @@
 //! publishing advisories, and watches the radar's frames and status.
 
 use ecofusion_client::{AdvisoryPublisher, FrameSubscriber, Ipc, StatusSubscriber};
+use ecofusion_drivers::replay::DriverReport;
 use ecofusion_tests::{SchedProbe, System, binary, fixture_sequence, wait_for};
 use ecofusion_types::{ClockGatingAdvisory, Sensor, SensorSet, SensorStatus, ServiceNames, monotonic_ns};
 use iceoryx2::node::Node;
@@ -309,9 +310,8 @@ fn muted_driver_loses_its_frames_but_lives_and_unmutes_within_a_period() {
         );
         let (stopped, out) = sys.stop("lidar");
         assert!(stopped, "the driver ends cleanly after a mute\n{}", sys.logs());
-        let report: serde_json::Value =
-            out.lines().rev().find_map(|l| serde_json::from_str(l).ok()).expect("a report line");
-        assert!(report["frames_muted"].as_u64().unwrap_or(0) >= 5, "its report counts the lost frames: {out}");
+        let report: DriverReport = out.lines().rev().find_map(|l| serde_json::from_str(l).ok()).expect("a report line");
+        assert!(report.replay.muted >= 5, "its report counts the lost frames: {out}");
     }
     sys.finish();
 }

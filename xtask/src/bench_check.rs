@@ -18,6 +18,9 @@
 
 use crate::cmd::{self, say};
 use crate::{Error, Result, Workspace, io_err};
+use ecofusion_benches::baselines::BaselineFlags;
+use ecofusion_benches::e2e::{IdleReport, LatencySummary, MemoryReport, SequenceLine, Stats};
+use serde::de::DeserializeOwned;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -84,14 +87,22 @@ fn pack(ws: &Workspace, a: &BenchCheckArgs) -> Result<PathBuf> {
     })
 }
 
-fn json(step: &str, out: &str) -> Result<serde_json::Value> {
+/// The last line of `out` that reads as a `T` (the bench prints its result
+/// as one JSON line), and that line.
+fn json<'a, T: DeserializeOwned>(step: &str, out: &'a str) -> Result<(T, &'a str)> {
     out.lines()
         .rev()
-        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .ok_or_else(|| Error::BenchCheck(format!("{step}: no JSON line in the output: {}", out.trim())))
+        .find_map(|l| serde_json::from_str::<T>(l).ok().map(|v| (v, l)))
+        .ok_or_else(|| Error::BenchCheck(format!("{step}: no result line in the output: {}", out.trim())))
 }
 
-fn e2e(ws: &Workspace, sub: &str, args: &[String], service_args: &[String]) -> Result<serde_json::Value> {
+/// Runs `ecofusion-bench-e2e sub args -- service_args`; its result line and the line as printed.
+fn e2e<T: DeserializeOwned>(
+    ws: &Workspace,
+    sub: &str,
+    args: &[String],
+    service_args: &[String],
+) -> Result<(T, String)> {
     let bin = ws.target().join("release").join("ecofusion-bench-e2e");
     let mut c = Command::new(&bin);
     c.arg(sub).args(args);
@@ -103,15 +114,11 @@ fn e2e(ws: &Workspace, sub: &str, args: &[String], service_args: &[String]) -> R
     if crate::interrupted() {
         return Err(Error::Interrupted);
     }
-    json(sub, &out)
+    json(sub, &out).map(|(v, line)| (v, line.to_owned()))
 }
 
-fn strings(v: &serde_json::Value) -> Vec<String> {
-    v.as_array().map(|a| a.iter().filter_map(|s| s.as_str().map(str::to_owned)).collect()).unwrap_or_default()
-}
-
-fn stat(v: &serde_json::Value, key: &str, s: &str) -> f64 {
-    v[key][s].as_f64().unwrap_or(f64::NAN)
+fn stat(s: Option<Stats>, pick: fn(&Stats) -> f64) -> f64 {
+    s.as_ref().map(pick).unwrap_or(f64::NAN)
 }
 
 /// One baseline's verdict line.
@@ -119,14 +126,14 @@ fn stat(v: &serde_json::Value, key: &str, s: &str) -> f64 {
 pub struct Row {
     /// Label.
     pub label: String,
-    /// The run's JSON (`ecofusion-bench-e2e latency`).
-    pub result: serde_json::Value,
+    /// The run's result (`ecofusion-bench-e2e latency`).
+    pub result: LatencySummary,
 }
 
 impl Row {
-    /// End-to-end p99, ms.
+    /// End-to-end p99, ms (NaN: nothing measured).
     pub fn p99(&self) -> f64 {
-        stat(&self.result, "end_to_end_ms", "p99")
+        stat(self.result.end_to_end_ms, |s| s.p99)
     }
     /// Whether it meets `limits`.
     pub fn passes(&self, limits: &Limits) -> bool {
@@ -137,12 +144,14 @@ impl Row {
 /// The markdown table of the latency rows.
 ///
 /// ```
+/// use ecofusion_benches::e2e::{LatencySummary, Stats};
 /// use xtask::bench_check::{Limits, Row, table};
-/// let r = Row { label: "late".into(), result: serde_json::json!({
-///     "frames": 200, "deadline_misses": 1, "service_args": ["--configuration", "radar"],
-///     "end_to_end_ms": {"median": 40.0, "p99": 90.0, "max": 120.0},
-///     "capture_to_detection_ms": {"median": 80.0, "p99": 150.0, "max": 160.0},
-///     "service_ms": {"median": 39.0, "p99": 89.0, "max": 119.0}})};
+/// let stats = |median, p99, max| Some(Stats { n: 200, median, p99, max });
+/// let r = Row { label: "late".into(), result: LatencySummary {
+///     label: "late".into(), service_args: vec!["--configuration".into(), "radar".into()],
+///     frames: 200, seconds: 20.0, missing_cycles: 0, deadline_misses: 1,
+///     end_to_end_ms: stats(40.0, 90.0, 120.0), capture_to_detection_ms: stats(80.0, 150.0, 160.0),
+///     service_ms: stats(39.0, 89.0, 119.0), service_report: None }};
 /// let t = table(&[r], &Limits::default());
 /// assert!(t.contains("| late | 200 | 1 | 40.0 | 90.0 | 120.0 | 80.0 | 150.0 | 160.0 | pass |"), "{t}");
 /// ```
@@ -160,14 +169,14 @@ pub fn table(rows: &[Row], limits: &Limits) -> String {
             t,
             "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {} |",
             r.label,
-            v["frames"].as_u64().unwrap_or(0),
-            v["deadline_misses"].as_u64().unwrap_or(0),
-            stat(v, "end_to_end_ms", "median"),
+            v.frames,
+            v.deadline_misses,
+            stat(v.end_to_end_ms, |s| s.median),
             r.p99(),
-            stat(v, "end_to_end_ms", "max"),
-            stat(v, "capture_to_detection_ms", "median"),
-            stat(v, "capture_to_detection_ms", "p99"),
-            stat(v, "capture_to_detection_ms", "max"),
+            stat(v.end_to_end_ms, |s| s.max),
+            stat(v.capture_to_detection_ms, |s| s.median),
+            stat(v.capture_to_detection_ms, |s| s.p99),
+            stat(v.capture_to_detection_ms, |s| s.max),
             if r.passes(limits) { "pass" } else { "FAIL" }
         );
     }
@@ -206,13 +215,13 @@ pub fn bench_check(ws: &Workspace, a: &BenchCheckArgs) -> Result<()> {
     let out_dir = ws.target().join("bench-check");
     std::fs::create_dir_all(&out_dir).map_err(io_err(&out_dir))?;
     let seq = ws.target().join("bench-data").join("city_s11_6s");
-    e2e(ws, "sequence", &["--out".into(), seq.display().to_string(), "--seconds".into(), "6".into()], &[])?;
-    let baselines = e2e(ws, "baselines", &[], &[])?;
+    let seq_args = ["--out".into(), seq.display().to_string(), "--seconds".into(), "6".into()];
+    let _: (SequenceLine, String) = e2e(ws, "sequence", &seq_args, &[])?;
+    let (baselines, _): (Vec<BaselineFlags>, String) = e2e(ws, "baselines", &[], &[])?;
     let mut raw = String::new();
     let mut rows = Vec::new();
-    for b in baselines.as_array().into_iter().flatten() {
-        let label = b["label"].as_str().unwrap_or("?").to_owned();
-        if !a.only.is_empty() && !a.only.contains(&label) {
+    for b in baselines {
+        if !a.only.is_empty() && !a.only.contains(&b.label) {
             continue;
         }
         let args = vec![
@@ -221,52 +230,44 @@ pub fn bench_check(ws: &Workspace, a: &BenchCheckArgs) -> Result<()> {
             "--sequence".into(),
             seq.display().to_string(),
             "--label".into(),
-            label.clone(),
+            b.label.clone(),
             "--cycles".into(),
             a.cycles.to_string(),
         ];
-        let r = e2e(ws, "latency", &args, &strings(&b["service_args"]))?;
-        let _ = writeln!(raw, "{r}");
-        let row = Row { label, result: r };
+        let (result, line): (LatencySummary, String) = e2e(ws, "latency", &args, &b.service_args)?;
+        let _ = writeln!(raw, "{line}");
+        let row = Row { label: b.label, result };
         say(STEP, format_args!("{}: end-to-end p99 {:.1} ms", row.label, row.p99()));
         rows.push(row);
     }
     let eco = vec!["--gate".to_owned(), "attention".to_owned()];
-    let idle = e2e(
-        ws,
-        "idle",
-        &["--pack".into(), pack.display().to_string(), "--seconds".into(), a.idle_seconds.to_string()],
-        &eco,
-    )?;
-    let _ = writeln!(raw, "{idle}");
+    let idle_args = ["--pack".into(), pack.display().to_string(), "--seconds".into(), a.idle_seconds.to_string()];
+    let (idle, line): (IdleReport, String) = e2e(ws, "idle", &idle_args, &eco)?;
+    let _ = writeln!(raw, "{line}");
     let marks = format!("{},{}", a.memory_marks[0], a.memory_marks[1]);
     let mem_service: Vec<String> = ["--configuration", "camera_right", "--cycle-ms", "5"].map(String::from).to_vec();
-    let mem = e2e(
-        ws,
-        "memory",
-        &[
-            "--pack".into(),
-            pack.display().to_string(),
-            "--sequence".into(),
-            seq.display().to_string(),
-            "--marks".into(),
-            marks,
-        ],
-        &mem_service,
-    )?;
-    let _ = writeln!(raw, "{mem}");
+    let mem_args = [
+        "--pack".into(),
+        pack.display().to_string(),
+        "--sequence".into(),
+        seq.display().to_string(),
+        "--marks".into(),
+        marks,
+    ];
+    let (mem, line): (MemoryReport, String) = e2e(ws, "memory", &mem_args, &mem_service)?;
+    let _ = writeln!(raw, "{line}");
 
     let l = &a.limits;
-    let cpu = idle["cpu_fraction"].as_f64().unwrap_or(f64::NAN);
-    let growth = mem["growth"].as_f64().unwrap_or(f64::NAN);
-    let rss: Vec<u64> = mem["rss_kib"].as_array().into_iter().flatten().filter_map(|v| v.as_u64()).collect();
+    let cpu = idle.cpu_fraction;
+    let growth = mem.growth();
+    let rss = &mem.rss_kib;
     let mut report = format!("EcoFusion bench-check, pack {}\n\n", ws.rel(&pack));
     report.push_str(&table(&rows, l));
     let _ = writeln!(
         report,
         "\nIdle service (`--gate attention`, no frames): {:.2} % of a core over {:.1} s (limit {:.0} %): {}",
         cpu * 100.0,
-        idle["seconds"].as_f64().unwrap_or(f64::NAN),
+        idle.seconds,
         l.idle_cpu * 100.0,
         if cpu <= l.idle_cpu { "pass" } else { "FAIL" }
     );
@@ -280,7 +281,7 @@ pub fn bench_check(ws: &Workspace, a: &BenchCheckArgs) -> Result<()> {
         a.memory_marks[1],
         growth * 100.0,
         l.rss_growth * 100.0,
-        mem["seconds"].as_f64().unwrap_or(f64::NAN),
+        mem.seconds,
         if growth <= l.rss_growth { "pass" } else { "FAIL" }
     );
     println!("{report}");
@@ -306,8 +307,23 @@ pub fn bench_check(ws: &Workspace, a: &BenchCheckArgs) -> Result<()> {
 mod tests {
     use super::*;
 
+    fn summary(end_to_end_ms: Option<Stats>) -> LatencySummary {
+        LatencySummary {
+            label: "x".into(),
+            service_args: vec![],
+            frames: 1,
+            seconds: 1.0,
+            missing_cycles: 0,
+            deadline_misses: 0,
+            end_to_end_ms,
+            capture_to_detection_ms: None,
+            service_ms: None,
+            service_report: None,
+        }
+    }
+
     fn row(p99: f64) -> Row {
-        Row { label: "x".into(), result: serde_json::json!({"end_to_end_ms": {"median": 1.0, "p99": p99, "max": p99}}) }
+        Row { label: "x".into(), result: summary(Some(Stats { n: 1, median: 1.0, p99, max: p99 })) }
     }
 
     #[test]
@@ -317,14 +333,16 @@ mod tests {
         assert!(row(100.0).passes(&l));
         assert!(!row(100.1).passes(&l));
         // A run without figures never passes.
-        assert!(!Row { label: "x".into(), result: serde_json::json!({}) }.passes(&l));
+        assert!(!Row { label: "x".into(), result: summary(None) }.passes(&l));
         assert!(table(&[row(150.0)], &l).contains("FAIL"));
     }
 
     #[test]
-    fn json_takes_the_last_json_line() {
-        assert_eq!(json("t", "noise\n{\"a\":1}\n").unwrap()["a"], 1);
-        assert!(json("t", "no json here").is_err());
+    fn json_takes_the_last_line_of_the_type() {
+        let out = "noise\n{\"sequence\":\"a\"}\n{\"sequence\":\"b\"}\n{\"other\":1}\n";
+        let (v, line) = json::<SequenceLine>("t", out).unwrap();
+        assert_eq!((v.sequence.to_str(), line), (Some("b"), "{\"sequence\":\"b\"}"));
+        assert!(json::<SequenceLine>("t", "no json here\n{\"other\":1}").is_err());
     }
 
     #[test]

@@ -4,7 +4,8 @@
 //! `ecofusion_benches::e2e`.
 
 use clap::{Parser, Subcommand};
-use ecofusion_benches::e2e::{self, Binaries, LatencyRun};
+use ecofusion_benches::baselines::BaselineFlags;
+use ecofusion_benches::e2e::{self, Binaries, E2eError, LatencyRun, SequenceLine};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -81,35 +82,33 @@ enum Cmd {
     },
 }
 
+/// `value` as one JSON line.
+fn line<T: serde::Serialize>(value: &T) -> Result<String, E2eError> {
+    serde_json::to_string(value).map_err(E2eError::Json)
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     // Beside this executable when built together (the bench-check flow), else through cargo.
     let bins = Binaries::beside_exe().unwrap_or_else(Binaries::build);
     let out = match cli.command {
-        Cmd::Baselines => Ok(serde_json::Value::Array(
-            ecofusion_benches::baselines::table2()
-                .into_iter()
-                .map(|b| serde_json::json!({"label": b.label, "service_args": b.service_args}))
-                .collect(),
-        )),
-        Cmd::Sequence { out, seconds } => e2e::ensure_sequence(&bins, &out, seconds)
-            .map(|p| serde_json::json!({"sequence": p.display().to_string()})),
+        Cmd::Baselines => {
+            let rows: Vec<BaselineFlags> =
+                ecofusion_benches::baselines::table2().iter().map(BaselineFlags::from).collect();
+            line(&rows)
+        }
+        Cmd::Sequence { out, seconds } => {
+            e2e::ensure_sequence(&bins, &out, seconds).and_then(|sequence| line(&SequenceLine { sequence }))
+        }
         Cmd::Latency { pack, sequence, label, cycles, warmup, speed, service_args } => {
             let run = LatencyRun { label, service_args, warmup, cycles, speed };
-            e2e::measure_latency(&bins, &pack, &sequence, &run).map(|r| r.to_json())
+            e2e::measure_latency(&bins, &pack, &sequence, &run).and_then(|r| line(&r.summary()))
         }
-        Cmd::Idle { pack, seconds, service_args } => e2e::measure_idle(&bins, &pack, &service_args, seconds).map(|r| {
-            serde_json::json!({"seconds": r.seconds, "cpu_fraction": r.cpu_fraction, "frames": r.frames, "service_args": service_args})
-        }),
+        Cmd::Idle { pack, seconds, service_args } => {
+            e2e::measure_idle(&bins, &pack, &service_args, seconds).and_then(|r| line(&r))
+        }
         Cmd::Memory { pack, sequence, marks, service_args } => {
-            e2e::measure_memory(&bins, &pack, &sequence, &service_args, &marks).map(|r| {
-                serde_json::json!({
-                    "marks": r.marks, "rss_kib": r.rss_kib, "growth": r.growth(),
-                    "frames_with_branches": r.frames_with_branches, "seconds": r.seconds,
-                    "service_args": service_args,
-                    "service_report": r.service_report,
-                })
-            })
+            e2e::measure_memory(&bins, &pack, &sequence, &service_args, &marks).and_then(|r| line(&r))
         }
     };
     match out {

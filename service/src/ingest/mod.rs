@@ -6,9 +6,11 @@ use ecofusion_client::{ClientError, FrameSample, FrameSubscriber, Ipc};
 use ecofusion_types::{Encoding, FrameHeader, Sensor, SensorGeometry, ServiceNames};
 use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::node::Node;
+use std::collections::BTreeMap;
 
-/// Why a frame was dropped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Why a frame was dropped. Serialised as its [`name`](DropReason::name).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum DropReason {
     /// The header's sensor code names no sensor.
     UnknownSensor,
@@ -156,21 +158,48 @@ impl FrameCounters {
     pub fn received(&self, s: Sensor) -> u64 {
         self.accepted(s) + self.dropped_total(s)
     }
-    /// As JSON, for reports: `{sensor: {accepted, superseded, dropped: {reason: n}}}`.
-    pub fn to_json(&self) -> serde_json::Value {
-        let mut m = serde_json::Map::new();
-        for s in Sensor::ALL {
-            let mut d = serde_json::Map::new();
-            for r in DropReason::ALL {
-                d.insert(r.name().into(), self.dropped(s, r).into());
-            }
-            m.insert(
-                s.name().into(),
-                serde_json::json!({"accepted": self.accepted(s), "used": self.used(s), "superseded": self.superseded(s), "expired": self.expired(s), "overflowed": self.overflowed(s), "dropped": d}),
-            );
-        }
-        serde_json::Value::Object(m)
+    /// The counts of every sensor, for reports: by sensor, by reason.
+    ///
+    /// ```
+    /// use ecofusion_service::ingest::{DropReason, FrameCounters};
+    /// use ecofusion_types::Sensor;
+    /// let s = FrameCounters::default().by_sensor();
+    /// assert_eq!(s[&Sensor::Radar].accepted, 0);
+    /// assert_eq!(s[&Sensor::Radar].dropped[&DropReason::LengthMismatch], 0);
+    /// ```
+    pub fn by_sensor(&self) -> BTreeMap<Sensor, SensorFrames> {
+        Sensor::ALL
+            .into_iter()
+            .map(|s| {
+                let frames = SensorFrames {
+                    accepted: self.accepted(s),
+                    used: self.used(s),
+                    superseded: self.superseded(s),
+                    expired: self.expired(s),
+                    overflowed: self.overflowed(s),
+                    dropped: DropReason::ALL.into_iter().map(|r| (r, self.dropped(s, r))).collect(),
+                };
+                (s, frames)
+            })
+            .collect()
     }
+}
+
+/// One sensor's frame counts in a report ([`FrameCounters::by_sensor`]).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct SensorFrames {
+    /// Frames accepted.
+    pub accepted: u64,
+    /// Accepted frames a cycle used.
+    pub used: u64,
+    /// Accepted frames a newer one replaced before a cycle used them.
+    pub superseded: u64,
+    /// Accepted frames released unused because they grew too old.
+    pub expired: u64,
+    /// Gaps in publishers' sequences (overwritten in a full queue).
+    pub overflowed: u64,
+    /// Frames dropped, by reason.
+    pub dropped: BTreeMap<DropReason, u64>,
 }
 
 /// The newest accepted frame of one sensor, still in its sample.

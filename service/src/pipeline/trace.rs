@@ -273,7 +273,7 @@ fn stage_name(s: Option<Stage>) -> String {
 }
 
 /// One line of [`StageStats::rows`].
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StageRow {
     /// The stage's name ([`Stage`]'s display), or `cycle`.
     pub stage: String,

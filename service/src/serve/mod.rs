@@ -5,8 +5,8 @@
 //! clean up dead nodes.
 
 use crate::advisory::{AdvisoryConfig, AdvisoryPolicy};
-use crate::ingest::{DropReason, FrameCounters, FrameInputs, IngestState};
-use crate::pipeline::trace::StageStats;
+use crate::ingest::{DropReason, FrameCounters, FrameInputs, IngestState, SensorFrames};
+use crate::pipeline::trace::{StageRow, StageStats};
 use crate::pipeline::{CycleInput, CycleOutput, Monitor, Pipeline, SensorView};
 use ecofusion_client::CounterFile;
 use ecofusion_client::{
@@ -17,6 +17,7 @@ use ecofusion_types::wire::NO_FRAME;
 use ecofusion_types::{DetectionFrame, MAX_DETECTIONS, SceneKind, Sensor, SensorSet, monotonic_ns};
 use iceoryx2::node::{Node, NodeState};
 use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -116,20 +117,68 @@ impl ServeReport {
         }
     }
 
-    /// As JSON.
-    pub fn to_json(&self) -> serde_json::Value {
-        serde_json::json!({
-            "cycles": self.cycles,
-            "published": self.published,
-            "pipeline_errors": self.pipeline_errors,
-            "deadline_misses": self.deadline_misses,
-            "late_cycles": self.late_cycles,
-            "advisories": self.advisories,
-            "dead_nodes_cleaned": self.dead_nodes_cleaned,
-            "frames": self.frames.to_json(),
-            "stages": self.stages.rows(),
-            "overruns": self.stages.overruns(),
-        })
+    /// What `ecofusion serve` prints when it stops: this report as a type
+    /// that reads back.
+    pub fn summary(&self) -> ServeSummary {
+        ServeSummary {
+            cycles: self.cycles,
+            published: self.published,
+            pipeline_errors: self.pipeline_errors,
+            deadline_misses: self.deadline_misses,
+            late_cycles: self.late_cycles,
+            advisories: self.advisories,
+            dead_nodes_cleaned: self.dead_nodes_cleaned,
+            frames: self.frames.by_sensor(),
+            stages: self.stages.rows(),
+            overruns: self.stages.overruns().clone(),
+        }
+    }
+
+    /// [`summary`](Self::summary) as one JSON line.
+    pub fn to_json(&self) -> String {
+        self.summary().to_string()
+    }
+}
+
+/// The JSON object `ecofusion serve` prints on its last line when it stops
+/// ([`ServeReport::summary`]); benches and tests read it back.
+///
+/// ```
+/// use ecofusion_service::serve::{ServeReport, ServeSummary};
+/// let line = ServeReport { cycles: 3, published: 3, ..Default::default() }.to_json();
+/// let back: ServeSummary = serde_json::from_str(&line).unwrap();
+/// assert_eq!((back.cycles, back.published), (3, 3));
+/// assert_eq!(back.frames.len(), 4, "every sensor, counted or not");
+/// ```
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ServeSummary {
+    /// Cycles run.
+    pub cycles: u64,
+    /// Detection frames published.
+    pub published: u64,
+    /// Cycles whose pipeline failed.
+    pub pipeline_errors: u64,
+    /// Published frames that missed the deadline.
+    pub deadline_misses: u64,
+    /// Cycle ticks more than one period late.
+    pub late_cycles: u64,
+    /// Advisories published.
+    pub advisories: u64,
+    /// Dead nodes found and cleaned up.
+    pub dead_nodes_cleaned: u64,
+    /// Frame counts by sensor.
+    pub frames: BTreeMap<Sensor, SensorFrames>,
+    /// Per-stage latency of the published cycles (`cycle`: the whole cycle).
+    pub stages: Vec<StageRow>,
+    /// Cycles over the deadline, by the stage that overran.
+    pub overruns: BTreeMap<String, u64>,
+}
+
+impl std::fmt::Display for ServeSummary {
+    /// One JSON line.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let text = serde_json::to_string(self).map_err(|_| std::fmt::Error)?;
+        f.write_str(&text)
     }
 }
 
