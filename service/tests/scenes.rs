@@ -15,10 +15,11 @@
 //!
 //! Ignored by default: it is the acceptance check of issue 5 and the current
 //! reference pack fails it. Its knowledge table, the lowest mean fusion loss
-//! per scene on the validation sequences, maps both the motorway and fog to
-//! `camera_lidar` (camera plus lidar early fusion, the best branch by mAP in
-//! five of the eight scene kinds), so no camera-only configuration is chosen
-//! in either (measured camera-only share motorway 0.00, fog 0.01; earlier
+//! per scene on the calibration sequences, maps the motorway to `radar` and
+//! fog to `radar + radar_lidar`: the radar branch is the best single branch
+//! by mAP in seven of the eight scene kinds and the camera branches the
+//! weakest (measured camera-only share motorway 0.01, fog 0.01, 18 Dec 2026;
+//! the pack before it mapped both to `camera_lidar`: 0.00 and 0.01; earlier
 //! packs: radar on the motorway, and before that fog 0.90). Run it with
 //! `cargo test -p ecofusion-service --test scenes -- --ignored` after
 //! retraining the pack; it must pass before issue 5 is closed.
@@ -118,7 +119,7 @@ fn camera_only(branches: BranchSet) -> bool {
 }
 
 #[test]
-#[ignore = "the current reference pack fails it (its knowledge table picks camera_lidar on the motorway and in fog); see the module docs"]
+#[ignore = "the current reference pack fails it (its knowledge table picks radar on the motorway and radar + radar_lidar in fog); see the module docs"]
 fn fog_avoids_cameras_and_gating_follows_the_scene() {
     let Some(pack) = pack() else {
         eprintln!("scenes: SKIPPED: no reference pack (models/pack or $ECOFUSION_SCENE_PACK)");
