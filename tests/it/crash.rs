@@ -150,8 +150,8 @@ fn killed_driver_is_cleaned_up_others_served_and_restart_taken_back() {
         let (ok, out) = sys.stop("service");
         assert!(ok, "service did not exit cleanly\n{}", sys.logs());
         let report: ServeSummary = serde_json::from_str(out.trim()).expect("service report");
-        assert!(report.dead_nodes_cleaned >= 1, "{report}");
-        assert_eq!(report.pipeline_errors, 0, "{report}");
+        assert!(report.counts.dead_nodes_cleaned >= 1, "{report}");
+        assert_eq!(report.counts.pipeline_errors, 0, "{report}");
     }
     sys.finish();
 }

@@ -156,14 +156,14 @@ fn deadline_misses_and_failures_are_counted_and_sources_carried() {
     assert_ne!(r.frame_sequence[i], NO_FRAME);
     assert!(r.source_time_ns[i] >= 1_574_859_771_000_000_000, "source time {}", r.source_time_ns[i]);
     assert_eq!(r.capture_time_ns[Sensor::Lidar.index()], NO_FRAME);
-    assert!(report.pipeline_errors >= 2);
-    assert!(report.deadline_misses >= 4);
-    assert_eq!(report.published + report.pipeline_errors, report.cycles);
+    assert!(report.counts.pipeline_errors >= 2);
+    assert!(report.counts.deadline_misses >= 4);
+    assert_eq!(report.counts.published + report.counts.pipeline_errors, report.counts.cycles);
     // The monitor saw every published cycle (a failed one has no output), the late ones among them,
     // and so did the report's own stage statistics.
-    assert_eq!(seen.cycles, report.published);
-    assert!(seen.late >= report.deadline_misses, "{} late seen, {} misses", seen.late, report.deadline_misses);
-    assert_eq!(report.stages.cycles(), report.published);
+    assert_eq!(seen.cycles, report.counts.published);
+    assert!(seen.late >= report.counts.deadline_misses, "{} late seen, {} misses", seen.late, report.counts.deadline_misses);
+    assert_eq!(report.stages.cycles(), report.counts.published);
     // The trace topic: one per published cycle, the same cycle numbers, the
     // pipeline's stages in order, its decision, and the overrun of the late ones.
     assert!(trace_frames.len() >= 8, "{} traces for {} frames", trace_frames.len(), frames.len());

@@ -74,8 +74,8 @@ fn run(tag: &str) -> ecofusion_service::serve::ServeReport {
     assert_eq!(exited, Some(true), "peer failed\n{}", sys.logs());
     assert!(went_on.is_some(), "the loop stopped cycling after the malformed frames: {}", report.to_json());
     // Each cycle published.
-    assert_eq!(report.published, report.cycles);
-    assert_eq!(report.pipeline_errors, 0);
+    assert_eq!(report.counts.published, report.counts.cycles);
+    assert_eq!(report.counts.pipeline_errors, 0);
     drop(det);
     drop(node);
     sys.finish();

@@ -71,9 +71,10 @@ impl ServeConfig {
     }
 }
 
-/// What a serve run did.
-#[derive(Debug, Clone, Default)]
-pub struct ServeReport {
+/// The cycle and publication counts of a serve run; [`ServeReport`] keeps them
+/// and [`ServeSummary`] prints them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ServeCounts {
     /// Cycles run.
     pub cycles: u64,
     /// Detection frames published.
@@ -88,6 +89,13 @@ pub struct ServeReport {
     pub advisories: u64,
     /// Dead nodes found and cleaned up.
     pub dead_nodes_cleaned: u64,
+}
+
+/// What a serve run did.
+#[derive(Debug, Clone, Default)]
+pub struct ServeReport {
+    /// Cycles, publications and failures.
+    pub counts: ServeCounts,
     /// Frame acceptance and drop counters.
     pub frames: FrameCounters,
     /// Per-stage latency of the published cycles, from their traces.
@@ -102,10 +110,10 @@ impl ServeReport {
         ServiceCounters {
             pid: std::process::id(),
             reserved: 0,
-            cycles: self.cycles,
-            published: self.published,
-            pipeline_errors: self.pipeline_errors,
-            late_cycles: self.late_cycles,
+            cycles: self.counts.cycles,
+            published: self.counts.published,
+            pipeline_errors: self.counts.pipeline_errors,
+            late_cycles: self.counts.late_cycles,
             received: per(&|s| f.received(s)),
             accepted: per(&|s| f.accepted(s)),
             used: per(&|s| f.used(s)),
@@ -121,13 +129,7 @@ impl ServeReport {
     /// that reads back.
     pub fn summary(&self) -> ServeSummary {
         ServeSummary {
-            cycles: self.cycles,
-            published: self.published,
-            pipeline_errors: self.pipeline_errors,
-            deadline_misses: self.deadline_misses,
-            late_cycles: self.late_cycles,
-            advisories: self.advisories,
-            dead_nodes_cleaned: self.dead_nodes_cleaned,
+            counts: self.counts,
             frames: self.frames.by_sensor(),
             stages: self.stages.rows(),
             overruns: self.stages.overruns().clone(),
@@ -144,28 +146,19 @@ impl ServeReport {
 /// ([`ServeReport::summary`]); benches and tests read it back.
 ///
 /// ```
-/// use ecofusion_service::serve::{ServeReport, ServeSummary};
-/// let line = ServeReport { cycles: 3, published: 3, ..Default::default() }.to_json();
+/// use ecofusion_service::serve::{ServeCounts, ServeReport, ServeSummary};
+/// let counts = ServeCounts { cycles: 3, published: 3, ..Default::default() };
+/// let line = ServeReport { counts, ..Default::default() }.to_json();
+/// assert!(line.contains(r#""cycles":3"#), "counts are top-level keys: {line}");
 /// let back: ServeSummary = serde_json::from_str(&line).unwrap();
-/// assert_eq!((back.cycles, back.published), (3, 3));
+/// assert_eq!((back.counts.cycles, back.counts.published), (3, 3));
 /// assert_eq!(back.frames.len(), 4, "every sensor, counted or not");
 /// ```
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ServeSummary {
-    /// Cycles run.
-    pub cycles: u64,
-    /// Detection frames published.
-    pub published: u64,
-    /// Cycles whose pipeline failed.
-    pub pipeline_errors: u64,
-    /// Published frames that missed the deadline.
-    pub deadline_misses: u64,
-    /// Cycle ticks more than one period late.
-    pub late_cycles: u64,
-    /// Advisories published.
-    pub advisories: u64,
-    /// Dead nodes found and cleaned up.
-    pub dead_nodes_cleaned: u64,
+    /// Cycles, publications and failures (flattened into the line).
+    #[serde(flatten)]
+    pub counts: ServeCounts,
     /// Frame counts by sensor.
     pub frames: BTreeMap<Sensor, SensorFrames>,
     /// Per-stage latency of the published cycles (`cycle`: the whole cycle).
@@ -215,7 +208,7 @@ fn ws_err<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> ServeErro
 /// }
 /// let cfg = ServeConfig { max_cycles: Some(10), ..ServeConfig::new(Transport::from_env(None)) };
 /// let report = serve(&cfg, &mut Nothing, &AtomicBool::new(false))?;
-/// assert_eq!(report.cycles, 10);
+/// assert_eq!(report.counts.cycles, 10);
 /// # Ok::<(), ecofusion_service::serve::ServeError>(())
 /// ```
 pub fn serve<P: Pipeline>(cfg: &ServeConfig, pipeline: &mut P, stop: &AtomicBool) -> Result<ServeReport, ServeError> {
@@ -309,12 +302,12 @@ pub fn serve_with<P: Pipeline>(
         let now = Instant::now();
         if now >= next_cycle {
             if now >= next_cycle + cfg.cycle {
-                report.late_cycles += 1;
+                report.counts.late_cycles += 1;
                 next_cycle = now + cfg.cycle;
             } else {
                 next_cycle += cfg.cycle;
             }
-            report.cycles += 1;
+            report.counts.cycles += 1;
             run_cycle(cfg, pipeline, monitor, &mut state, &mut policy, scene, &outputs, &mut report)?;
             // A driver that started since the last advisory gets it (history 1)
             // within a cycle, not at the next change.
@@ -323,23 +316,23 @@ pub fn serve_with<P: Pipeline>(
             if let Some(f) = counter_file.as_mut() {
                 f.write(&report.counters(&state));
             }
-            if cfg.max_cycles.is_some_and(|m| report.cycles >= m) {
+            if cfg.max_cycles.is_some_and(|m| report.counts.cycles >= m) {
                 break;
             }
         }
         if now.duration_since(last_cleanup) >= cfg.cleanup_every {
             last_cleanup = now;
-            report.dead_nodes_cleaned += cleanup_dead_nodes(&node);
+            report.counts.dead_nodes_cleaned += cleanup_dead_nodes(&node);
             detections.update_connections()?;
             traces.update_connections()?;
         }
         if now.duration_since(last_log) >= cfg.log_every {
             last_log = now;
             tracing::info!(
-                cycles = report.cycles,
-                published = report.published,
-                misses = report.deadline_misses,
-                errors = report.pipeline_errors,
+                cycles = report.counts.cycles,
+                published = report.counts.published,
+                misses = report.counts.deadline_misses,
+                errors = report.counts.pipeline_errors,
                 dropped = state.counters().dropped_all(),
                 "service counters"
             );
@@ -349,7 +342,7 @@ pub fn serve_with<P: Pipeline>(
     if let Some(f) = counter_file.as_mut() {
         f.write(&report.counters(&state));
     }
-    tracing::info!(cycles = report.cycles, published = report.published, "service loop stopped");
+    tracing::info!(cycles = report.counts.cycles, published = report.counts.published, "service loop stopped");
     Ok(report)
 }
 
@@ -373,7 +366,7 @@ fn run_cycle<P: Pipeline>(
 ) -> Result<(), ServeError> {
     let started = Instant::now();
     let now_ns = monotonic_ns();
-    let cycle = report.cycles;
+    let cycle = report.counts.cycles;
     let span = tracing::debug_span!("cycle", cycle);
     let _enter = span.enter();
     let gated = policy.gated_at(now_ns);
@@ -396,12 +389,12 @@ fn run_cycle<P: Pipeline>(
             frame.latency_ms = started.elapsed().as_secs_f32() * 1e3;
             frame.deadline_met = (Instant::now() <= input.deadline && out.overrun_stage().is_none()) as u32;
             outputs.detections.publish(&frame)?;
-            report.published += 1;
+            report.counts.published += 1;
             let mut trace = out.trace.to_wire(input.cycle);
             trace.publish_time_ns = monotonic_ns();
             outputs.traces.publish(&trace)?;
             if frame.deadline_met == 0 {
-                report.deadline_misses += 1;
+                report.counts.deadline_misses += 1;
                 tracing::warn!(
                     latency_ms = frame.latency_ms,
                     stage = out.overrun_stage().map(|s| s.to_string()),
@@ -413,7 +406,7 @@ fn run_cycle<P: Pipeline>(
             out.sensors_wanted.union(out.sensors_used)
         }
         Err(e) => {
-            report.pipeline_errors += 1;
+            report.counts.pipeline_errors += 1;
             tracing::warn!(error = %e, "pipeline cycle failed; nothing published");
             // Without a decision, keep every sensor measuring.
             SensorSet::ALL
@@ -425,7 +418,7 @@ fn run_cycle<P: Pipeline>(
     }
     if let Some(a) = policy.observe(monotonic_ns(), wanted) {
         outputs.advisory.publish(&a)?;
-        report.advisories += 1;
+        report.counts.advisories += 1;
         tracing::debug!(seq = a.sequence, gated = a.gated, probe = a.probe, "advisory");
     }
     Ok(())
