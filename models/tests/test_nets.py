@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from ecofusion_models.nets import (
@@ -9,7 +10,9 @@ from ecofusion_models.nets import (
     BRANCH_INPUTS,
     BRANCH_SENSORS,
     BRANCHES,
+    CAMERA_NATIVE_HW,
     FEATURES,
+    DetBranch,
     EcoFusionNet,
     NetConfig,
     NativeStem,
@@ -163,7 +166,31 @@ def test_heads_read_cells_fine_enough_for_cars_and_small_camera_boxes():
     bev = full.stem_geometry("radar")
     m_per_px = bev.region()[3] / bev.model_hw[1] * (100.0 / 576.0)
     assert m_per_px * bev.stride() <= 1.4
-    # camera: a 10 px tall box spans at least two cells of the finest level
-    cam = full.stem_geometry("camera")
-    native_px_per_cell = cam.native_hw[0] / cam.model_hw[0] * cam.stride()
-    assert 10.0 / native_px_per_cell >= 2.0
+    # camera: the heads read layer2 .. layer4, 8 native px per cell at the finest level, so a
+    # 16 px tall box spans two cells (a 10 px one 1.25: the stride-2 level that gave it 2.5
+    # starved the near objects, models/README.md "Quality")
+    cam = full.branch_geometry("camera_right")
+    assert cam.strides() == (4, 8, 16)
+    native_px_per_cell = CAMERA_NATIVE_HW[0] / cam.model_hw[0] * cam.strides()[0]
+    assert 16.0 / native_px_per_cell >= 2.0
+
+
+@pytest.mark.parametrize("branch", ["camera_right", "radar"])
+def test_anchor_grid_covers_the_whole_image_at_every_level(branch):
+    # torchvision's image // grid strides would leave the far quarter of the BEV crop, and
+    # the bottom rows of the camera image, without anchors on the finer levels
+    geo = NetConfig().branch_geometry(branch)
+    net = DetBranch(geo, width=8).eval()
+    h, w = geo.model_hw
+    with torch.no_grad():
+        fmap = net.backbone([torch.zeros(1, 8, -(-h // geo.stem_stride), -(-w // geo.stem_stride))])
+        anchors = net.rpn.anchor_generator(net._images(1), list(fmap.values()))[0]
+    start = 0
+    for level, stride in zip(fmap.values(), geo.strides()):
+        gh, gw = level.shape[-2:]
+        n = gh * gw * net.rpn.anchor_generator.num_anchors_per_location()[0]
+        a = anchors[start : start + n]
+        start += n
+        cx, cy = (a[:, 0] + a[:, 2]) / 2, (a[:, 1] + a[:, 3]) / 2
+        assert float(cx.max()) == (gw - 1) * stride and float(cy.max()) == (gh - 1) * stride
+        assert float(cx.max()) >= w - stride - 1 and float(cy.max()) >= h - stride - 1

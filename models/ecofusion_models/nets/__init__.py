@@ -80,10 +80,13 @@ class NetConfig:
     #: The BEV stems' native forward crop (:data:`ecofusion_models.preprocess.STEM_CROP`).
     bev_crop: tuple[int, int, int, int] | None = _pp.STEM_CROP["radar"]
     #: Anchor sizes per pyramid level (model px, finest level first). Camera levels sit at
-    #: stride 2, 4, 8, 16 of the half-resolution image (a 5 px tall box is a 10 px native one);
-    #: BEV levels at stride 4, 8, 16, 32 of 0.347 m/px (a car is about 13 x 5 px).
-    camera_anchors: tuple[tuple[int, ...], ...] = ((6, 12), (16, 24), (32, 48), (64, 128))
+    #: stride 4, 8, 16 of the half-resolution image (``layer2 .. layer4``: the stem's
+    #: stride-2 level is left out, see ``models/README.md``); BEV levels at stride 4, 8,
+    #: 16, 32 of 0.347 m/px (a car is about 13 x 5 px).
+    camera_anchors: tuple[tuple[int, ...], ...] = ((6, 12), (24, 48), (64, 128))
     bev_anchors: tuple[tuple[int, ...], ...] = ((6, 12), (16, 24), (32, 48), (64, 128))
+    #: The first pyramid level camera-frame branches read: 0 the stem's features, 1 ``layer2``.
+    camera_first_level: int = 1
     head_channels: int = 16
     representation: int = 128
     fpn_channels: int = 32
@@ -108,6 +111,9 @@ class NetConfig:
         def tup(v):
             return tuple(tup(x) for x in v) if isinstance(v, list) else v
 
+        d = dict(d)
+        # checkpoints from before the field existed read the camera stem's level too
+        d.setdefault("camera_first_level", 0)
         return NetConfig(**{k: tup(v) for k, v in d.items()})
 
     def stem_geometry(self, kind: str) -> StemGeometry:
@@ -129,7 +135,9 @@ class NetConfig:
         n = len(BRANCH_INPUTS[name])
         if BRANCH_FRAME[name] == "bev":
             return BranchGeometry(name, n, self.bev_hw, BEV_NATIVE_HW, self.bev_anchors, region=self.bev_crop, stem_stride=4)
-        return BranchGeometry(name, n, self.camera_hw, CAMERA_NATIVE_HW, self.camera_anchors, stem_stride=2)
+        return BranchGeometry(
+            name, n, self.camera_hw, CAMERA_NATIVE_HW, self.camera_anchors, stem_stride=2, first_level=self.camera_first_level
+        )
 
     def feature_shape(self, key: str) -> tuple[int, int, int, int]:
         """``[1, C, H, W]`` of feature ``key``."""

@@ -17,6 +17,7 @@ region at model resolution itself (:func:`targets_to_model`).
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -44,7 +45,9 @@ class BranchGeometry:
     boxes are reported in; ``region`` the native ``(top, left, height, width)`` its stems
     resized to ``model_hw`` (``None``: the whole frame); ``anchor_sizes`` are in
     model-resolution pixels, one tuple per feature-pyramid level (finest first), all of
-    one length; ``stem_stride`` is the stem's (model pixels per stem-feature cell).
+    one length; ``stem_stride`` is the stem's (model pixels per stem-feature cell);
+    ``first_level`` is where the pyramid starts: 0 at the stem's features, 1 at ``layer2``
+    (twice the stem's stride), so the heads read ``levels()`` maps from there on.
     """
 
     name: str
@@ -55,6 +58,7 @@ class BranchGeometry:
     aspect_ratios: tuple[float, ...] = (0.5, 1.0, 2.0)
     region: tuple[int, int, int, int] | None = None
     stem_stride: int = 4
+    first_level: int = 0
 
     def scale_xy(self) -> tuple[float, float]:
         """Native pixels per model pixel, (x, y)."""
@@ -71,8 +75,51 @@ class BranchGeometry:
         return self.region if self.region is not None else (0, 0, *self.native_hw)
 
     def levels(self) -> int:
-        """Feature-pyramid levels the heads read (stem stride, then x2, x4, x8)."""
+        """Feature-pyramid levels the heads read (from ``first_level`` on: stem stride, x2, x4, x8)."""
         return len(self.anchor_sizes)
+
+    def strides(self) -> tuple[int, ...]:
+        """Model pixels per cell of each level the heads read, finest first.
+
+        >>> BranchGeometry("camera_right", 1, (188, 336), (376, 672), ((6,), (24,), (64,)), stem_stride=2, first_level=1).strides()
+        (4, 8, 16)
+        """
+        return tuple(self.stem_stride * 2 ** (self.first_level + i) for i in range(self.levels()))
+
+
+class GridAnchorGenerator(AnchorGenerator):
+    """torchvision's ``AnchorGenerator`` with each level's stride the power of two it is.
+
+    torchvision derives a level's stride as ``image // grid``, which is wrong wherever the
+    image is not a multiple of it: a 188-row camera image gives vertical strides 4, 7, 15
+    for levels at 4, 8, 16, and the 202 px BEV crop gives 3, 7, 15, 28 for 4 .. 32, so the
+    anchor grid covers only three quarters of the image and leaves the far edge without
+    small anchors. Rounding ``image / grid`` to a power of two (as ``MultiScaleRoIAlign``
+    does for its scales) puts every anchor over the cell whose features predict it.
+
+    >>> g = GridAnchorGenerator(((8,),), ((1.0,),))
+    >>> from types import SimpleNamespace as NS
+    >>> a = g(NS(tensors=torch.zeros(1, 1, 202, 202), image_sizes=[(202, 202)]), [torch.zeros(1, 1, 51, 51)])[0]
+    >>> float(a[:, 0].max() + 4)
+    200.0
+    """
+
+    def forward(self, image_list, feature_maps: list[torch.Tensor]) -> list[torch.Tensor]:
+        image_size = image_list.tensors.shape[-2:]
+        device = feature_maps[0].device
+        grid_sizes = [f.shape[-2:] for f in feature_maps]
+        strides = [
+            [torch.tensor(_pow2(int(image_size[d]) / int(g[d])), dtype=torch.int64, device=device) for d in (0, 1)]
+            for g in grid_sizes
+        ]
+        self.set_cell_anchors(feature_maps[0].dtype, device)
+        per_level = self.grid_anchors(grid_sizes, strides)
+        return [torch.cat(per_level) for _ in range(len(image_list.image_sizes))]
+
+
+def _pow2(ratio: float) -> int:
+    """The power of two nearest to ``ratio`` on a log scale."""
+    return int(2 ** round(math.log2(ratio)))
 
 
 #: A target box keeps a training target when at least this share of its area lies in
@@ -121,10 +168,12 @@ class BoxHead(nn.Module):
 class DetBranch(nn.Module):
     """One EcoFusion branch: ResNet-18 ``layer2 .. layer4``, a feature pyramid, Faster R-CNN heads.
 
-    The pyramid (``torchvision.ops.FeaturePyramidNetwork``) runs over the stem's features
-    and ``layer2 .. layer4`` (or the first ``geometry.levels()`` of them), so the RPN and
-    the RoI heads read the stem's own resolution for small objects (1.39 m per cell in
-    BEV, 4 native px in the camera) and the deeper levels for large ones.
+    The pyramid (``torchvision.ops.FeaturePyramidNetwork``) runs over ``geometry.levels()``
+    of the stem's features and ``layer2 .. layer4``, starting at ``geometry.first_level``:
+    BEV branches read the stem's own resolution for small objects (1.39 m per cell) and
+    the deeper levels for large ones; camera branches start at ``layer2`` (8 native px
+    per cell), because a stride-2 level's saturated objectness fills the RPN's proposal
+    budget and starves the near objects (``models/README.md``).
     """
 
     def __init__(
@@ -147,16 +196,19 @@ class DetBranch(nn.Module):
                 nn.ReLU(inplace=True),
             )
         n_levels = geometry.levels()
-        if not 1 <= n_levels <= 4:
-            raise ValueError(f"branch {geometry.name}: {n_levels} pyramid levels, expected 1 to 4")
+        first = geometry.first_level
+        if not (first >= 0 and 1 <= n_levels and first + n_levels <= 4):
+            raise ValueError(
+                f"branch {geometry.name}: {n_levels} pyramid levels from level {first}, expected 1 to 4 levels ending by level 3"
+            )
         self.layer2 = make_layer(width, 2 * width, stride=2)
         self.layer3 = make_layer(2 * width, 4 * width, stride=2)
         self.layer4 = make_layer(4 * width, 8 * width, stride=2)
         init_weights(self)
-        chans = [width, 2 * width, 4 * width, 8 * width][:n_levels]
+        chans = [width, 2 * width, 4 * width, 8 * width][first : first + n_levels]
         self.fpn = FeaturePyramidNetwork(chans, fpn_channels)
         self._names = [str(i) for i in range(n_levels)]
-        anchors = AnchorGenerator(sizes=tuple(tuple(a) for a in geometry.anchor_sizes), aspect_ratios=(tuple(geometry.aspect_ratios),) * n_levels)
+        anchors = GridAnchorGenerator(sizes=tuple(tuple(a) for a in geometry.anchor_sizes), aspect_ratios=(tuple(geometry.aspect_ratios),) * n_levels)
         self.rpn = RegionProposalNetwork(
             anchors,
             RPNHead(fpn_channels, anchors.num_anchors_per_location()[0]),
@@ -199,10 +251,11 @@ class DetBranch(nn.Module):
     def backbone(self, feats: list[torch.Tensor]) -> "OrderedDict[str, torch.Tensor]":
         """Stem features -> the pyramid the heads read, finest level first (``"0"``, ``"1"``, ...)."""
         x = feats[0] if self.fuse is None else self.fuse(torch.cat(feats, dim=1))
+        first = self.geometry.first_level
         levels = [x]
-        for layer in (self.layer2, self.layer3, self.layer4)[: len(self._names) - 1]:
+        for layer in (self.layer2, self.layer3, self.layer4)[: first + len(self._names) - 1]:
             levels.append(layer(levels[-1]))
-        return self.fpn(OrderedDict(zip(self._names, levels)))
+        return self.fpn(OrderedDict(zip(self._names, levels[first:])))
 
     def _images(self, batch: int) -> SimpleNamespace:
         h, w = self.geometry.model_hw

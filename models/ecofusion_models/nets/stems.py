@@ -1,9 +1,9 @@
 """Stems: ResNet-18 ``conv1 .. layer1`` per sensor modality.
 
 The camera-frame stems (camera, lidar forward image) leave out ResNet's max-pool, so
-their features sit at stride 2 of the half-resolution image: 4 native pixels per cell,
-where a 10 px tall camera box spans 2.5 cells. The BEV stems keep it: stride 4 of the
-0.347 m/px forward crop is 1.39 m per cell.
+their features sit at stride 2 of the half-resolution image (4 native pixels per cell)
+and the branches' ``layer2``, the finest level their heads read, at 8. The BEV stems
+keep it: stride 4 of the 0.347 m/px forward crop is 1.39 m per cell.
 
 Training runs :meth:`Stem.forward` on the preprocessed cache (already resized and
 normalised). Export wraps the stem in :class:`NativeStem`, which takes the sensor's
