@@ -113,7 +113,7 @@ impl Binaries {
     /// integration tests' helper does.
     pub fn build() -> Self {
         Binaries {
-            service: binary("ecofusion-service", "ecofusion"),
+            service: binary("ecofusion-cli", "ecofusion"),
             driver: binary("ecofusion-drivers", "ecofusion-driver"),
             sim: binary("ecofusion-drivers", "ecofusion-sim"),
         }

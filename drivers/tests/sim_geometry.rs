@@ -5,12 +5,12 @@
 mod common;
 
 use common::TempDir;
-use ecofusion_drivers::radiate::Sequence;
 use ecofusion_drivers::sim::camera::{CameraRig, render_camera};
 use ecofusion_drivers::sim::rng::Rng64;
 use ecofusion_drivers::sim::weather::Degradation;
 use ecofusion_drivers::sim::world::{Layout, World};
 use ecofusion_drivers::sim::{SENSOR_CLOCK_LAG_NS, SimConfig, bev_box, generate};
+use ecofusion_radiate::Sequence;
 use ecofusion_types::calib::{self, Camera};
 use ecofusion_types::{SceneKind, Sensor};
 

@@ -21,7 +21,7 @@ RADIATE's synchronisation pairs with it give (``docs/ground-truth.md``):
   at night is that sensor's loss.
 
 The Rust reader implements the same rules
-(``drivers/src/radiate/ground_truth.rs``); both pass the shared vectors in
+(``radiate/src/ground_truth.rs``); both pass the shared vectors in
 ``models/testvectors/camera_truth.json``.
 
 >>> car = {"id": 1, "class_name": "car", "position": [570.0, 430.0, 11.0, 25.0], "rotation": 0.0}

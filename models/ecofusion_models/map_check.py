@@ -3,7 +3,7 @@
 The reference is the PyPI package ``mean-average-precision`` (2024.1.5.0,
 ``MeanAveragePrecision2d``: VOC "greedy" matching, difficult boxes ignored,
 all-point AP when no recall thresholds are given). Its conventions differ
-from ours (``service/src/eval/map.rs``, :func:`ecofusion_models.evaluate.voc_map`)
+from ours (``eval/src/map.rs``, :func:`ecofusion_models.evaluate.voc_map`)
 in three places, each bridged here without touching its algorithm:
 
 * IoU with the +1-pixel convention: boxes go in as ``[x1, y1, x2 - 1, y2 - 1]``,

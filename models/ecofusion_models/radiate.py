@@ -1,6 +1,6 @@
 """Reader for sequences in the RADIATE layout (real RADIATE and the simulator's
 output), with the same semantics as the Rust reader
-(``drivers/src/radiate/``): numpy and pillow only.
+(``radiate/src/``): numpy and pillow only.
 
 Layout (docs/design.md §7): ``Navtech_Cartesian/%06d.png`` (1152x1152 Gray8),
 ``zed_left/`` and ``zed_right/`` (672x376 RGB8), ``velo_lidar/%06d.csv``
@@ -20,12 +20,12 @@ Semantics shared with Rust:
   fine, shorter ones mean the object is absent.
 - ``sync(n)``: per sensor, the existing frame nearest ``t - offset`` (camera
   and lidar 0.25 s, radar 0; ties to the earlier frame).
-- ``difficult``: the rules of ``drivers/src/radiate/truth.rs`` (constants below).
+- ``difficult``: the rules of ``radiate/src/truth.rs`` (constants below).
 - Errors are :class:`ReadError` naming the file and, where the format has
   lines, the line.
 
 >>> from pathlib import Path
->>> seq = Sequence(Path(__file__).resolve().parents[2] / "drivers/testdata/radiate/fog_6_0")
+>>> seq = Sequence(Path(__file__).resolve().parents[2] / "radiate/testdata/fog_6_0")
 >>> [f.index for f in seq.frames("radar")]
 [1, 3]
 >>> seq.sync(1).get("lidar").index

@@ -630,7 +630,7 @@ def camera_truth_vectors() -> dict:
     return {
         "description": (
             "RADIATE's right-camera ground truth (models/ecofusion_models/groundtruth.py, "
-            "drivers/src/radiate/ground_truth.rs). annotated: one radar frame's annotations (position [x, y, w, h] "
+            "radiate/src/ground_truth.rs). annotated: one radar frame's annotations (position [x, y, w, h] "
             "radar px, rotation degrees); camera_truth: the synchronised right-camera frame's sensor truth (bbox "
             "[x1, y1, x2, y2] px, visible_fraction), null for real RADIATE; expected: boxes in order (annotated "
             "objects projected with the class height, then objects only the camera truth holds), label 1..8, "

@@ -2,7 +2,7 @@
 
 The first tests replace the reader by an in-memory sequence with the reader's
 API, to pin dataset.py's own rules; the last ones run on files through the
-project's reader: the hand-made RADIATE fixture in drivers/testdata, and two
+project's reader: the hand-made RADIATE fixture in radiate/testdata, and two
 short simulated sequences when an ecofusion-sim binary is built (skipped
 otherwise).
 """
@@ -264,14 +264,14 @@ import subprocess
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-FIXTURE = REPO / "drivers" / "testdata" / "radiate" / "fog_6_0"
+FIXTURE = REPO / "radiate" / "testdata" / "fog_6_0"
 
 
 def test_fixture_sequence_through_the_reader():
     from ecofusion_models import radiate
 
     if not FIXTURE.is_dir():
-        pytest.skip("drivers/testdata fixture not in this checkout")
+        pytest.skip("radiate/testdata fixture not in this checkout")
     seq = radiate.Sequence(FIXTURE)
     samples = list(ds.iter_samples(FIXTURE))
     assert [s.radar_index for s in samples] == [f.index for f in seq.frames("radar")]

@@ -10,10 +10,10 @@
 //!   → [`branches`] → [`fuse`], under the [`deadline`] watchdog, costed by
 //!   [`energy`], on models loaded by [`pack`] into the ONNX Runtime of
 //!   [`runtime`].
-//! * [`eval`]: the paper's tables and figures, through the same stages.
-//! * [`snapshot`]: one cycle of [`ecofusion`] on one recorded frame,
-//!   rendered as a PNG (camera with fused boxes, radar BEV with the BEV
-//!   branches' boxes).
+//!
+//! This crate is the hot path only: it links neither the simulator, the
+//! RADIATE reader nor plotting. Evaluation and snapshots (`ecofusion-eval`)
+//! and the `ecofusion` binary (`ecofusion-cli`) build on it.
 
 pub mod advisory;
 pub mod branches;
@@ -22,7 +22,6 @@ pub mod defaults;
 pub mod echo;
 pub mod ecofusion;
 pub mod energy;
-pub mod eval;
 pub mod fuse;
 pub mod gate;
 pub mod ingest;
@@ -32,7 +31,6 @@ pub mod pipeline;
 pub mod raster;
 pub mod runtime;
 pub mod serve;
-pub mod snapshot;
 pub mod stems;
 #[cfg(test)]
 mod testvectors;

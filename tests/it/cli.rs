@@ -13,7 +13,7 @@ use std::time::Duration;
 
 #[test]
 fn serve_without_pack_exits_nonzero_naming_path_and_fix() {
-    let bin = binary("ecofusion-service", "ecofusion");
+    let bin = binary("ecofusion-cli", "ecofusion");
     let dir = std::env::temp_dir().join(format!("ecofusion-no-pack-{}", std::process::id()));
     let out = Command::new(&bin).args(["serve", "--pack"]).arg(&dir).output().unwrap();
     assert!(!out.status.success());
@@ -26,7 +26,7 @@ fn serve_without_pack_exits_nonzero_naming_path_and_fix() {
 #[test]
 fn echo_prints_json_lines() {
     let mut sys = System::new("echo");
-    let bin = binary("ecofusion-service", "ecofusion");
+    let bin = binary("ecofusion-cli", "ecofusion");
     {
         let node = sys.transport.node("pub").unwrap();
         let names = sys.transport.names();

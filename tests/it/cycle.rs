@@ -162,7 +162,12 @@ fn deadline_misses_and_failures_are_counted_and_sources_carried() {
     // The monitor saw every published cycle (a failed one has no output), the late ones among them,
     // and so did the report's own stage statistics.
     assert_eq!(seen.cycles, report.counts.published);
-    assert!(seen.late >= report.counts.deadline_misses, "{} late seen, {} misses", seen.late, report.counts.deadline_misses);
+    assert!(
+        seen.late >= report.counts.deadline_misses,
+        "{} late seen, {} misses",
+        seen.late,
+        report.counts.deadline_misses
+    );
     assert_eq!(report.stages.cycles(), report.counts.published);
     // The trace topic: one per published cycle, the same cycle numbers, the
     // pipeline's stages in order, its decision, and the overrun of the late ones.

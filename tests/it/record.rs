@@ -212,7 +212,7 @@ fn check_messages(rec: &Recording) -> HashMap<String, BTreeSet<u64>> {
 #[test]
 fn recording_of_a_running_system_reads_back_with_foxglove_schemas() {
     let mut sys = System::new("rec");
-    let ecofusion = binary("ecofusion-service", "ecofusion");
+    let ecofusion = binary("ecofusion-cli", "ecofusion");
     let driver = binary("ecofusion-drivers", "ecofusion-driver");
     let seq = fixture_sequence(env!("CARGO_TARGET_TMPDIR"));
     let out = sys.root.join("drive.mcap");
@@ -326,7 +326,7 @@ fn recording_of_a_running_system_reads_back_with_foxglove_schemas() {
 #[test]
 fn recordings_ended_by_sigint_seconds_or_kill9_stay_readable() {
     let mut sys = System::new("recint");
-    let ecofusion = binary("ecofusion-service", "ecofusion");
+    let ecofusion = binary("ecofusion-cli", "ecofusion");
     let driver = binary("ecofusion-drivers", "ecofusion-driver");
     let seq = fixture_sequence(env!("CARGO_TARGET_TMPDIR"));
     {
@@ -398,7 +398,7 @@ fn recordings_ended_by_sigint_seconds_or_kill9_stay_readable() {
 #[test]
 fn recorder_keeps_a_frame_slot_for_the_service_and_never_slows_a_driver() {
     let mut sys = System::new("recslot");
-    let ecofusion = binary("ecofusion-service", "ecofusion");
+    let ecofusion = binary("ecofusion-cli", "ecofusion");
     let driver = binary("ecofusion-drivers", "ecofusion-driver");
     let seq = fixture_sequence(env!("CARGO_TARGET_TMPDIR"));
     {

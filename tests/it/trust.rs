@@ -35,7 +35,7 @@ fn a_running_system_is_owner_only() {
     let mut sys = System::new("trust");
     let service = binary("ecofusion-tests", "ecofusion-test-service");
     let driver = binary("ecofusion-drivers", "ecofusion-driver");
-    let ecofusion = binary("ecofusion-service", "ecofusion");
+    let ecofusion = binary("ecofusion-cli", "ecofusion");
     let seq = fixture_sequence(env!("CARGO_TARGET_TMPDIR"));
     sys.spawn("service", &service, &["--want", "all"]);
     sys.spawn("radar", &driver, &["--sensor", "radar", "--sequence", seq.to_str().unwrap(), "--loop"]);

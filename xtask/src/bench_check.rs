@@ -197,7 +197,7 @@ pub fn bench_check(ws: &Workspace, a: &BenchCheckArgs) -> Result<()> {
             "build",
             "--release",
             "-p",
-            "ecofusion-service",
+            "ecofusion-cli",
             "--bin",
             "ecofusion",
             "-p",

@@ -115,7 +115,7 @@ fn main() -> ExitCode {
             sim::generate_dataset(&out, sequences_per_scene, seconds, seed, cli.threads)
                 .map(|all| println!("{} sequences written under {}", all.len(), out.display()))
         }
-        Cmd::Inspect { seq } => ecofusion_drivers::radiate::Sequence::open(&seq)
+        Cmd::Inspect { seq } => ecofusion_radiate::Sequence::open(&seq)
             .map(|s| println!("{}", s.summary_json()))
             .map_err(sim::SimError::from),
         Cmd::ContactSheet { out, data, seed } => match data {

@@ -14,8 +14,8 @@
 //! its schedule, its advisories and its status, but its frames are lost
 //! (counted as `frames_muted`), as with a cable or a sensor that hangs.
 
-use crate::radiate::{FrameShape, ReadError, Sequence};
 use ecofusion_client::{ClientError, ContextPublisher, SensorPublisher, Transport};
+use ecofusion_radiate::{FrameShape, ReadError, Sequence};
 use ecofusion_types::{DrivingContext, Sensor, monotonic_ns};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -229,7 +229,7 @@ pub fn replay_sensor_muted(
 /// frame does not fit the sensor's declared geometry (logged, not sent).
 fn publish_frame(
     seq: &Sequence,
-    frame: &crate::radiate::FrameRef,
+    frame: &ecofusion_radiate::FrameRef,
     publisher: &mut SensorPublisher,
     scratch: &mut [u8],
     max_len: usize,

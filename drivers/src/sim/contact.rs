@@ -9,7 +9,7 @@ use super::rng::Rng64;
 use super::weather::Degradation;
 use super::world::{Layout, World};
 use super::{SimError, bev_box, write_png_with};
-use crate::radiate::{FrameShape, Sequence};
+use ecofusion_radiate::{FrameShape, Sequence};
 use ecofusion_types::calib::{self, Camera, GROUND_Z_M, RADAR_CENTRE_PX, RADAR_M_PER_PX};
 use ecofusion_types::{LidarPoint, SceneKind, Sensor};
 use std::path::Path;

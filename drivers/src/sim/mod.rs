@@ -30,11 +30,11 @@ pub mod rng;
 pub mod weather;
 pub mod world;
 
-use crate::radiate::{
-    self, BevBox, FrameTruth, ObjectTruth, SENSOR_TRUTH_FILE, SENSOR_TRUTH_FORMAT, SENSOR_TRUTH_VERSION,
+use camera::CameraRig;
+use ecofusion_radiate::{
+    self as radiate, BevBox, FrameTruth, ObjectTruth, SENSOR_TRUTH_FILE, SENSOR_TRUTH_FORMAT, SENSOR_TRUTH_VERSION,
     SensorTruthFile, Track,
 };
-use camera::CameraRig;
 use ecofusion_types::calib::{self, Camera, RADAR_M_PER_PX, RADAR_SIZE_PX};
 use ecofusion_types::{SceneKind, Sensor};
 use lidar::LidarRig;

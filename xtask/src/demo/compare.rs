@@ -4,7 +4,7 @@
 //! marked "too few to decide" when their samples cannot tell agreement from
 //! disagreement.
 //!
-//! Eval's side is its `report.json` (`service/src/eval/report.rs`):
+//! Eval's side is its `report.json` (`eval/src/report.rs`):
 //! `per_scene` rows of the demo's setting with clock gating replayed
 //! (`clock_gating`: Table 4's method, the closest eval comes to a live
 //! run) and the `late fusion` row for the energy baseline.
@@ -88,10 +88,10 @@
 use super::stats::{Cycle, SensorLedger, Window, branch_names};
 use super::truth::RunningMap;
 use crate::{Error, Result};
+use ecofusion_eval::Report;
+use ecofusion_eval::report::SceneRow;
+use ecofusion_eval::tables::GatedMetrics;
 use ecofusion_service::advisory::AdvisoryConfig;
-use ecofusion_service::eval::Report;
-use ecofusion_service::eval::report::SceneRow;
-use ecofusion_service::eval::tables::GatedMetrics;
 use ecofusion_types::{SceneKind, Sensor};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -707,7 +707,7 @@ pub fn read_report(dir: &Path) -> Result<Report> {
 mod tests {
     use super::super::truth::{FrameKey, Scored};
     use super::*;
-    use ecofusion_service::eval::tables::Metrics;
+    use ecofusion_eval::tables::Metrics;
     use ecofusion_service::fuse::BoxDet;
     use ecofusion_service::fuse::loss::GroundTruth;
     use ecofusion_types::{Branch, BranchSet, SensorSet};

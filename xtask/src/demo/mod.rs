@@ -17,8 +17,8 @@ use crate::cmd::{self, say};
 use crate::{Error, Result, Workspace, io_err, setup};
 use drive::Leg;
 use ecofusion_client::{NAMESPACE_ENV, PREFIX_ENV, ROOT_ENV, Transport, read_counters};
+use ecofusion_eval::report::SceneRow;
 use ecofusion_service::energy::CostModel;
-use ecofusion_service::eval::report::SceneRow;
 use ecofusion_service::gate::GateKind;
 use ecofusion_types::counters::ServiceCounters;
 use ecofusion_types::manifest::{Manifest, StemKind};
@@ -174,7 +174,7 @@ pub fn build(ws: &Workspace) -> Result<Binaries> {
             "build",
             "--release",
             "-p",
-            "ecofusion-service",
+            "ecofusion-cli",
             "-p",
             "ecofusion-drivers",
             "--bins",
@@ -199,7 +199,7 @@ pub fn find_binaries(ws: &Workspace) -> Result<Binaries> {
         }
     };
     Ok(Binaries {
-        ecofusion: find("ecofusion", "ecofusion-service")?,
+        ecofusion: find("ecofusion", "ecofusion-cli")?,
         driver: find("ecofusion-driver", "ecofusion-drivers")?,
         sim: find("ecofusion-sim", "ecofusion-drivers")?,
     })

@@ -1,7 +1,7 @@
 //! The running mAP of the demo: each published cycle matched to the frame
 //! its detections were computed from, scored against RADIATE's camera-frame
 //! ground truth with the service's own VOC mAP
-//! ([`ecofusion_service::eval::map::voc_map`]). Ground truth is read as
+//! ([`ecofusion_eval::map::voc_map`]). Ground truth is read as
 //! `ecofusion eval` reads it ([`camera_ground_truth`]: a radar frame's
 //! annotations projected into the right-camera frame RADIATE's sync pairs
 //! with it; the simulator's sensor truth only adds `difficult`), so only
@@ -21,9 +21,9 @@
 use super::drive::Leg;
 use super::stats::Cycle;
 use crate::{Error, Result};
-use ecofusion_drivers::radiate::Sequence;
-use ecofusion_service::eval::cache::camera_ground_truth;
-use ecofusion_service::eval::map::{ImageDets, voc_map};
+use ecofusion_eval::cache::camera_ground_truth;
+use ecofusion_eval::map::{ImageDets, voc_map};
+use ecofusion_radiate::Sequence;
 use ecofusion_service::fuse::BoxDet;
 use ecofusion_service::fuse::loss::GroundTruth;
 use ecofusion_types::{SceneKind, Sensor};

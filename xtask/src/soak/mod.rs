@@ -196,7 +196,7 @@ fn build(ws: &Workspace, build: bool) -> Result<Bins> {
                 "build",
                 "--release",
                 "-p",
-                "ecofusion-service",
+                "ecofusion-cli",
                 "-p",
                 "ecofusion-drivers",
                 "-p",
@@ -1130,7 +1130,7 @@ pub fn fuzz(ws: &Workspace, cases: u64) -> Result<()> {
         ("ecofusion-types", "decode_props"),
         ("ecofusion-client", "advisory_props"),
         ("ecofusion-service", "decoder_props"),
-        ("ecofusion-drivers", "decoder_props"),
+        ("ecofusion-radiate", "decoder_props"),
     ] {
         cmd::run(
             "soak fuzz",

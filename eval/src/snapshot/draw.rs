@@ -5,7 +5,7 @@
 //! canvas is clipped; no coordinate (huge, negative, NaN) panics.
 //!
 //! ```
-//! use ecofusion_service::snapshot::draw::{Canvas, Stroke};
+//! use ecofusion_eval::snapshot::draw::{Canvas, Stroke};
 //! let mut c = Canvas::new(8, 6, [0, 0, 0]);
 //! c.rect([1.0, 1.0, 4.0, 3.0], &Stroke::solid([255, 0, 0], 1));
 //! assert_eq!(c.pixel(1, 1), Some([255, 0, 0]));
@@ -67,7 +67,7 @@ impl Stroke {
 /// Blends `c` over `base` with opacity `alpha` in [0, 1].
 ///
 /// ```
-/// use ecofusion_service::snapshot::draw::blend;
+/// use ecofusion_eval::snapshot::draw::blend;
 /// assert_eq!(blend([100, 0, 255], [200, 255, 255], 0.5), [150, 128, 255]);
 /// ```
 pub fn blend(base: Rgb, c: Rgb, alpha: f32) -> Rgb {

@@ -1,18 +1,25 @@
-//! Evaluation: the paper's Tables 2-4 and Figures 4-5 on a RADIATE-layout
-//! dataset (`ecofusion eval`).
+//! Evaluation and rendering of the EcoFusion service on recorded data, kept
+//! apart from the serving crate (`ecofusion-service`) so that the service links
+//! neither the RADIATE reader, the simulator nor the plotting stack.
+//!
+//! * this crate's root and [`cache`], [`map`], [`plot`], [`report`], [`tables`]:
+//!   the paper's Tables 2-4 and Figures 4-5 on a RADIATE-layout dataset
+//!   (`ecofusion eval`);
+//! * [`snapshot`]: one cycle on one recorded frame, rendered as a PNG
+//!   (`ecofusion snapshot`).
 //!
 //! One pass over the test frames runs every stem, branch and learned gate
 //! once per frame through the service's own stages and caches their outputs
 //! ([`cache`]); every configuration, gate, λ_E and γ is then evaluated by
-//! re-running only the service's decision ([`crate::optimize`]) and the
+//! re-running only the service's decision ([`ecofusion_service::optimize`]) and the
 //! cached fusion ([`tables`]). Clock gating replays the service's
-//! [`crate::advisory::AdvisoryPolicy`] over each sequence's cycles. The
+//! [`ecofusion_service::advisory::AdvisoryPolicy`] over each sequence's cycles. The
 //! outputs are `report.json` (stable keys), `report.md` and the figures
 //! ([`plot`], PNG and SVG).
 //!
 //! Metrics: mAP@0.5 in the right-camera frame, PASCAL VOC all-point, difficult
 //! boxes ignored ([`map`]); mean fusion loss (docs/design.md §5,
-//! [`crate::fuse::loss`]); compute energy from the pack's `px2` profile (and
+//! [`ecofusion_service::fuse::loss`]); compute energy from the pack's `px2` profile (and
 //! `host`, if the pack has one); latency both profiled (px2) and measured on
 //! this host during the run (median per model).
 
@@ -20,9 +27,10 @@ pub mod cache;
 pub mod map;
 pub mod plot;
 pub mod report;
+pub mod snapshot;
 pub mod tables;
 
-use crate::ecofusion::PipelineError;
+use ecofusion_service::ecofusion::PipelineError;
 use std::path::PathBuf;
 
 /// `ecofusion eval` arguments.
@@ -41,7 +49,7 @@ pub struct EvalArgs {
     #[arg(long, default_value = "test")]
     pub split: String,
     /// γ of the EcoFusion rows.
-    #[arg(long, default_value_t = crate::defaults::GAMMA)]
+    #[arg(long, default_value_t = ecofusion_service::defaults::GAMMA)]
     pub gamma: f64,
     /// Intra-op threads (default: the cores).
     #[arg(long)]

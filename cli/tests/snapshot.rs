@@ -4,17 +4,17 @@
 //! bad input (frame index, pack, sequence) failing with a message that names
 //! the path or index and the fix.
 
-use ecofusion_service::snapshot::render::branch_colour;
+use ecofusion_eval::snapshot::render::branch_colour;
 use ecofusion_types::Branch;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn tiny_pack() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny-pack")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../service/tests/fixtures/tiny-pack")
 }
 
 fn fixture_data() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../drivers/testdata/radiate")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../radiate/testdata")
 }
 
 fn temp_dir(tag: &str) -> PathBuf {

@@ -31,9 +31,9 @@ enum Command {
     /// Measure every stem and branch of a pack on this host; writes a `host` energy profile.
     Profile(ecofusion_service::ecofusion::cli::ProfileArgs),
     /// Evaluate a pack on a dataset: the paper's tables and figures (report.json, report.md, PNG/SVG).
-    Eval(ecofusion_service::eval::EvalArgs),
+    Eval(ecofusion_eval::EvalArgs),
     /// Render one cycle on one recorded frame as a PNG: camera with fused boxes, radar BEV with BEV boxes.
-    Snapshot(ecofusion_service::snapshot::SnapshotArgs),
+    Snapshot(ecofusion_eval::snapshot::SnapshotArgs),
     /// Record a running system to an MCAP file Foxglove opens (frames, boxes, decisions, advisory, status).
     Record(RecordArgs),
 }
@@ -186,8 +186,8 @@ fn run_profile(a: ecofusion_service::ecofusion::cli::ProfileArgs) -> ExitCode {
     finish(ecofusion_service::ecofusion::cli::run_profile(&a), |path| path.display().to_string())
 }
 
-fn run_eval(a: ecofusion_service::eval::EvalArgs) -> ExitCode {
-    match ecofusion_service::eval::run(&a) {
+fn run_eval(a: ecofusion_eval::EvalArgs) -> ExitCode {
+    match ecofusion_eval::run(&a) {
         Ok(r) => {
             println!("{}", a.out.join("report.md").display());
             if !(r.bar.map_met && r.bar.energy_met && r.bar.gating_met) {
@@ -234,8 +234,8 @@ fn run_record(a: RecordArgs) -> ExitCode {
     finish(record(&Transport::from_env(a.namespace.as_deref()), &cfg, &stop), |report| report.to_json().to_string())
 }
 
-fn run_snapshot(a: ecofusion_service::snapshot::SnapshotArgs) -> ExitCode {
-    use ecofusion_service::snapshot::{SnapshotError, run};
+fn run_snapshot(a: ecofusion_eval::snapshot::SnapshotArgs) -> ExitCode {
+    use ecofusion_eval::snapshot::{SnapshotError, run};
     match run(&a) {
         Ok(summary) => {
             println!("{}", summary.to_json());

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::Command;
 
 fn tiny_pack_copy(tag: &str) -> PathBuf {
-    let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny-pack");
+    let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../service/tests/fixtures/tiny-pack");
     let dir = std::env::temp_dir().join(format!("ecofusion-provider-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     for e in std::fs::read_dir(&src).unwrap() {

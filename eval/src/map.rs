@@ -3,7 +3,7 @@
 //! * Per class, detections of all images are ranked by descending score
 //!   (ties: earlier image, then earlier detection). Each is matched to the
 //!   ground truth of its image and class with the highest IoU (continuous,
-//!   no +1 pixel, as [`crate::fuse::iou`]). IoU ≥ the threshold and that box
+//!   no +1 pixel, as [`ecofusion_service::fuse::iou`]). IoU ≥ the threshold and that box
 //!   not yet taken: true positive; taken already, or IoU below: false
 //!   positive; best match *difficult*: ignored (neither), as VOC does.
 //! * AP is the **all-point** interpolated area under the precision-recall
@@ -16,7 +16,7 @@
 //!   ground-truth box (a class absent from the data has no AP).
 //!
 //! ```
-//! use ecofusion_service::eval::map::{voc_map, ImageDets};
+//! use ecofusion_eval::map::{voc_map, ImageDets};
 //! use ecofusion_service::fuse::{BoxDet, loss::GroundTruth};
 //! let gt = vec![GroundTruth { bbox: [0.0, 0.0, 10.0, 10.0], label: 1, difficult: false }];
 //! let hit = vec![BoxDet { bbox: [0.0, 0.0, 10.0, 9.0], score: 0.9, label: 1 }];
@@ -24,8 +24,8 @@
 //! assert_eq!(m.map, Some(1.0));
 //! ```
 
-use crate::fuse::loss::GroundTruth;
-use crate::fuse::{BoxDet, iou};
+use ecofusion_service::fuse::loss::GroundTruth;
+use ecofusion_service::fuse::{BoxDet, iou};
 use serde::Serialize;
 use std::collections::BTreeMap;
 

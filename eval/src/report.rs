@@ -4,15 +4,15 @@
 use super::cache::FrameCache;
 use super::tables::{self, EvalSetup, FrameRecord, GatingRow, Metrics, Setting};
 use super::{EvalArgs, EvalError, plot};
-use crate::advisory::AdvisoryConfig;
-use crate::ecofusion::{PipelineError, late_fusion};
-use crate::energy::CostModel;
-use crate::fuse::wbf::WbfParams;
-use crate::gate::GateKind;
-use crate::optimize::OptimizeParams;
-use crate::pack::ModelPack;
-use crate::runtime::{ExecutionProvider, Runtime, RuntimeConfig};
-use ecofusion_drivers::radiate::Sequence;
+use ecofusion_radiate::Sequence;
+use ecofusion_service::advisory::AdvisoryConfig;
+use ecofusion_service::ecofusion::{PipelineError, late_fusion};
+use ecofusion_service::energy::CostModel;
+use ecofusion_service::fuse::wbf::WbfParams;
+use ecofusion_service::gate::GateKind;
+use ecofusion_service::optimize::OptimizeParams;
+use ecofusion_service::pack::ModelPack;
+use ecofusion_service::runtime::{ExecutionProvider, Runtime, RuntimeConfig};
 use ecofusion_types::{Branch, BranchSet, Sensor};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -266,7 +266,8 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
         }
     }
     let late = index(late_fusion())?;
-    let eco = Setting::Gate(GateKind::Attention, OptimizeParams { gamma, lambda_e: crate::defaults::LAMBDA_E });
+    let eco =
+        Setting::Gate(GateKind::Attention, OptimizeParams { gamma, lambda_e: ecofusion_service::defaults::LAMBDA_E });
     let t4 = tables::clock_gating(setup, frames, eco, late, AdvisoryConfig::default());
     let mut fig4 = Vec::new();
     for g in GATES {

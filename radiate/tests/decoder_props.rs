@@ -6,8 +6,8 @@
 //! Cases: proptest's default (256 per property) in `cargo xtask test`; the
 //! long run sets `PROPTEST_CASES=100000` (see docs/trust.md).
 
-use ecofusion_drivers::radiate::FrameShape;
-use ecofusion_drivers::radiate::{
+use ecofusion_radiate::FrameShape;
+use ecofusion_radiate::{
     ReadError, decode_lidar_csv, decode_png_into, format_time_ns, parse_annotations, parse_time_ns, parse_timestamps,
 };
 use proptest::prelude::*;

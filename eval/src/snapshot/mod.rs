@@ -2,7 +2,7 @@
 //! frame of a RADIATE-layout sequence, rendered as a PNG.
 //!
 //! The frame is loaded as `ecofusion eval` loads frames
-//! ([`crate::eval::cache::FrameBuffers`]: the drivers crate's reader, the
+//! ([`crate::cache::FrameBuffers`]: the drivers crate's reader, the
 //! SDK's synchronisation to the radar frame, the headers ingest would
 //! see) and handed to [`EcoFusionPipeline::process`] as a [`CycleInput`]
 //! with every sensor measuring, the sequence's scene kind as context and
@@ -14,7 +14,7 @@
 //! sequence has it; [`draw`] holds the primitives.
 //!
 //! ```no_run
-//! use ecofusion_service::snapshot::{SnapshotArgs, SnapshotGate, run};
+//! use ecofusion_eval::snapshot::{SnapshotArgs, SnapshotGate, run};
 //! let args = SnapshotArgs {
 //!     data: "target/data/full".into(),
 //!     sequence: Some("city_6_0".into()),
@@ -32,20 +32,20 @@
 //! };
 //! let summary = run(&args)?;
 //! println!("{}", summary.to_json());
-//! # Ok::<(), ecofusion_service::snapshot::SnapshotError>(())
+//! # Ok::<(), ecofusion_eval::snapshot::SnapshotError>(())
 //! ```
 
 pub mod draw;
 pub mod render;
 
-use crate::ecofusion::{EcoFusionConfig, EcoFusionPipeline, PipelineError, late_fusion};
-use crate::eval::cache::FrameBuffers;
-use crate::fuse::BoxDet;
-use crate::gate::GateKind;
-use crate::optimize::OptimizeParams;
-use crate::pack::ModelPack;
-use crate::pipeline::{CycleInput, CycleOutput, Pipeline};
-use ecofusion_drivers::radiate::Sequence;
+use crate::cache::FrameBuffers;
+use ecofusion_radiate::Sequence;
+use ecofusion_service::ecofusion::{EcoFusionConfig, EcoFusionPipeline, PipelineError, late_fusion};
+use ecofusion_service::fuse::BoxDet;
+use ecofusion_service::gate::GateKind;
+use ecofusion_service::optimize::OptimizeParams;
+use ecofusion_service::pack::ModelPack;
+use ecofusion_service::pipeline::{CycleInput, CycleOutput, Pipeline};
 use ecofusion_types::calib::RADAR_SIZE_PX;
 use ecofusion_types::{BranchFrame, BranchSet, Sensor, SensorSet};
 use render::{BevTruth, CameraTruth, Image, SnapshotScene};
@@ -100,16 +100,16 @@ pub struct SnapshotArgs {
     #[arg(long, value_enum, default_value = "attention")]
     pub gate: SnapshotGate,
     /// λ_E: weight of energy against predicted loss, in [0, 1].
-    #[arg(long, default_value_t = crate::defaults::LAMBDA_E)]
+    #[arg(long, default_value_t = ecofusion_service::defaults::LAMBDA_E)]
     pub lambda_e: f64,
     /// γ: candidates are configurations within γ of the lowest predicted loss.
-    #[arg(long, default_value_t = crate::defaults::GAMMA)]
+    #[arg(long, default_value_t = ecofusion_service::defaults::GAMMA)]
     pub gamma: f64,
     /// Energy profile of the pack (px2, or host from `ecofusion profile`).
     #[arg(long, default_value = "px2")]
     pub energy_profile: String,
     /// Cycle deadline, milliseconds (the service's default).
-    #[arg(long, default_value_t = crate::defaults::DEADLINE_MS)]
+    #[arg(long, default_value_t = ecofusion_service::defaults::DEADLINE_MS)]
     pub deadline_ms: u64,
     /// Cycles run on the same frame before the one shown.
     #[arg(long, default_value_t = 1)]
@@ -210,7 +210,7 @@ pub struct SnapshotSummary {
     /// Ground-truth boxes drawn (camera and radar).
     pub truth_drawn: usize,
     /// Which ground truth the camera boxes are
-    /// ([`ecofusion_drivers::radiate::TruthSource::describe`]).
+    /// ([`ecofusion_radiate::TruthSource::describe`]).
     pub ground_truth: String,
     /// Radar crop `[x0, y0, side]`, radar pixels.
     pub bev_crop: [f64; 3],
@@ -528,7 +528,7 @@ mod tests {
 
     #[test]
     fn sequence_resolution_names_the_folder_and_the_fix() {
-        let fixture = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../drivers/testdata/radiate");
+        let fixture = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../radiate/testdata");
         // A dataset folder: with --sequence, or without it an error listing the choices.
         assert_eq!(resolve_sequence(&fixture, Some("fog_6_0")).unwrap(), fixture.join("fog_6_0"));
         let e = resolve_sequence(&fixture, None).unwrap_err().to_string();

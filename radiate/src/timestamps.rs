@@ -19,7 +19,7 @@ pub struct Stamp {
 /// RADIATE files always print nine digits, where both readings agree.
 ///
 /// ```
-/// use ecofusion_drivers::radiate::parse_time_ns;
+/// use ecofusion_radiate::parse_time_ns;
 /// assert_eq!(parse_time_ns("1574859771.744660272"), Some(1_574_859_771_744_660_272));
 /// assert_eq!(parse_time_ns("10.5"), Some(10_000_000_005));
 /// assert_eq!(parse_time_ns("12"), Some(12_000_000_000));
@@ -44,7 +44,7 @@ pub fn parse_time_ns(s: &str) -> Option<u64> {
 /// Formats Unix nanoseconds the way RADIATE writes them (nine fraction digits).
 ///
 /// ```
-/// use ecofusion_drivers::radiate::{format_time_ns, parse_time_ns};
+/// use ecofusion_radiate::{format_time_ns, parse_time_ns};
 /// let t = 1_574_859_771_000_000_005;
 /// assert_eq!(format_time_ns(t), "1574859771.000000005");
 /// assert_eq!(parse_time_ns(&format_time_ns(t)), Some(t));

@@ -6,7 +6,7 @@
 //! Runs the models venv's Python; skipped, saying why, only when the venv or
 //! the package is absent (`cargo xtask setup` installs both).
 
-use ecofusion_service::eval::map::{ImageDets, voc_map};
+use ecofusion_eval::map::{ImageDets, voc_map};
 use ecofusion_service::fuse::BoxDet;
 use ecofusion_service::fuse::loss::GroundTruth;
 use std::path::PathBuf;

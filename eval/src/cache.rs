@@ -5,17 +5,17 @@
 
 use super::EvalError;
 use super::tables::{FrameRecord, MeasuredLatency, variant_gated};
-use crate::branches::run_branch;
-use crate::energy::{CostModel, StemRun};
-use crate::fuse::BoxDet;
-use crate::fuse::loss::{GroundTruth, fusion_loss};
-use crate::fuse::project::to_camera_right;
-use crate::fuse::wbf::{WbfParams, weighted_boxes_fusion};
-use crate::gate;
-use crate::pack::{ModelPack, PackSessions};
-use crate::pipeline::SensorView;
-use crate::stems::{FeatureMap, StemRunner};
-use ecofusion_drivers::radiate::{FrameShape, Sequence, SyncedFrames};
+use ecofusion_radiate::{FrameShape, Sequence, SyncedFrames};
+use ecofusion_service::branches::run_branch;
+use ecofusion_service::energy::{CostModel, StemRun};
+use ecofusion_service::fuse::BoxDet;
+use ecofusion_service::fuse::loss::{GroundTruth, fusion_loss};
+use ecofusion_service::fuse::project::to_camera_right;
+use ecofusion_service::fuse::wbf::{WbfParams, weighted_boxes_fusion};
+use ecofusion_service::gate;
+use ecofusion_service::pack::{ModelPack, PackSessions};
+use ecofusion_service::pipeline::SensorView;
+use ecofusion_service::stems::{FeatureMap, StemRunner};
 use ecofusion_types::{Branch, BranchSet, FrameHeader, MAX_DETECTIONS, Sensor};
 use ort::session::RunOptions;
 use std::collections::BTreeMap;
@@ -55,17 +55,17 @@ impl Timings {
 /// against, in the right camera frame that RADIATE's sync pairs with it:
 /// RADIATE's definition (the frame's annotations projected with the
 /// pseudo-3D box; the simulator's sensor truth only adds `difficult`,
-/// [`ecofusion_drivers::radiate::camera_ground_truth`]), as
-/// [`crate::eval::map::voc_map`] takes it. `None` when the sequence has no
+/// [`ecofusion_radiate::camera_ground_truth`]), as
+/// [`crate::map::voc_map`] takes it. `None` when the sequence has no
 /// annotations, no such radar frame or no right-camera frame. The demo's
 /// running mAP reads ground truth through this function too.
 ///
 /// ```no_run
-/// use ecofusion_drivers::radiate::Sequence;
+/// use ecofusion_radiate::Sequence;
 /// use ecofusion_types::Sensor;
 /// let seq = Sequence::open("target/demo/drive/00_city".as_ref()).unwrap();
 /// let first = seq.frames(Sensor::Radar)[0].index;
-/// let gt = ecofusion_service::eval::cache::camera_ground_truth(&seq, first);
+/// let gt = ecofusion_eval::cache::camera_ground_truth(&seq, first);
 /// assert!(gt.is_some_and(|g| g.iter().all(|b| (1..=8).contains(&b.label))));
 /// ```
 pub fn camera_ground_truth(seq: &Sequence, radar_index: u32) -> Option<Vec<GroundTruth>> {
@@ -99,7 +99,7 @@ impl FrameBuffers {
     /// Decodes the frames of `synced` (from `seq`) and returns their headers
     /// (sequence number the RADIATE index, capture time its timestamp).
     pub fn load(&mut self, seq: &Sequence, synced: &SyncedFrames) -> Result<LoadedHeaders, EvalError> {
-        let read = |e: ecofusion_drivers::radiate::ReadError| EvalError::Data(e.to_string());
+        let read = |e: ecofusion_radiate::ReadError| EvalError::Data(e.to_string());
         let mut headers: LoadedHeaders = [None; 4];
         for s in Sensor::ALL {
             if let Some(f) = synced.get(s) {

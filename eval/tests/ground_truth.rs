@@ -5,10 +5,10 @@
 //! ([`to_camera_right`]), score at least 0.95 mAP@0.5 against
 //! [`camera_ground_truth`], eval's ground truth.
 
-use ecofusion_drivers::radiate::Sequence;
 use ecofusion_drivers::sim::{SimConfig, generate};
-use ecofusion_service::eval::cache::camera_ground_truth;
-use ecofusion_service::eval::map::{ImageDets, voc_map};
+use ecofusion_eval::cache::camera_ground_truth;
+use ecofusion_eval::map::{ImageDets, voc_map};
+use ecofusion_radiate::Sequence;
 use ecofusion_service::fuse::BoxDet;
 use ecofusion_service::fuse::project::to_camera_right;
 use ecofusion_types::calib::{RADAR_SIZE_PX, bev_box_corners};

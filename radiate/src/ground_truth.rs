@@ -25,7 +25,7 @@
 //! `models/testvectors/camera_truth.json`.
 //!
 //! ```
-//! use ecofusion_drivers::radiate::{AnnotatedObject, ObjectTruth, BevBoxJson, camera_ground_truth};
+//! use ecofusion_radiate::{AnnotatedObject, ObjectTruth, BevBoxJson, camera_ground_truth};
 //! use ecofusion_types::ObjectClass;
 //! // A car 20 m ahead of the radar (radar pixels, 0.1736 m/px, centre 576).
 //! let car = AnnotatedObject { id: 1, class: ObjectClass::Car, position: [570.0, 430.0, 11.0, 25.0], rotation: 0.0 };
@@ -73,7 +73,7 @@ impl TruthSource {
     /// A short phrase for reports: what the ground truth is.
     ///
     /// ```
-    /// use ecofusion_drivers::radiate::TruthSource;
+    /// use ecofusion_radiate::TruthSource;
     /// assert!(TruthSource::Annotations.describe().contains("annotations"));
     /// ```
     pub fn describe(self) -> &'static str {
@@ -184,7 +184,7 @@ impl Sequence {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::radiate::BevBoxJson;
+    use crate::BevBoxJson;
     use serde::Deserialize;
 
     #[derive(Deserialize)]

@@ -2,19 +2,19 @@
 //!
 //! Every setting (a fixed configuration, or a gate with λ_E and γ) is
 //! evaluated by re-running only the service's own decision and fusion on the
-//! cached branch outputs: [`crate::optimize::decide`] on the same
+//! cached branch outputs: [`ecofusion_service::optimize::decide`] on the same
 //! [`Problem`] the pipeline builds (losses from the gate, E(φ) from the
 //! decision profile, profiled latency still needed, gated and available
 //! sensors, time left), then the cached WBF result of the chosen
 //! configuration. Energy counts what the service counts: the stems that ran
 //! (a learned gate first runs every available stem) plus φ*'s branches.
 
-use crate::advisory::{AdvisoryConfig, AdvisoryPolicy};
-use crate::energy::{CostModel, StemRun};
-use crate::fuse::BoxDet;
-use crate::fuse::loss::GroundTruth;
-use crate::gate::GateKind;
-use crate::optimize::{self, OptimizeParams, Problem};
+use ecofusion_service::advisory::{AdvisoryConfig, AdvisoryPolicy};
+use ecofusion_service::energy::{CostModel, StemRun};
+use ecofusion_service::fuse::BoxDet;
+use ecofusion_service::fuse::loss::GroundTruth;
+use ecofusion_service::gate::GateKind;
+use ecofusion_service::optimize::{self, OptimizeParams, Problem};
 use ecofusion_types::{BranchSet, SceneKind, Sensor, SensorSet};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

@@ -1,5 +1,5 @@
 //! The RADIATE reader on the hand-made real-layout fixture
-//! (`testdata/radiate/fog_6_0`: no `meta.json`, timestamp files listing absent
+//! (`testdata/fog_6_0`: no `meta.json`, timestamp files listing absent
 //! frames, more annotation entries than radar frames, lidar CSV without a
 //! header, an unpadded nanosecond fraction, a radar PNG with three channels)
 //! and on malformed copies of it.
@@ -7,7 +7,7 @@
 mod common;
 
 use common::{TempDir, copy_tree, fixture};
-use ecofusion_drivers::radiate::{FrameShape, ReadError, Sequence};
+use ecofusion_radiate::{FrameShape, ReadError, Sequence};
 use ecofusion_types::{LidarPoint, ObjectClass, SceneKind, Sensor};
 
 #[test]

@@ -21,8 +21,8 @@
 //! drawn box (at least [`MIN_CROP_M`] wide), scaled to the camera's height.
 
 use super::draw::{Canvas, Rgb, Stroke};
-use crate::fuse::BoxDet;
 use ecofusion_drivers::font;
+use ecofusion_service::fuse::BoxDet;
 use ecofusion_types::calib::{self, RADAR_CENTRE_PX, RADAR_M_PER_PX, RADAR_SIZE_PX};
 use ecofusion_types::{Branch, BranchSet, Detection, ObjectClass};
 
@@ -46,7 +46,7 @@ const TRUTH_DIFFICULT: Rgb = [150, 150, 150];
 /// The colour of a branch's boxes (distinct for all seven, none grey).
 ///
 /// ```
-/// use ecofusion_service::snapshot::render::branch_colour;
+/// use ecofusion_eval::snapshot::render::branch_colour;
 /// use ecofusion_types::Branch;
 /// assert_ne!(branch_colour(Branch::Radar), branch_colour(Branch::Lidar));
 /// ```
@@ -279,7 +279,7 @@ pub struct BevCrop {
 /// `margin` around them.
 ///
 /// ```
-/// use ecofusion_service::snapshot::render::bev_crop;
+/// use ecofusion_eval::snapshot::render::bev_crop;
 /// let c = bev_crop([], 300.0, 10.0);
 /// assert_eq!((c.x0, c.y0, c.side), (426.0, 426.0, 300.0)); // centred on the radar at (576, 576)
 /// ```

@@ -8,7 +8,7 @@
 //! ([`Sequence::load_into`]), such as a loaned shared-memory sample.
 //!
 //! ```no_run
-//! use ecofusion_drivers::radiate::Sequence;
+//! use ecofusion_radiate::Sequence;
 //! use ecofusion_types::Sensor;
 //! let seq = Sequence::open("data/fog_6_0".as_ref())?;
 //! let radar = &seq.frames(Sensor::Radar)[0];
@@ -17,7 +17,7 @@
 //! let objects = seq.radar_objects(radar.index)?;
 //! let synced = seq.sync(radar.index);
 //! # let _ = (shape, objects, synced);
-//! # Ok::<(), ecofusion_drivers::radiate::ReadError>(())
+//! # Ok::<(), ecofusion_radiate::ReadError>(())
 //! ```
 
 mod annotations;
