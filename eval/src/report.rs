@@ -13,6 +13,7 @@ use ecofusion_service::gate::GateKind;
 use ecofusion_service::optimize::OptimizeParams;
 use ecofusion_service::pack::ModelPack;
 use ecofusion_service::runtime::{ExecutionProvider, Runtime, RuntimeConfig};
+use ecofusion_types::manifest::Provenance;
 use ecofusion_types::{Branch, BranchSet, Sensor};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -96,6 +97,91 @@ pub struct Bar {
     pub attention_floor_energy_ratio: f64,
 }
 
+/// What a report was computed on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReportData {
+    /// The dataset folder.
+    pub dir: String,
+    /// The `meta.json` split evaluated.
+    pub split: String,
+    /// The sequences of that split, in evaluation order.
+    pub sequences: Vec<SequenceRef>,
+    /// Frames evaluated (one per radar frame).
+    pub frames: usize,
+    /// Ground-truth boxes scored.
+    pub ground_truth_boxes: usize,
+    /// Difficult ground-truth boxes (ignored by the metric).
+    pub difficult_boxes: usize,
+    /// Which ground truth the sequences carry (`TruthSource::describe`, joined).
+    pub ground_truth: String,
+}
+
+/// One evaluated sequence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SequenceRef {
+    /// Sequence name (its folder).
+    pub name: String,
+    /// Its scene kind's name.
+    pub scene: String,
+}
+
+/// The pack a report scored.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReportPack {
+    /// The pack folder.
+    pub dir: String,
+    /// The manifest's name.
+    pub name: String,
+    /// |Φ|, the branch configurations.
+    pub configurations: usize,
+    /// The energy profiles the pack holds (`px2`, and `host` once profiled).
+    pub energy_profiles: Vec<String>,
+    /// Where the pack came from.
+    pub provenance: Provenance,
+}
+
+/// The machine host latencies were measured on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Machine {
+    /// CPU model name, `unknown` where `/proc/cpuinfo` has none.
+    pub cpu: String,
+    /// Cores available to the process.
+    pub cores: usize,
+    /// Memory, GiB (one decimal), where `/proc/meminfo` tells.
+    pub memory_gib: Option<f64>,
+    /// Operating system.
+    pub os: String,
+    /// ONNX Runtime's execution provider for the run.
+    pub execution_provider: String,
+}
+
+/// How a report's figures are computed, in words (`report.md`'s Method).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Method {
+    /// The metric.
+    pub map: String,
+    /// The ground truth.
+    pub ground_truth: String,
+    /// Which boxes are difficult.
+    pub difficult: String,
+    /// The fusion loss.
+    pub loss: String,
+    /// The energy per frame.
+    pub energy: String,
+    /// Profiled latency.
+    pub latency_px2_ms: String,
+    /// Measured latency.
+    pub latency_host_ms: String,
+    /// The decision.
+    pub decision: String,
+    /// Early fusion's definition.
+    pub early_fusion: String,
+    /// Clock gating's replay.
+    pub clock_gating: String,
+    /// γ of the run.
+    pub gamma: f64,
+}
+
 /// `report.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
@@ -106,13 +192,13 @@ pub struct Report {
     /// The command line that reproduces it.
     pub command: String,
     /// Dataset, split, sequences and frame count.
-    pub data: serde_json::Value,
+    pub data: ReportData,
     /// Pack name and provenance.
-    pub pack: serde_json::Value,
+    pub pack: ReportPack,
     /// The machine the latencies were measured on.
-    pub machine: serde_json::Value,
+    pub machine: Machine,
     /// How the metrics are computed.
-    pub method: serde_json::Value,
+    pub method: Method,
     /// Host latencies measured in this run (median per model, ms).
     pub measured_latency: tables::MeasuredLatency,
     /// Table 2.
@@ -360,7 +446,7 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
     Ok((t2, t3, t4, fig4, fig5, bar))
 }
 
-fn machine() -> serde_json::Value {
+fn machine() -> Machine {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|s| {
@@ -377,13 +463,13 @@ fn machine() -> serde_json::Value {
     let mem_gib = std::fs::read_to_string("/proc/meminfo").ok().and_then(|s| {
         s.lines().find(|l| l.starts_with("MemTotal:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
     });
-    serde_json::json!({
-        "cpu": cpu,
-        "cores": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
-        "memory_gib": mem_gib.map(|k| (k / 1048576.0 * 10.0).round() / 10.0),
-        "os": os,
-        "execution_provider": "cpu",
-    })
+    Machine {
+        cpu,
+        cores: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        memory_gib: mem_gib.map(|k| (k / 1048576.0 * 10.0).round() / 10.0),
+        os,
+        execution_provider: "cpu".into(),
+    }
 }
 
 fn write(path: &Path, bytes: &[u8]) -> Result<(), EvalError> {
@@ -491,36 +577,39 @@ pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
         format: REPORT_FORMAT.into(),
         version: REPORT_VERSION,
         command,
-        data: serde_json::json!({
-            "dir": args.data.display().to_string(),
-            "split": args.split,
-            "sequences": seqs.iter().map(|s| serde_json::json!({"name": s.meta().name, "scene": s.meta().scene.name()})).collect::<Vec<_>>(),
-            "frames": frames.len(),
-            "ground_truth_boxes": n_gt,
-            "difficult_boxes": n_diff,
-            "ground_truth": sources.join("; "),
-        }),
-        pack: serde_json::json!({
-            "dir": args.pack.display().to_string(),
-            "name": m.name,
-            "configurations": setup.configurations.len(),
-            "energy_profiles": m.energy.keys().collect::<Vec<_>>(),
-            "provenance": serde_json::to_value(&m.provenance).unwrap_or(serde_json::Value::Null),
-        }),
+        data: ReportData {
+            dir: args.data.display().to_string(),
+            split: args.split.clone(),
+            sequences: seqs
+                .iter()
+                .map(|s| SequenceRef { name: s.meta().name.clone(), scene: s.meta().scene.name().into() })
+                .collect(),
+            frames: frames.len(),
+            ground_truth_boxes: n_gt,
+            difficult_boxes: n_diff,
+            ground_truth: sources.join("; "),
+        },
+        pack: ReportPack {
+            dir: args.pack.display().to_string(),
+            name: m.name.clone(),
+            configurations: setup.configurations.len(),
+            energy_profiles: m.energy.keys().cloned().collect(),
+            provenance: m.provenance.clone(),
+        },
         machine: machine(),
-        method: serde_json::json!({
-            "map": "mAP@0.5, right-camera frame, PASCAL VOC all-point interpolation (VOC2010+), difficult ground truth ignored, mean over classes with ground truth",
-            "ground_truth": "RADIATE's definition (docs/ground-truth.md): the radar frame's annotations projected into the synchronised right-camera frame with the pseudo-3D box and class heights",
-            "difficult": "projected boxes lower than 10 px (5 px at the models' input); with the simulator's sensor truth also annotated objects mostly occluded in the camera (visible fraction below 0.5) and, added as difficult boxes, objects the camera sees that the annotations lack (radar shadow, beyond range)",
-            "loss": "docs/design.md §5 fusion loss of the fused detections, mean per frame",
-            "energy": "compute energy per frame from the pack's px2 profile (stems that ran + chosen branches; a learned gate first runs every available stem)",
-            "latency_px2_ms": "profiled (px2) latency of the stems and branches run, sequential",
-            "latency_host_ms": "sum of the medians measured on this machine during this run, per stem/branch/gate",
-            "decision": "optimize::decide as the service: γ window, λ_E objective, deadline 100 ms against the px2 profile",
-            "early_fusion": "camera_both + camera_lidar (the pack's early-fusion branches covering C_L, C_R and L), fused by WBF",
-            "clock_gating": "AdvisoryPolicy (hold 1 s, probe 2 s/300 ms, lease 1 s) replayed per sequence at radar timestamps; sensor energy per 0.25 s cycle from the sensors' measuring and motor power",
-            "gamma": args.gamma,
-        }),
+        method: Method {
+            map: "mAP@0.5, right-camera frame, PASCAL VOC all-point interpolation (VOC2010+), difficult ground truth ignored, mean over classes with ground truth".into(),
+            ground_truth: "RADIATE's definition (docs/ground-truth.md): the radar frame's annotations projected into the synchronised right-camera frame with the pseudo-3D box and class heights".into(),
+            difficult: "projected boxes lower than 10 px (5 px at the models' input); with the simulator's sensor truth also annotated objects mostly occluded in the camera (visible fraction below 0.5) and, added as difficult boxes, objects the camera sees that the annotations lack (radar shadow, beyond range)".into(),
+            loss: "docs/design.md §5 fusion loss of the fused detections, mean per frame".into(),
+            energy: "compute energy per frame from the pack's px2 profile (stems that ran + chosen branches; a learned gate first runs every available stem)".into(),
+            latency_px2_ms: "profiled (px2) latency of the stems and branches run, sequential".into(),
+            latency_host_ms: "sum of the medians measured on this machine during this run, per stem/branch/gate".into(),
+            decision: "optimize::decide as the service: γ window, λ_E objective, deadline 100 ms against the px2 profile".into(),
+            early_fusion: "camera_both + camera_lidar (the pack's early-fusion branches covering C_L, C_R and L), fused by WBF".into(),
+            clock_gating: "AdvisoryPolicy (hold 1 s, probe 2 s/300 ms, lease 1 s) replayed per sequence at radar timestamps; sensor energy per 0.25 s cycle from the sensors' measuring and motor power".into(),
+            gamma: args.gamma,
+        },
         measured_latency: setup.measured.clone(),
         table2,
         table3,
@@ -592,32 +681,33 @@ pub fn markdown(r: &Report) -> String {
     let _ = writeln!(
         s,
         "Data: `{}`, split `{}`: {} sequences, {} frames (one per radar frame), {} ground-truth boxes (+{} difficult, ignored). Ground truth: {}.\n",
-        r.data["dir"].as_str().unwrap_or(""),
-        r.data["split"].as_str().unwrap_or(""),
-        r.data["sequences"].as_array().map(|a| a.len()).unwrap_or(0),
-        r.data["frames"],
-        r.data["ground_truth_boxes"],
-        r.data["difficult_boxes"],
-        r.data["ground_truth"].as_str().unwrap_or("not recorded"),
+        r.data.dir,
+        r.data.split,
+        r.data.sequences.len(),
+        r.data.frames,
+        r.data.ground_truth_boxes,
+        r.data.difficult_boxes,
+        r.data.ground_truth,
     );
     let _ = writeln!(
         s,
         "Pack: `{}` (`{}`, |Φ| = {}, energy profiles {}).\n",
-        r.pack["dir"].as_str().unwrap_or(""),
-        r.pack["name"].as_str().unwrap_or(""),
-        r.pack["configurations"],
-        r.pack["energy_profiles"]
+        r.pack.dir,
+        r.pack.name,
+        r.pack.configurations,
+        serde_json::to_string(&r.pack.energy_profiles).unwrap_or_default()
     );
     let _ = writeln!(
         s,
         "Machine: {} ({} cores, {} GiB, {}), ONNX Runtime CPU. Host latencies are medians measured on this machine during this run, with the other jobs of the machine running.\n",
-        r.machine["cpu"].as_str().unwrap_or(""),
-        r.machine["cores"],
-        r.machine["memory_gib"],
-        r.machine["os"].as_str().unwrap_or("")
+        r.machine.cpu,
+        r.machine.cores,
+        serde_json::to_string(&r.machine.memory_gib).unwrap_or_default(),
+        r.machine.os
     );
     let _ = writeln!(s, "## Method\n");
-    if let Some(o) = r.method.as_object() {
+    // The method's items in the order JSON keeps them (report.json's order).
+    if let Ok(serde_json::Value::Object(o)) = serde_json::to_value(&r.method) {
         for (k, v) in o {
             let _ = writeln!(s, "- **{k}**: {}", v.as_str().map(String::from).unwrap_or_else(|| v.to_string()));
         }
@@ -683,7 +773,7 @@ pub fn markdown(r: &Report) -> String {
     }
     let _ = writeln!(s, "## Table 2: sensor configurations\n");
     rows_md(&mut s, &r.table2);
-    let _ = writeln!(s, "\n## Table 3: gates (γ = {})\n", r.method["gamma"]);
+    let _ = writeln!(s, "\n## Table 3: gates (γ = {})\n", r.method.gamma);
     rows_md(&mut s, &r.table3);
     let _ = writeln!(s, "\n## Table 4: clock gating, energy per scene kind (J, summed over the cycles)\n");
     let _ = writeln!(

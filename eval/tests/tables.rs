@@ -333,3 +333,15 @@ fn decisions_and_detections_are_the_services() {
     assert!(boxes > 0, "the fixture branches detect something");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The report committed under `docs/eval/` is the typed [`ecofusion_eval::Report`]:
+/// it reads back and writes the same JSON, every key typed.
+#[test]
+fn the_committed_report_reads_back_typed() {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/eval/report.json");
+    let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let typed: ecofusion_eval::Report = serde_json::from_str(&text).unwrap();
+    let raw: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(serde_json::to_value(&typed).unwrap(), raw);
+    assert!(typed.data.frames > 0 && !typed.data.sequences.is_empty(), "{p:?} lists no frames");
+}

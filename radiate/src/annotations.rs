@@ -49,13 +49,19 @@ pub fn read_annotations(path: &Path) -> Result<Vec<Track>, ReadError> {
 
 /// Writes tracks in RADIATE's exact layout (`[]` for an absent box).
 pub fn annotations_to_json(tracks: &[Track]) -> String {
+    /// One entry of a track's `bboxes`: RADIATE writes `[]` where the object
+    /// is absent and the box where it is present, in one list.
     #[derive(Serialize)]
-    struct Out<'a> {
+    #[serde(untagged)]
+    enum OutBox {
+        Absent([u8; 0]),
+        Present { position: [f64; 4], rotation: f64 },
+    }
+    #[derive(Serialize)]
+    struct Out {
         id: u32,
         class_name: &'static str,
-        bboxes: Vec<serde_json::Value>,
-        #[serde(skip)]
-        _p: std::marker::PhantomData<&'a ()>,
+        bboxes: Vec<OutBox>,
     }
     let out: Vec<Out> = tracks
         .iter()
@@ -66,11 +72,10 @@ pub fn annotations_to_json(tracks: &[Track]) -> String {
                 .bboxes
                 .iter()
                 .map(|b| match b {
-                    None => serde_json::Value::Array(vec![]),
-                    Some(b) => serde_json::json!({ "position": b.position, "rotation": b.rotation }),
+                    None => OutBox::Absent([]),
+                    Some(b) => OutBox::Present { position: b.position, rotation: b.rotation },
                 })
                 .collect(),
-            _p: std::marker::PhantomData,
         })
         .collect();
     serde_json::to_string(&out).expect("serialising plain data cannot fail")

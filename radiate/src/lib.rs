@@ -341,6 +341,10 @@ impl Sequence {
     /// per-sensor frame lists `[index, timestamp_ns]`, the synchronised
     /// frames of every radar frame, radar objects per radar frame and camera
     /// boxes per camera frame.
+    ///
+    /// A `serde_json::Value` on purpose: it is a dump for diffing two readers,
+    /// keyed by sensor and frame index, which nothing reads back in Rust (the
+    /// Python test compares it as a dict with its own reader's).
     pub fn summary_json(&self) -> serde_json::Value {
         use serde_json::json;
         let frames: serde_json::Map<String, serde_json::Value> = Sensor::ALL

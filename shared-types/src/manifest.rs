@@ -260,7 +260,10 @@ pub struct Provenance {
     pub commit: String,
     /// Training profile (`smoke`, `full`).
     pub profile: String,
-    /// Metrics at export (mAP per branch, gate correlation, ...).
+    /// Metrics at export (mAP per branch, gate correlation, ...). Free-form on
+    /// purpose (`serde_json::Value`): the training pipeline adds metrics as it
+    /// grows, the service never reads them, and `ecofusion eval` copies them
+    /// into its report as they are.
     pub metrics: BTreeMap<String, serde_json::Value>,
 }
 
