@@ -299,7 +299,7 @@ pub struct StageLine {
 }
 
 /// A stage's name (`None`: no stage).
-fn stage_name(k: &StageKey) -> Option<String> {
+fn stage_label(k: &StageKey) -> Option<String> {
     (*k != StageKey::NONE).then(|| k.to_string())
 }
 
@@ -320,7 +320,7 @@ impl From<&TraceFrame> for TraceLine {
                 .iter()
                 .map(|s| StageLine { stage: s.key.to_string(), start_ms: finite(s.start_ms), ms: finite(s.ms) })
                 .collect(),
-            overrun: stage_name(&t.overrun),
+            overrun: stage_label(&t.overrun),
             decided: t.decided != 0,
             chosen: idx(t.chosen),
             best: idx(t.best),

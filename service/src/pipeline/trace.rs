@@ -236,7 +236,7 @@ impl StageStats {
     /// Median duration of the stage named `name` (or `cycle`, the whole
     /// cycle) over its window, ms (`None`: it never ran).
     pub fn median_ms(&self, name: &str) -> Option<f64> {
-        self.by_stage.iter().find(|(k, _)| stage_name(**k) == name).map(|(_, (_, w))| median(w.iter().copied()))
+        self.by_stage.iter().find(|(k, _)| row_label(**k) == name).map(|(_, (_, w))| median(w.iter().copied()))
     }
 
     /// Per stage name (and `cycle`): runs, then median and maximum over the
@@ -246,7 +246,7 @@ impl StageStats {
             .by_stage
             .iter()
             .map(|(k, (n, w))| StageRow {
-                stage: stage_name(*k),
+                stage: row_label(*k),
                 runs: *n,
                 median_ms: median(w.iter().copied()),
                 max_ms: w.iter().copied().fold(0.0, f64::max),
@@ -268,7 +268,8 @@ impl Monitor for StageStats {
     }
 }
 
-fn stage_name(s: Option<Stage>) -> String {
+/// A [`StageRow`]'s label: the stage's display, or `cycle` for the whole cycle.
+fn row_label(s: Option<Stage>) -> String {
     s.map(|s| s.to_string()).unwrap_or_else(|| "cycle".into())
 }
 
