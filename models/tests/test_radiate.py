@@ -21,7 +21,7 @@ from ecofusion_models import radiate
 from ecofusion_models.radiate import ReadError, Sequence
 
 REPO = Path(__file__).resolve().parents[2]
-FIXTURE = REPO / "drivers" / "testdata" / "radiate" / "fog_6_0"
+FIXTURE = REPO / "radiate" / "testdata" / "fog_6_0"
 
 
 def test_fixture_frames_timestamps_sync_annotations():
