@@ -147,7 +147,7 @@ def load_planned(data: Path, cache: Path, profile: Profile, load: bool = True) -
     pf.write_text(json.dumps(want, indent=1) + "\n")
     building = bool(dataplan.pending(plan, data, cache))
     t0 = time.monotonic()
-    seqs = dataplan.prepare(plan, data, cache, simulator_command(), cwd=REPO)
+    seqs = dataplan.prepare(plan, data, cache, simulator_command(), cwd=REPO, workers=profile.data_workers)
     if building:  # a resumed build adds its time to the time the cut-off runs took
         StageTimes(cache.parent / "timing.json").add("data", time.monotonic() - t0)
     names = split_sequences(cache, {s.name for s in seqs})

@@ -27,6 +27,7 @@ True
 from __future__ import annotations
 
 import json
+import functools
 import logging
 import shlex
 import shutil
@@ -37,6 +38,7 @@ from pathlib import Path
 from typing import Sequence
 
 from . import dataset as ds
+from . import parallel
 from .radiate import SCENE_KINDS
 
 log = logging.getLogger(__name__)
@@ -166,13 +168,16 @@ class _Simulation:
         self._log.close()
 
 
-def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str], cwd: Path | None = None) -> list[PlannedSequence]:
+def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str], cwd: Path | None = None, workers: int = 1) -> list[PlannedSequence]:
     """Builds every planned sequence into ``cache_dir`` (see the module docstring); returns the plan.
 
     ``simulator`` is the command that runs ``ecofusion-sim`` (its arguments follow). The
     next sequence is simulated while the current one is cached (the simulator runs on its
-    own threads, caching on this one). Progress with an ETA goes to the log after every
-    sequence.
+    own threads, caching on this one). ``workers`` forked processes
+    (:func:`ecofusion_models.parallel.map_chunks`) each build a contiguous share of the
+    sequences still to build: caching is single-threaded Python, so one process leaves a
+    second core mostly idle. The cache does not depend on ``workers``. Progress with an ETA
+    goes to the log after every sequence.
     """
     seqs = plan.sequences()
     data, cache_dir = Path(data).resolve(), Path(cache_dir).resolve()  # the simulator runs in ``cwd``
@@ -180,17 +185,23 @@ def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str
     cache_dir.mkdir(parents=True, exist_ok=True)
     for stale in list(cache_dir.glob(".*.tmp*")) + list(data.glob(".*.sim.log")):  # left by a run cut off
         shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
+    todo = pending(plan, data, cache_dir)
+    for s in seqs:
+        if s not in todo and s.purpose not in plan.keep_raw and (data / s.name).exists():
+            shutil.rmtree(data / s.name)
+    t0 = time.monotonic()
+    if todo:
+        parallel.map_chunks(functools.partial(_build, plan, data, cache_dir, simulator, cwd), todo, workers)
+    log.info("data: %d sequences planned, %d were ready, %d built in %.0f s", len(seqs), len(seqs) - len(todo), len(todo), time.monotonic() - t0)
+    return seqs
 
-    def keep(s: PlannedSequence) -> bool:
-        return s.purpose in plan.keep_raw
+
+def _build(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str], cwd: Path | None, todo: list[PlannedSequence]) -> int:
+    """Simulates and caches ``todo`` in order, one sequence ahead; returns how many it built."""
 
     def has_raw(s: PlannedSequence) -> bool:
         return (data / s.name / "meta.json").is_file()
 
-    todo = pending(plan, data, cache_dir)
-    for s in seqs:
-        if s not in todo and not keep(s) and (data / s.name).exists():
-            shutil.rmtree(data / s.name)
     t0 = time.monotonic()
     running: dict[str, _Simulation] = {}
     try:
@@ -202,15 +213,14 @@ def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str
             if s.name in running:
                 running.pop(s.name).wait()
             ds.cache_sequence(raw, cache_dir)
-            if not keep(s):
+            if s.purpose not in plan.keep_raw:
                 shutil.rmtree(raw)
             el = time.monotonic() - t0
-            log.info("data: %s (%s, seed %d) cached, %d/%d; elapsed %.0f s, ETA %.0f s", s.name, s.purpose, s.seed, len(seqs) - len(todo) + n + 1, len(seqs), el, el / (n + 1) * (len(todo) - n - 1))
+            log.info("data: %s (%s, seed %d) cached, %d/%d of this process; elapsed %.0f s, ETA %.0f s", s.name, s.purpose, s.seed, n + 1, len(todo), el, el / (n + 1) * (len(todo) - n - 1))
     finally:
         for sim in running.values():
             sim.kill()
-    log.info("data: %d sequences planned, %d were ready, %d built in %.0f s", len(seqs), len(seqs) - len(todo), len(todo), time.monotonic() - t0)
-    return seqs
+    return len(todo)
 
 
 def disk_use(path: Path) -> int:

@@ -46,6 +46,8 @@ class Profile:
     calibration_frames: int | None = None
     #: Forked processes the gate targets are computed on (:func:`ecofusion_models.parallel.map_chunks`).
     target_workers: int = 1
+    #: Forked processes the data plan is simulated and cached on (:func:`ecofusion_models.dataplan.prepare`).
+    data_workers: int = 1
     #: Gate training epochs and batch size.
     gate_epochs: int = 40
     gate_batch: int = 32
@@ -80,6 +82,7 @@ PROFILES: dict[str, Profile] = {
         det_workers=2,
         score_calibration=True,
         target_workers=2,
+        data_workers=2,
         warmup_steps=5,
         target_frames=12,
         gate_epochs=5,
@@ -104,6 +107,7 @@ PROFILES: dict[str, Profile] = {
         calibration_frames=768,
         target_frames=1024,
         target_workers=2,
+        data_workers=2,
         gate_epochs=60,
         gate_weight_decay=0.05,
         gate_standardise=True,

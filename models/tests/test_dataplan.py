@@ -71,6 +71,26 @@ def test_prepare_streams_sequences_keeps_only_the_test_raw_and_resumes(tmp_path,
     assert "2 were ready, 1 built" in caplog.text
 
 
+@pytest.mark.skipif(_simulator() is None, reason="needs ecofusion-sim ($ECOFUSION_SIM) or cargo")
+def test_two_workers_build_the_same_cache_as_one(tmp_path):
+    plan = DataPlan(train=2, calib=1, test=1, seconds=0.5, seed=5, scenes=("night",))
+    caches = {}
+    for w in (1, 2):
+        data, cache = tmp_path / f"data{w}", tmp_path / f"cache{w}"
+        dataplan.prepare(plan, data, cache, _simulator(), cwd=REPO, workers=w)
+        assert sorted(p.name for p in data.iterdir()) == ["night_4_0"]  # only the test raw is kept
+        caches[w] = {
+            p.relative_to(cache).as_posix(): p.read_bytes() for p in sorted(cache.rglob("*")) if p.is_file() and p.name != "meta.json"
+        }
+        metas = {p.parent.name: json.loads(p.read_text()) for p in cache.glob("*/meta.json")}
+        assert sorted(metas) == ["night_1_0", "night_2_0", "night_3_0", "night_4_0"]
+        for m in metas.values():
+            m.pop("source")  # the raw folder it was cached from
+        caches[w]["meta"] = json.dumps(metas, sort_keys=True).encode()
+    assert caches[1].keys() == caches[2].keys()
+    assert [k for k in caches[1] if caches[1][k] != caches[2][k]] == []
+
+
 def test_doctests():
     import doctest
 
