@@ -96,7 +96,10 @@ PROFILES: dict[str, Profile] = {
         # pack's 768), 4 for score calibration, gate targets and the knowledge table,
         # 3 held out; 12 s each
         data=DataPlan(train=20, calib=4, test=3, seconds=12.0, seed=1),
-        det_budget_s=60 * 60.0,
+        # 40 minutes: the whole run (data, detectors, calibration, targets, gates, export)
+        # then fits a 150-minute budget with room for a loaded machine; the previous
+        # pack's 60 minutes made 840 steps with the costlier stride-2 camera heads
+        det_budget_s=40 * 60.0,
         # two single-threaded data-parallel processes train 1.7x the samples per second
         # of one with two threads (models/README.md); with ten times the frames the run
         # is short of samples, not of frames
