@@ -191,7 +191,10 @@ def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str
             shutil.rmtree(data / s.name)
     t0 = time.monotonic()
     if todo:
-        parallel.map_chunks(functools.partial(_build, plan, data, cache_dir, simulator, cwd), todo, workers)
+        # every worker's contiguous share interleaves the plan, so each gets every scene kind
+        # (they differ in cost: night and rain cache slower than the city)
+        shares = [s for k in range(max(1, workers)) for s in todo[k :: max(1, workers)]]
+        parallel.map_chunks(functools.partial(_build, plan, data, cache_dir, simulator, cwd), shares, workers)
     log.info("data: %d sequences planned, %d were ready, %d built in %.0f s", len(seqs), len(seqs) - len(todo), len(todo), time.monotonic() - t0)
     return seqs
 
