@@ -191,9 +191,9 @@ def schedule_steps(step: int, rate: float, elapsed_s: float, profile: Profile) -
     for the rest of ``profile.det_budget_s``, within the profile's step bounds.
 
     >>> from ecofusion_models.profiles import PROFILES
-    >>> schedule_steps(25, 0.5, 60.0, PROFILES["full"])  # 25 + 0.5 * (3600 - 60)
-    1795
-    >>> schedule_steps(25, 0.5, 4000.0, PROFILES["full"])  # over budget already: stop here
+    >>> schedule_steps(25, 0.5, 60.0, PROFILES["full"])  # 25 + 0.5 * (2400 - 60)
+    1195
+    >>> schedule_steps(25, 0.5, 3000.0, PROFILES["full"])  # over budget already: stop here
     25
     """
     left = max(0.0, profile.det_budget_s - elapsed_s)
