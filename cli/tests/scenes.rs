@@ -21,7 +21,7 @@
 //! weakest (measured camera-only share motorway 0.01, fog 0.01, 18 Dec 2026;
 //! the pack before it mapped both to `camera_lidar`: 0.00 and 0.01; earlier
 //! packs: radar on the motorway, and before that fog 0.90). Run it with
-//! `cargo test -p ecofusion-service --test scenes -- --ignored` after
+//! `cargo test -p ecofusion-cli --test scenes -- --ignored` after
 //! retraining the pack; it must pass before issue 5 is closed.
 
 use ecofusion_service::echo::line::{AdvisoryLine, DetectionLine};

@@ -182,6 +182,36 @@ pub struct Method {
     pub gamma: f64,
 }
 
+impl Method {
+    /// The items by their `report.json` key, in key order, as `report.md`
+    /// lists them.
+    ///
+    /// ```
+    /// # let m = ecofusion_eval::report::Method { map: "m".into(), ground_truth: "g".into(),
+    /// #   difficult: "d".into(), loss: "l".into(), energy: "e".into(), latency_px2_ms: "p".into(),
+    /// #   latency_host_ms: "h".into(), decision: "x".into(), early_fusion: "f".into(),
+    /// #   clock_gating: "c".into(), gamma: 0.5 };
+    /// let items = m.items();
+    /// assert_eq!(items.first(), Some(&("clock_gating", "c".to_string())));
+    /// assert_eq!(items.last(), Some(&("map", "m".to_string())));
+    /// ```
+    pub fn items(&self) -> Vec<(&'static str, String)> {
+        vec![
+            ("clock_gating", self.clock_gating.clone()),
+            ("decision", self.decision.clone()),
+            ("difficult", self.difficult.clone()),
+            ("early_fusion", self.early_fusion.clone()),
+            ("energy", self.energy.clone()),
+            ("gamma", self.gamma.to_string()),
+            ("ground_truth", self.ground_truth.clone()),
+            ("latency_host_ms", self.latency_host_ms.clone()),
+            ("latency_px2_ms", self.latency_px2_ms.clone()),
+            ("loss", self.loss.clone()),
+            ("map", self.map.clone()),
+        ]
+    }
+}
+
 /// `report.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
@@ -706,11 +736,8 @@ pub fn markdown(r: &Report) -> String {
         r.machine.os
     );
     let _ = writeln!(s, "## Method\n");
-    // The method's items in the order JSON keeps them (report.json's order).
-    if let Ok(serde_json::Value::Object(o)) = serde_json::to_value(&r.method) {
-        for (k, v) in o {
-            let _ = writeln!(s, "- **{k}**: {}", v.as_str().map(String::from).unwrap_or_else(|| v.to_string()));
-        }
+    for (k, v) in r.method.items() {
+        let _ = writeln!(s, "- **{k}**: {v}");
     }
     let _ = writeln!(s, "\n## Verdict against the issue's bar\n");
     let b = &r.bar;

@@ -345,3 +345,15 @@ fn the_committed_report_reads_back_typed() {
     assert_eq!(serde_json::to_value(&typed).unwrap(), raw);
     assert!(typed.data.frames > 0 && !typed.data.sequences.is_empty(), "{p:?} lists no frames");
 }
+
+#[test]
+fn report_md_lists_every_method_item() {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/eval/report.json");
+    let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let typed: ecofusion_eval::Report = serde_json::from_str(&text).unwrap();
+    let raw: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let json_keys: Vec<&str> = raw["method"].as_object().unwrap().keys().map(String::as_str).collect();
+    let item_keys: Vec<&str> = typed.method.items().iter().map(|(k, _)| *k).collect();
+    // serde_json's map (no `preserve_order`) keeps its keys sorted, as items() does.
+    assert_eq!(item_keys, json_keys);
+}
