@@ -13,8 +13,11 @@
 //! Needs the reference pack `models/pack` (or `$ECOFUSION_SCENE_PACK`): skipped
 //! with a message when absent. Builds the drivers' binaries on demand.
 //!
-//! Ignored by default: it is the acceptance check of issue 5 and the current
-//! reference pack fails it. Its knowledge table, the lowest mean fusion loss
+//! Ignored by default: it is the acceptance check of issue 5 and the reference
+//! packs so far fail it. The current one (retrained 18 Dec 2026) has radar as the
+//! best single-sensor branch in every scene kind and camera branches at mAP 0.04
+//! to 0.06 (`docs/eval/report.md`); the test was not run on it. The pack before
+//! it failed as follows. Its knowledge table, the lowest mean fusion loss
 //! per scene on the calibration sequences, maps the motorway to `radar` and
 //! fog to `radar + radar_lidar`: the radar branch is the best single branch
 //! by mAP in seven of the eight scene kinds and the camera branches the
@@ -119,7 +122,7 @@ fn camera_only(branches: BranchSet) -> bool {
 }
 
 #[test]
-#[ignore = "the current reference pack fails it (its knowledge table picks radar on the motorway and radar + radar_lidar in fog); see the module docs"]
+#[ignore = "the reference pack's camera branches are its weakest in every scene kind (eval, 18 Dec 2026), so no scene prefers them; see the module docs"]
 fn fog_avoids_cameras_and_gating_follows_the_scene() {
     let Some(pack) = pack() else {
         eprintln!("scenes: SKIPPED: no reference pack (models/pack or $ECOFUSION_SCENE_PACK)");
