@@ -334,24 +334,25 @@ fn decisions_and_detections_are_the_services() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The report committed under `docs/eval/`, typed and as raw JSON.
+fn committed_report() -> (ecofusion_eval::Report, serde_json::Value) {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/eval/report.json");
+    let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    (serde_json::from_str(&text).unwrap(), serde_json::from_str(&text).unwrap())
+}
+
 /// The report committed under `docs/eval/` is the typed [`ecofusion_eval::Report`]:
 /// it reads back and writes the same JSON, every key typed.
 #[test]
 fn the_committed_report_reads_back_typed() {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/eval/report.json");
-    let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-    let typed: ecofusion_eval::Report = serde_json::from_str(&text).unwrap();
-    let raw: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let (typed, raw) = committed_report();
     assert_eq!(serde_json::to_value(&typed).unwrap(), raw);
-    assert!(typed.data.frames > 0 && !typed.data.sequences.is_empty(), "{p:?} lists no frames");
+    assert!(typed.data.frames > 0 && !typed.data.sequences.is_empty(), "docs/eval/report.json lists no frames");
 }
 
 #[test]
 fn report_md_lists_every_method_item() {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/eval/report.json");
-    let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-    let typed: ecofusion_eval::Report = serde_json::from_str(&text).unwrap();
-    let raw: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let (typed, raw) = committed_report();
     let json_keys: Vec<&str> = raw["method"].as_object().unwrap().keys().map(String::as_str).collect();
     let item_keys: Vec<&str> = typed.method.items().iter().map(|(k, _)| *k).collect();
     // serde_json's map (no `preserve_order`) keeps its keys sorted, as items() does.
