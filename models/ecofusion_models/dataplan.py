@@ -174,8 +174,8 @@ def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str
     ``simulator`` is the command that runs ``ecofusion-sim`` (its arguments follow). The
     next sequence is simulated while the current one is cached (the simulator runs on its
     own threads, caching on this one). ``workers`` forked processes
-    (:func:`ecofusion_models.parallel.map_chunks`) each build a contiguous share of the
-    sequences still to build: caching is single-threaded Python, so one process leaves a
+    (:func:`ecofusion_models.parallel.map_chunks`) each build an interleaved share of the
+    sequences still to build (so each gets every scene kind): caching is single-threaded Python, so one process leaves a
     second core mostly idle. The cache does not depend on ``workers``. Progress with an ETA
     goes to the log after every sequence.
     """
@@ -191,9 +191,10 @@ def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str
             shutil.rmtree(data / s.name)
     t0 = time.monotonic()
     if todo:
-        # every worker's contiguous share interleaves the plan, so each gets every scene kind
-        # (they differ in cost: night and rain cache slower than the city)
-        shares = [s for k in range(max(1, workers)) for s in todo[k :: max(1, workers)]]
+        # map_chunks hands out contiguous chunks: order the list so each chunk interleaves the
+        # plan (scene kinds differ in cost: night and rain cache slower than the city)
+        w = max(1, workers)
+        shares = [s for k in range(w) for s in todo[k::w]]
         parallel.map_chunks(functools.partial(_build, plan, data, cache_dir, simulator, cwd), shares, workers)
     log.info("data: %d sequences planned, %d were ready, %d built in %.0f s", len(seqs), len(seqs) - len(todo), len(todo), time.monotonic() - t0)
     return seqs
