@@ -190,6 +190,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     profile = PROFILES[args.profile]
     if args.budget_s is not None:
         profile = replace(profile, det_budget_s=args.budget_s)
+    if args.camera_budget_s is not None:
+        profile = replace(profile, camera_budget_s=args.camera_budget_s)
     if args.det_workers is not None:
         if args.det_workers < 1:
             raise TrainError(f"--det-workers {args.det_workers}: must be at least 1")
@@ -254,6 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--work", type=Path, help="checkpoints, cache and log (default models/runs/<profile>)")
     t.add_argument("--threads", type=int, help="torch threads (default: 2, or 1 when the machine is busy)")
     t.add_argument("--budget-s", type=float, help="override the profile's detector training budget, seconds")
+    t.add_argument("--camera-budget-s", type=float, help="override the profile's camera stage budget, seconds (0 leaves the stage out)")
     t.add_argument("--det-workers", type=int, help="override the profile's data-parallel detector processes (each takes its own batch)")
     t.add_argument("--calibrate-scores", action="store_true", help="fit each branch's score map on the validation frames (see ecofusion_models.calibration)")
     pr = sub.add_parser("prepare", help="simulate and cache the profile's data plan only (train does it too)")

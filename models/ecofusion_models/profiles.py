@@ -33,6 +33,11 @@ class Profile:
     det_max_steps: int = 100_000
     det_min_steps: int = 10
     batch: int = 4
+    #: The ``camera`` stage after ``det`` (:func:`ecofusion_models.train.detector_stages`):
+    #: the camera-frame branches alone on the frozen stems; 0 leaves it out.
+    camera_budget_s: float = 0.0
+    camera_lr: float = 0.01
+    camera_warmup_steps: int = 20
     #: Data-parallel detector processes (:mod:`ecofusion_models.parallel`), each with its own batch.
     det_workers: int = 1
     #: Fit each branch's score map on the validation frames (:mod:`ecofusion_models.calibration`).
@@ -77,6 +82,8 @@ PROFILES: dict[str, Profile] = {
         net=NetConfig(width=8, head_channels=8, representation=64),
         det_budget_s=35.0,
         det_min_steps=8,
+        camera_budget_s=10.0,
+        camera_warmup_steps=2,
         batch=2,
         # data-parallel detectors, which the reference pack does not use, so CI runs them
         det_workers=2,
@@ -100,6 +107,10 @@ PROFILES: dict[str, Profile] = {
         # then fits a 150-minute budget with room for a loaded machine; the previous
         # pack's 60 minutes made 840 steps with the costlier stride-2 camera heads
         det_budget_s=40 * 60.0,
+        # then 20 minutes for the camera-frame branches alone: after the joint 40 minutes
+        # their losses were still falling (camera_left 1.38 at step 153, 1.15 at 531) while
+        # the BEV branches' had levelled off at 0.43 to 0.57
+        camera_budget_s=20 * 60.0,
         # two single-threaded data-parallel processes train 1.7x the samples per second
         # of one with two threads (models/README.md); with ten times the frames the run
         # is short of samples, not of frames

@@ -4,7 +4,8 @@ Stages (each resumable from ``<work>/``):
 
 1. ``det``: stems and all seven branches trained jointly (paper §5: "with all of the stems
    and branches enabled"), SGD with warm-up and cosine decay over a wall-clock budget;
-   checkpoint ``det.pt``.
+   checkpoint ``det.pt``. Then, when the profile gives it a budget, ``camera``: the four
+   camera-frame branches alone on the frozen stems, a second cosine schedule; ``camera.pt``.
 2. ``calibration`` (when the profile's ``score_calibration`` is on): each branch's score map
    (Platt scaling) fitted on the validation frames (:mod:`ecofusion_models.calibration`),
    stored in the branch, so everything after it (and the exported graphs) sees calibrated
@@ -40,7 +41,7 @@ import torch
 from . import calibration, evaluate, manifest as mf, parallel, preprocess, targets as tg
 from .decide import GAMMA, LAMBDA_E, select
 from .fusion import Detections
-from .nets import BRANCH_FRAME, BRANCHES, FEATURES, EcoFusionNet, NetConfig, resample
+from .nets import BRANCH_FRAME, BRANCH_INPUTS, BRANCHES, FEATURES, EcoFusionNet, NetConfig, resample
 from .profiles import Profile
 
 log = logging.getLogger(__name__)
@@ -157,8 +158,74 @@ class Progress:
 # ----------------------------------------------------------------------------- stage 1
 
 
+#: The branches that detect in the right camera's frame, which the ``camera`` stage trains on.
+CAMERA_FRAME_BRANCHES: tuple[str, ...] = tuple(b for b in BRANCHES if BRANCH_FRAME[b] != "bev")
+
+#: What a detector stage invalidates when it trains: everything computed from its weights.
+_DOWNSTREAM = ("calibration.pt", "targets.pt", "gates.pt", "final.pt", "metrics.json")
+
+
+@dataclass(frozen=True)
+class BranchStage:
+    """One detector training stage: which branches learn, whether the stems do, for how long.
+
+    >>> from ecofusion_models.profiles import PROFILES
+    >>> [(s.name, s.checkpoint, len(s.branches), s.train_stems) for s in detector_stages(PROFILES["full"])]
+    [('det', 'det.pt', 7, True), ('camera', 'camera.pt', 4, False)]
+    """
+
+    name: str
+    #: Checkpoint file in the work folder.
+    checkpoint: str
+    branches: tuple[str, ...]
+    #: ``False``: the stems run frozen (eval mode, no gradient), so every branch that shares
+    #: them and is not trained here keeps the features it learned on.
+    train_stems: bool
+    budget_s: float
+    lr: float
+    warmup_steps: int
+    min_steps: int
+    max_steps: int
+    #: Added to the seeds of the stage's batch sampling, so a later stage does not replay
+    #: the batches of an earlier one.
+    seed_offset: int = 0
+
+    def inputs(self) -> tuple[str, ...]:
+        """The feature keys this stage's branches read."""
+        return tuple(dict.fromkeys(k for b in self.branches for k in BRANCH_INPUTS[b]))
+
+
+def detector_stages(profile: Profile) -> list[BranchStage]:
+    """The profile's detector stages, in order: ``det`` (stems and all seven branches,
+    jointly, as the paper trains them), then, when ``profile.camera_budget_s`` is set,
+    ``camera`` (the camera-frame branches alone on the frozen stems: they converge far
+    slower than the BEV branches, see ``models/README.md``)."""
+    stages = [
+        BranchStage("det", "det.pt", BRANCHES, True, profile.det_budget_s, profile.lr, profile.warmup_steps, profile.det_min_steps, profile.det_max_steps)
+    ]
+    if profile.camera_budget_s > 0:
+        stages.append(
+            BranchStage(
+                "camera", "camera.pt", CAMERA_FRAME_BRANCHES, False, profile.camera_budget_s, profile.camera_lr,
+                profile.camera_warmup_steps, profile.det_min_steps, profile.det_max_steps, seed_offset=1_000_003,
+            )
+        )
+    return stages
+
+
 def train_detectors(net: EcoFusionNet, frames: list[Frame], profile: Profile, work: Path) -> EcoFusionNet:
-    """Stage 1: stems and the seven branches, jointly; resumes from ``work/det.pt``.
+    """Stage 1: every detector stage of :func:`detector_stages` in turn; each resumes from
+    its checkpoint. A stage that trains first removes the checkpoints computed from the
+    weights it changes (the later stages', calibration, targets, gates)."""
+    stages = detector_stages(profile)
+    for i, stage in enumerate(stages):
+        later = [s.checkpoint for s in stages[i + 1:]] + list(_DOWNSTREAM)
+        net = train_stage(net, frames, profile, stage, work, invalidate=later)
+    return net
+
+
+def train_stage(net: EcoFusionNet, frames: list[Frame], profile: Profile, stage: BranchStage, work: Path, invalidate: list[str] = ()) -> EcoFusionNet:
+    """One detector stage; resumes from ``work/<stage.checkpoint>``.
 
     With ``profile.det_workers`` above 1 the steps run data-parallel
     (:mod:`ecofusion_models.parallel`): each process takes its own ``profile.batch``
@@ -166,18 +233,22 @@ def train_detectors(net: EcoFusionNet, frames: list[Frame], profile: Profile, wo
     """
     if not frames:
         raise TrainError("no training frames")
-    ck_path = work / "det.pt"
+    ck_path = work / stage.checkpoint
     state = None
     if ck_path.is_file():
         state = torch.load(ck_path, map_location="cpu", weights_only=False)
         load_state(net, state["model"], str(ck_path))
         if state.get("done"):
-            log.info("det: %s is complete (%d steps), skipping", ck_path, state["step"])
+            log.info("%s: %s is complete (%d steps), skipping", stage.name, ck_path, state["step"])
             return net.eval()
         if state.get("workers", 1) != profile.det_workers:
-            raise TrainError(f"det: {ck_path} was written by {state.get('workers', 1)} worker(s), the profile has {profile.det_workers}; remove it to start over")
-        log.info("det: resuming at step %d of %s", state["step"], state["total"])
-    parallel.run(profile.det_workers, _det_loop, net, frames, profile, work, state)
+            raise TrainError(f"{stage.name}: {ck_path} was written by {state.get('workers', 1)} worker(s), the profile has {profile.det_workers}; remove it to start over")
+        log.info("%s: resuming at step %d of %s", stage.name, state["step"], state["total"])
+    for name in invalidate:
+        if (work / name).is_file():
+            log.info("%s: removing %s, computed from the weights this stage changes", stage.name, work / name)
+            (work / name).unlink()
+    parallel.run(profile.det_workers, _stage_loop, net, frames, profile, stage, work, state)
     # rank 0 (this process) trained ``net`` in place and wrote the final checkpoint
     return net.eval()
 
@@ -186,32 +257,38 @@ def train_detectors(net: EcoFusionNet, frames: list[Frame], profile: Profile, wo
 _RATE_WARMUP_STEPS, _RATE_STEPS = 5, 20
 
 
-def schedule_steps(step: int, rate: float, elapsed_s: float, profile: Profile) -> int:
-    """The detector schedule's length: ``step`` steps done in ``elapsed_s``, then ``rate`` steps/s
-    for the rest of ``profile.det_budget_s``, within the profile's step bounds.
+def schedule_steps(step: int, rate: float, elapsed_s: float, stage: BranchStage) -> int:
+    """The stage's schedule length: ``step`` steps done in ``elapsed_s``, then ``rate`` steps/s
+    for the rest of ``stage.budget_s``, within the stage's step bounds.
 
     >>> from ecofusion_models.profiles import PROFILES
-    >>> schedule_steps(25, 0.5, 60.0, PROFILES["full"])  # 25 + 0.5 * (2400 - 60)
+    >>> det = detector_stages(PROFILES["full"])[0]
+    >>> schedule_steps(25, 0.5, 60.0, det)  # 25 + 0.5 * (2400 - 60)
     1195
-    >>> schedule_steps(25, 0.5, 3000.0, PROFILES["full"])  # over budget already: stop here
+    >>> schedule_steps(25, 0.5, 3000.0, det)  # over budget already: stop here
     25
     """
-    left = max(0.0, profile.det_budget_s - elapsed_s)
-    return int(min(profile.det_max_steps, max(profile.det_min_steps, step, step + rate * left)))
+    left = max(0.0, stage.budget_s - elapsed_s)
+    return int(min(stage.max_steps, max(stage.min_steps, step, step + rate * left)))
 
 
-def _det_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], profile: Profile, work: Path, state: dict | None) -> None:
-    ck_path = work / "det.pt"
-    params = [p for n, p in net.named_parameters() if not n.startswith("gates.")]
-    opt = torch.optim.SGD(params, lr=profile.lr, momentum=0.9, weight_decay=profile.weight_decay)
+def _stage_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], profile: Profile, stage: BranchStage, work: Path, state: dict | None) -> None:
+    ck_path = work / stage.checkpoint
+    prefixes = tuple(f"branches.{b}." for b in stage.branches) + (("stems.",) if stage.train_stems else ())
+    params = [p for n, p in net.named_parameters() if n.startswith(prefixes)]
+    opt = torch.optim.SGD(params, lr=stage.lr, momentum=0.9, weight_decay=profile.weight_decay)
     step, total, spent = 0, None, 0.0
     if state is not None:
         opt.load_state_dict(state["opt"])
         step, total, spent = state["step"], state["total"], state["spent_s"]
-    rng = random.Random(profile.seed + step + 100_003 * group.rank)
+    salt = stage.seed_offset
+    rng = random.Random(profile.seed + salt + step + 100_003 * group.rank)
     if group.world > 1:  # forked workers start from the same torch RNG state: give each its own
-        torch.manual_seed(profile.seed + step + 7_919 * group.rank)
+        torch.manual_seed(profile.seed + salt + step + 7_919 * group.rank)
     net.train()
+    if not stage.train_stems:
+        net.stems.eval()  # frozen: no batch-norm statistics move either
+    keys = stage.inputs()
     t_start = time.monotonic() - spent
     last_ck = time.monotonic()
     # The step rate is measured after a few warm-up steps: the first ones also pay one-off
@@ -220,12 +297,12 @@ def _det_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], pro
     # steady).
     warm_at, warm_t = step + _RATE_WARMUP_STEPS, None
     running: dict[str, float] = {}
-    prog = Progress("det", total or profile.det_max_steps, start=step)
+    prog = Progress(stage.name, total or stage.max_steps, start=step)
 
     def checkpoint(done: bool) -> None:
         _atomic_save(
             {"model": net.state_dict(), "opt": opt.state_dict(), "step": step, "total": total, "spent_s": time.monotonic() - t_start,
-             "net_cfg": net.cfg.to_dict(), "workers": group.world, "done": done, "running_loss": running},
+             "net_cfg": net.cfg.to_dict(), "workers": group.world, "done": done, "running_loss": running, "stage": stage.name},
             ck_path,
         )
 
@@ -235,21 +312,23 @@ def _det_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], pro
         if total is None and warm_t is not None and step >= warm_at + _RATE_STEPS:
             now = time.monotonic()
             rate = (step - warm_at) / (now - warm_t)
-            total = group.broadcast_int(schedule_steps(step, rate, now - t_start, profile))
+            total = group.broadcast_int(schedule_steps(step, rate, now - t_start, stage))
             prog.total = total
             if group.is_main:
-                log.info("det: %.2f steps/s measured (%d frames per step), fixing the schedule at %d steps", rate, group.world * profile.batch, total)
-        horizon = total or profile.det_max_steps
-        if step < profile.warmup_steps:
-            lr = profile.lr * (0.1 + 0.9 * step / profile.warmup_steps)
+                log.info("%s: %.2f steps/s measured (%d frames per step), fixing the schedule at %d steps", stage.name, rate, group.world * profile.batch, total)
+        horizon = total or stage.max_steps
+        if step < stage.warmup_steps:
+            lr = stage.lr * (0.1 + 0.9 * step / stage.warmup_steps)
         else:
-            lr = 0.5 * profile.lr * (1 + math.cos(math.pi * min(1.0, (step - profile.warmup_steps) / max(1, horizon - profile.warmup_steps))))
+            lr = 0.5 * stage.lr * (1 + math.cos(math.pi * min(1.0, (step - stage.warmup_steps) / max(1, horizon - stage.warmup_steps))))
         for g in opt.param_groups:
             g["lr"] = lr
         batch = [frames[rng.randrange(len(frames))] for _ in range(profile.batch)]
-        feats = net.features(batch_inputs(batch))
+        inputs = {k: v for k, v in batch_inputs(batch).items() if k in keys}
+        with (contextlib.nullcontext() if stage.train_stems else torch.no_grad()):
+            feats = net.features(inputs)
         loss = torch.zeros(())
-        for b in BRANCHES:
+        for b in stage.branches:
             tgts = [f.targets[BRANCH_FRAME[b]] for f in batch]
             parts = net.branches[b].losses(net.branch_feats(b, feats), tgts)
             lb = sum(parts.values())
@@ -261,7 +340,7 @@ def _det_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], pro
             loss.backward()
         mean_loss = float(group.average_gradients(params, loss.reshape(1))[0])
         if not math.isfinite(mean_loss):
-            raise TrainError(f"det: loss is {mean_loss} at step {step}")
+            raise TrainError(f"{stage.name}: loss is {mean_loss} at step {step}")
         torch.nn.utils.clip_grad_norm_(params, 10.0)
         opt.step()
         step += 1
@@ -692,8 +771,11 @@ def run_pipeline(
     times = StageTimes(work / "timing.json")
     log.info("frames: %s", {k: len(v) for k, v in splits.items()})
     net = train_detectors(net, splits["train"], profile, work)
-    ck = torch.load(work / "det.pt", map_location="cpu", weights_only=False)
-    times.record("detectors", ck["spent_s"])  # the checkpoint carries its time over resumes
+    steps = {}
+    for stage in detector_stages(profile):  # each checkpoint carries its time over resumes
+        ck = torch.load(work / stage.checkpoint, map_location="cpu", weights_only=False)
+        times.record("detectors" if stage.name == "det" else stage.name, ck["spent_s"])
+        steps[stage.name] = ck["step"]
 
     if profile.score_calibration:
         with times.stage("calibration", cached=(work / "calibration.pt").is_file()):
@@ -727,7 +809,9 @@ def run_pipeline(
     metrics = evaluate_split(gate_predictions(net, test), test, phi)
     metrics["split_frames"] = {k: len(v) for k, v in splits.items()}
     metrics["timing_s"] = {**times.as_dict(), "this_run_before_export": round(time.monotonic() - t0, 1)}
-    metrics["det_steps"] = ck["step"]
+    metrics["det_steps"] = steps["det"]
+    if "camera" in steps:
+        metrics["camera_steps"] = steps["camera"]
     metrics["det_batch"] = profile.batch
     metrics["det_workers"] = ck.get("workers", 1)
     if fits:

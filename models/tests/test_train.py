@@ -62,10 +62,13 @@ def test_the_schedule_is_measured_after_the_warm_up_steps():
     from ecofusion_models.profiles import PROFILES
 
     full = PROFILES["full"]
+    det, camera = train.detector_stages(full)
+    smoke_det = train.detector_stages(PROFILES["smoke"])[0]
     # the rate the measurement window saw, over the budget that is left
-    assert train.schedule_steps(25, 0.46, 70.0, full) == 25 + int(0.46 * (full.det_budget_s - 70.0))
-    assert train.schedule_steps(3, 10.0, 1e9, PROFILES["smoke"]) == PROFILES["smoke"].det_min_steps
-    assert train.schedule_steps(10, 1e6, 0.0, full) == full.det_max_steps
+    assert train.schedule_steps(25, 0.46, 70.0, det) == 25 + int(0.46 * (full.det_budget_s - 70.0))
+    assert train.schedule_steps(25, 0.46, 70.0, camera) == 25 + int(0.46 * (full.camera_budget_s - 70.0))
+    assert train.schedule_steps(3, 10.0, 1e9, smoke_det) == PROFILES["smoke"].det_min_steps
+    assert train.schedule_steps(10, 1e6, 0.0, det) == full.det_max_steps
 
 
 def test_evaluation_reports_ap_per_class_and_the_scene_table():
@@ -83,3 +86,35 @@ def test_evaluation_reports_ap_per_class_and_the_scene_table():
     assert np.isclose(np.mean(with_gt), m["map_late_fusion"])
     md = train.per_scene_markdown(m)
     assert "Late fusion AP per class (ground-truth boxes): car " in md and "bus n/a (0)" in md
+
+
+def test_the_camera_stage_trains_only_the_camera_frame_branches_and_invalidates_what_follows(tmp_path):
+    from dataclasses import replace
+
+    from ecofusion_models.profiles import PROFILES
+
+    torch.manual_seed(0)
+    net = EcoFusionNet(CFG, n_configs=len(mf.all_configurations()))
+    profile = replace(PROFILES["smoke"], net=CFG, det_workers=1, batch=2, checkpoint_s=1e9)
+    camera = train.detector_stages(profile)[1]
+    assert camera.name == "camera" and set(camera.branches) == {"camera_left", "camera_right", "camera_both", "camera_lidar"}
+    stale = tmp_path / "targets.pt"
+    stale.write_bytes(b"computed from the old weights")
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    stage = replace(camera, budget_s=0.0, min_steps=3)
+    train.train_stage(net, _frames(3), profile, stage, tmp_path, invalidate=["targets.pt"])
+
+    after = net.state_dict()
+    moved = {k for k in before if not torch.equal(before[k], after[k])}
+    assert not stale.exists(), "the targets computed from the old weights must go"
+    assert moved, "the stage trained nothing"
+    for k in moved:
+        assert k.startswith(tuple(f"branches.{b}." for b in camera.branches)), f"{k} changed"
+    # the stems ran frozen: weights and batch-norm statistics alike
+    assert not any(k.startswith("stems.") for k in moved)
+    ck = torch.load(tmp_path / "camera.pt", weights_only=False)
+    assert ck["done"] and ck["step"] >= stage.min_steps and ck["stage"] == "camera"
+    # a finished stage is skipped, and then removes nothing
+    stale.write_bytes(b"new")
+    train.train_stage(net, _frames(3), profile, stage, tmp_path, invalidate=["targets.pt"])
+    assert stale.exists()
