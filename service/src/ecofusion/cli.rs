@@ -36,6 +36,9 @@ pub struct PipelineArgs {
     /// ONNX Runtime intra-op threads (default: the cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Branches that run at once, each on its own thread (default: the cores; 1: one after another).
+    #[arg(long)]
+    pub branch_lanes: Option<usize>,
 }
 
 /// Parses `a+b+c` branch names.
@@ -58,6 +61,7 @@ impl PipelineArgs {
         cfg.execution_provider = self.execution_provider;
         cfg.energy_profile = self.energy_profile.clone();
         cfg.intra_threads = self.threads;
+        cfg.branch_lanes = self.branch_lanes;
         if let Some(c) = &self.configuration {
             let set = parse_branch_set(c).map_err(|e| PipelineError::Config(format!("--configuration: {e}")))?;
             let pack = ModelPack::load(pack)?;
@@ -100,6 +104,9 @@ pub struct ProfileArgs {
     /// ONNX Runtime intra-op threads (default: the cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Branches that run at once, each on its own thread (default: the cores; 1: one after another).
+    #[arg(long)]
+    pub branch_lanes: Option<usize>,
 }
 
 /// Why `ecofusion profile` failed.

@@ -2,14 +2,15 @@
 //! [`Pipeline`] the serve loop runs each cycle.
 //!
 //! Per cycle: arm the deadline watchdog; gate (the learned gates first run
-//! every available stem); optimize; for each branch of φ* run its missing
-//! stems and the branch, projecting BEV boxes into the right camera; fuse
-//! with WBF. If the deadline terminates a run, the branches that finished
+//! every available stem); optimize; run the stems φ* still needs, then its
+//! branches, side by side on up to one lane per core ([`lanes`]), projecting
+//! BEV boxes into the right camera; fuse with WBF. If the deadline terminates a run, the branches that finished
 //! are fused and the output names the stage that overran. Every cycle's
 //! decision is logged in a `cycle` span: scene, the top candidates'
 //! predicted losses, the chosen configuration, energy and per-stage latency.
 
 pub mod cli;
+pub mod lanes;
 pub mod synthetic;
 
 use crate::deadline::CycleGuard;
@@ -41,6 +42,9 @@ pub struct EcoFusionConfig {
     pub execution_provider: ExecutionProvider,
     /// Intra-op threads (`None`: the cores).
     pub intra_threads: Option<usize>,
+    /// How many of a configuration's branches run at once, each on its own
+    /// thread ([`lanes`]; `None`: the cores, 1: one after another).
+    pub branch_lanes: Option<usize>,
     /// Energy profile in the pack (`px2`, `host`).
     pub energy_profile: String,
     /// The configuration index in Φ for [`GateKind::Fixed`].
@@ -59,6 +63,7 @@ impl EcoFusionConfig {
             optimize: OptimizeParams::default(),
             execution_provider: ExecutionProvider::Cpu,
             intra_threads: None,
+            branch_lanes: None,
             energy_profile: "px2".into(),
             fixed_configuration: None,
             wbf: WbfParams::default(),
@@ -114,6 +119,7 @@ pub struct EcoFusionPipeline {
     oracle: Option<LossOracle>,
     last_losses: Vec<f32>,
     branch_boxes: Vec<(Branch, Vec<BoxDet>)>,
+    lanes: usize,
     cycles: u64,
     misses: u64,
 }
@@ -161,7 +167,9 @@ impl EcoFusionPipeline {
         let energy = configs.iter().map(|&c| costs.energy_j(c)).collect();
         let stems = StemRunner::new(pack.manifest())?;
         let watchdog = Watchdog::spawn()?;
-        tracing::info!(configurations = n, profile = %cfg.energy_profile, provider = %rt.effective_provider(), "EcoFusion pipeline ready");
+        let lanes =
+            cfg.branch_lanes.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
+        tracing::info!(configurations = n, branch_lanes = lanes, profile = %cfg.energy_profile, provider = %rt.effective_provider(), "EcoFusion pipeline ready");
         Ok(EcoFusionPipeline {
             cfg,
             pack,
@@ -176,6 +184,7 @@ impl EcoFusionPipeline {
             oracle: None,
             last_losses: Vec::new(),
             branch_boxes: Vec::new(),
+            lanes,
             cycles: 0,
             misses: 0,
         })
@@ -248,6 +257,14 @@ impl EcoFusionPipeline {
             &mut self.features,
         )
     }
+}
+
+/// One branch run on a lane: when it started, how long it took, what it gave.
+struct LaneRun {
+    branch: Branch,
+    started: std::time::Instant,
+    ms: f64,
+    result: Result<(Vec<BoxDet>, Vec<BoxDet>), StageError>,
 }
 
 /// Whether a stage error is the deadline's termination (the stage is then the trace's overrun).
@@ -335,9 +352,11 @@ impl EcoFusionPipeline {
         optimize::decide(&problem, &self.cfg.optimize)
     }
 
-    /// Step 6: each branch of `chosen`, its missing stems first, its boxes
-    /// projected into the right camera. Stops at the deadline, keeping what
-    /// finished. Returns the camera-frame outputs and the branches they came from.
+    /// Step 6: the stems `chosen`'s branches need, then its branches on up to
+    /// [`EcoFusionConfig::branch_lanes`] threads at once ([`lanes`]), their
+    /// boxes projected into the right camera. At the deadline every run
+    /// stops; what finished is kept. Returns the camera-frame outputs and the
+    /// branches they came from, in `chosen`'s order.
     fn run_branches(
         &mut self,
         chosen: BranchSet,
@@ -345,38 +364,92 @@ impl EcoFusionPipeline {
         guard: &CycleGuard,
         trace: &mut CycleTrace,
     ) -> Result<(Vec<Vec<BoxDet>>, Vec<Branch>), PipelineError> {
-        let mut outputs: Vec<Vec<BoxDet>> = Vec::new();
-        let mut ran: Vec<Branch> = Vec::new();
-        for b in chosen.iter() {
-            for run in self.costs.stem_runs(BranchSet::EMPTY.with(b)) {
-                if self.features.contains(run) {
-                    continue;
-                }
-                let stage = Stage::Stem(run.0, run.1);
-                let r = trace.time(stage, || self.run_stem(run, input, guard));
-                if terminated(r, stage, trace)?.is_none() {
-                    return Ok((outputs, ran));
-                }
+        for run in self.costs.stem_runs(chosen) {
+            if self.features.contains(run) {
+                continue;
             }
-            if guard.fired() {
-                trace.overrun = Some(Stage::Branch(b));
-                break;
+            let stage = Stage::Stem(run.0, run.1);
+            let r = trace.time(stage, || self.run_stem(run, input, guard));
+            if terminated(r, stage, trace)?.is_none() {
+                return Ok((Vec::new(), Vec::new()));
             }
-            let spec = &self.pack.manifest().branches[b.index()];
-            let (session, features) = (self.sessions.branch(b), &self.features);
-            let fired = || guard.fired();
-            let r = trace.time(Stage::Branch(b), || {
-                crate::branches::run_branch(session, spec, features, guard.run_options(), fired)
-                    .map(|dets| (to_camera_right(&dets, spec.frame, spec.frame_size), dets))
-            });
-            match terminated(r, Stage::Branch(b), trace)? {
-                Some((camera, native)) => {
-                    outputs.push(camera);
-                    self.branch_boxes.push((b, native));
-                    ran.push(b);
+        }
+        let order: Vec<Branch> = chosen.iter().collect();
+        let costs = &self.costs;
+        let plan = lanes::assign(&order, self.lanes, |b| costs.branch_cost(b).latency_ms);
+        // Each lane gets the sessions of its own branches (disjoint `&mut`s).
+        let mut sessions: Vec<Option<&mut ort::session::Session>> =
+            self.sessions.branches.iter_mut().map(Some).collect();
+        let mut work: Vec<Vec<(Branch, &mut ort::session::Session)>> = Vec::with_capacity(plan.len());
+        for lane in &plan {
+            let mut l = Vec::with_capacity(lane.len());
+            for &b in lane {
+                let s = sessions
+                    .get_mut(b.index())
+                    .and_then(Option::take)
+                    .ok_or_else(|| PipelineError::Config(format!("branch {b} has no session, or is in two lanes")))?;
+                l.push((b, s));
+            }
+            work.push(l);
+        }
+        let (manifest, features) = (self.pack.manifest(), &self.features);
+        let run_lane = |lane: Vec<(Branch, &mut ort::session::Session)>| -> Vec<LaneRun> {
+            let mut done = Vec::with_capacity(lane.len());
+            for (b, session) in lane {
+                let started = std::time::Instant::now();
+                let result = if guard.fired() {
+                    Err(StageError::Terminated { stage: format!("branch {b}") })
+                } else {
+                    let spec = &manifest.branches[b.index()];
+                    crate::branches::run_branch(session, spec, features, guard.run_options(), || guard.fired())
+                        .map(|dets| (to_camera_right(&dets, spec.frame, spec.frame_size), dets))
+                };
+                done.push(LaneRun { branch: b, started, ms: started.elapsed().as_secs_f64() * 1e3, result });
+            }
+            done
+        };
+        let mut runs: Vec<LaneRun> = if work.len() <= 1 {
+            work.into_iter().flat_map(run_lane).collect()
+        } else {
+            std::thread::scope(|scope| {
+                let mut lanes = work.into_iter();
+                let first = lanes.next();
+                let handles: Vec<_> = lanes.map(|lane| scope.spawn(|| run_lane(lane))).collect();
+                let mut runs = first.map(run_lane).unwrap_or_default();
+                for h in handles {
+                    // run_lane returns its errors; a panic in ONNX Runtime's bindings is not input's fault
+                    runs.extend(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
                 }
-                None => break,
+                runs
+            })
+        };
+        // Spans in the order they started; outputs in `chosen`'s order.
+        runs.sort_by_key(|r| r.started);
+        let mut kept: Vec<(Branch, Vec<BoxDet>, Vec<BoxDet>)> = Vec::with_capacity(runs.len());
+        let mut overrun = None;
+        for r in runs {
+            let stage = Stage::Branch(r.branch);
+            trace.record(stage, trace.offset_ms(r.started), r.ms);
+            match r.result {
+                Ok((camera, native)) => kept.push((r.branch, camera, native)),
+                Err(StageError::Terminated { .. }) => {
+                    if overrun.is_none_or(|o: Branch| o.index() > r.branch.index()) {
+                        overrun = Some(r.branch);
+                    }
+                }
+                Err(e) => return Err(e.into()),
             }
+        }
+        if let Some(b) = overrun {
+            trace.overrun = Some(Stage::Branch(b));
+        }
+        kept.sort_by_key(|(b, ..)| order.iter().position(|x| x == b));
+        let mut outputs = Vec::with_capacity(kept.len());
+        let mut ran = Vec::with_capacity(kept.len());
+        for (b, camera, native) in kept {
+            outputs.push(camera);
+            self.branch_boxes.push((b, native));
+            ran.push(b);
         }
         Ok((outputs, ran))
     }

@@ -241,3 +241,37 @@ fn last_branch_boxes_are_each_run_branch_in_its_own_frame() {
     p.process(&f.input(SensorSet::EMPTY, SensorSet::EMPTY, None, Duration::from_secs(5))).unwrap();
     assert!(p.last_branch_boxes().is_empty());
 }
+
+#[test]
+fn branches_on_lanes_give_what_one_after_another_gives() {
+    let pack = ModelPack::load(tiny_pack()).unwrap();
+    let every = pack.manifest().configuration_sets().iter().position(|&c| c.len() == 7).unwrap();
+    let run = |lanes: usize| {
+        let mut cfg = EcoFusionConfig::new(tiny_pack());
+        cfg.gate = GateKind::Fixed;
+        cfg.fixed_configuration = Some(every);
+        cfg.branch_lanes = Some(lanes);
+        let mut p = EcoFusionPipeline::new(cfg).unwrap();
+        let f = frames(4);
+        let out = p.process(&f.input(SensorSet::ALL, SensorSet::EMPTY, None, Duration::from_secs(5))).unwrap();
+        let boxes: Vec<Branch> = p.last_branch_boxes().iter().map(|(b, _)| *b).collect();
+        (out, boxes)
+    };
+    let (one, one_boxes) = run(1);
+    for lanes in [2, 3, 7, 16] {
+        let (many, many_boxes) = run(lanes);
+        assert_eq!(many.branches.len(), 7, "{lanes} lanes");
+        assert_eq!(many.branches, one.branches, "{lanes} lanes");
+        assert_eq!(many.detections, one.detections, "{lanes} lanes: the same fused boxes");
+        assert_eq!(many_boxes, one_boxes, "{lanes} lanes: per-branch boxes in the configuration's order");
+        let t = &many.trace;
+        let spans: Vec<Branch> =
+            t.stages.iter().filter_map(|s| if let Stage::Branch(b) = s.stage { Some(b) } else { None }).collect();
+        assert_eq!(spans.len(), 7, "{lanes} lanes: one span per branch: {t}");
+        assert!(
+            t.stages.windows(2).all(|w| w[1].start_ms >= w[0].start_ms),
+            "{lanes} lanes: spans in start order: {t}"
+        );
+        assert!(t.overrun.is_none());
+    }
+}

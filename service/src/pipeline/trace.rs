@@ -98,6 +98,11 @@ impl CycleTrace {
         self.stages.push(StageSpan { stage, start_ms, ms });
     }
 
+    /// Milliseconds from the cycle's start to `t` (0 before it).
+    pub fn offset_ms(&self, t: Instant) -> f64 {
+        t.saturating_duration_since(self.started).as_secs_f64() * 1e3
+    }
+
     /// Runs `f` as `stage`, recording its span (also when it fails).
     pub fn time<T>(&mut self, stage: Stage, f: impl FnOnce() -> T) -> T {
         let t = Instant::now();
