@@ -157,6 +157,8 @@ pub fn replay_sensor_muted(
     // here and copied once into an exactly sized sample. Images decode
     // straight into the sample.
     let mut scratch = if cfg.sensor == Sensor::Lidar { vec![0u8; max_len] } else { Vec::new() };
+    let budget = if cfg.looping && cfg.sensor == Sensor::Lidar { POINT_CACHE_BYTES } else { 0 };
+    let mut points = PointCache::new(frames.len(), budget);
     let mut report = ReplayReport::default();
     let mut start = Instant::now();
     let period = Duration::from_nanos((cfg.sensor.period_ns() as f64 / cfg.speed) as u64);
@@ -199,7 +201,7 @@ pub fn replay_sensor_muted(
         if measure && mute.load(Ordering::Relaxed) {
             report.muted += 1;
         } else if measure {
-            match publish_frame(&seq, frame, &mut publisher, &mut scratch, max_len) {
+            match publish_frame(&seq, k, frame, &mut publisher, &mut scratch, &mut points, max_len) {
                 Ok(true) => report.sent += 1,
                 Ok(false) => {
                     report.skipped += 1;
@@ -225,53 +227,112 @@ pub fn replay_sensor_muted(
     Ok(report)
 }
 
-/// Decodes `frame` into a loaned sample and sends it. `Ok(false)` when the
-/// frame does not fit the sensor's declared geometry (logged, not sent).
+/// Decodes `frame` (the `k`th of the sequence) into a loaned sample and
+/// sends it. `Ok(false)` when the frame does not fit the sensor's declared
+/// geometry (logged, not sent).
+#[allow(clippy::too_many_arguments)]
 fn publish_frame(
     seq: &Sequence,
+    k: usize,
     frame: &ecofusion_radiate::FrameRef,
     publisher: &mut SensorPublisher,
     scratch: &mut [u8],
+    points: &mut PointCache,
     max_len: usize,
 ) -> Result<bool, ReplayError> {
-    let sensor = publisher.sensor();
-    let sent = if sensor == Sensor::Lidar {
-        let shape = seq.load_into(frame, scratch)?;
-        let FrameShape::Points { count } = shape else {
-            return Ok(false);
-        };
-        let len = shape.payload_len();
-        if count == 0 {
-            tracing::warn!(index = frame.index, "empty lidar frame not sent");
-            return Ok(false);
+    if publisher.sensor() == Sensor::Lidar {
+        if points.get(k).is_none() {
+            let shape = seq.load_into(frame, scratch)?;
+            let FrameShape::Points { count } = shape else {
+                return Ok(false);
+            };
+            let bytes = &scratch[..shape.payload_len()];
+            if !points.put(k, bytes, count) {
+                return publish_points(publisher, frame, bytes, count);
+            }
         }
-        let mut loan = publisher.loan(len)?;
-        loan.payload_mut().copy_from_slice(&scratch[..len]);
-        let h = loan.header_mut();
-        h.point_count = count;
-        h.source_time_ns = frame.timestamp_ns;
-        h.source_index = frame.index;
-        loan.send_counted()?
-    } else {
-        let mut loan = publisher.loan(max_len)?;
-        let shape = seq.load_into(frame, loan.payload_mut())?;
-        let FrameShape::Image { width, height, stride } = shape else {
-            return Ok(false);
+        return match points.get(k) {
+            Some((bytes, count)) => publish_points(publisher, frame, bytes, count),
+            None => Ok(false),
         };
-        if shape.payload_len() != max_len {
-            tracing::warn!(index = frame.index, width, height, "frame does not match the sensor's geometry; not sent");
-            return Ok(false);
-        }
-        let h = loan.header_mut();
-        h.width = width;
-        h.height = height;
-        h.stride = stride;
-        h.source_time_ns = frame.timestamp_ns;
-        h.source_index = frame.index;
-        loan.send_counted()?
+    }
+    let mut loan = publisher.loan(max_len)?;
+    let shape = seq.load_into(frame, loan.payload_mut())?;
+    let FrameShape::Image { width, height, stride } = shape else {
+        return Ok(false);
     };
+    if shape.payload_len() != max_len {
+        tracing::warn!(index = frame.index, width, height, "frame does not match the sensor's geometry; not sent");
+        return Ok(false);
+    }
+    let h = loan.header_mut();
+    h.width = width;
+    h.height = height;
+    h.stride = stride;
+    h.source_time_ns = frame.timestamp_ns;
+    h.source_index = frame.index;
+    let sent = loan.send_counted()?;
     publisher.record_delivery(sent.0, sent.1);
     Ok(true)
+}
+
+/// Sends `count` lidar points (`bytes`, already parsed) in an exactly sized sample.
+fn publish_points(
+    publisher: &mut SensorPublisher,
+    frame: &ecofusion_radiate::FrameRef,
+    bytes: &[u8],
+    count: u32,
+) -> Result<bool, ReplayError> {
+    if count == 0 {
+        tracing::warn!(index = frame.index, "empty lidar frame not sent");
+        return Ok(false);
+    }
+    let mut loan = publisher.loan(bytes.len())?;
+    loan.payload_mut().copy_from_slice(bytes);
+    let h = loan.header_mut();
+    h.point_count = count;
+    h.source_time_ns = frame.timestamp_ns;
+    h.source_index = frame.index;
+    let sent = loan.send_counted()?;
+    publisher.record_delivery(sent.0, sent.1);
+    Ok(true)
+}
+
+/// How many bytes of parsed lidar frames a looping replay keeps (a 10 s
+/// RADIATE sequence of 56 000-point frames is about 90 MB).
+pub const POINT_CACHE_BYTES: usize = 256 << 20;
+
+/// Parsed lidar frames kept for the next laps of a looping replay, up to a
+/// byte budget. RADIATE lidar frames are CSV text: parsing a 56 000-point
+/// frame costs about 20 ms of a core, more than every other driver's work
+/// together, and a looping replay would pay it again every lap. What a
+/// lidar sends is the same either way; only the driver's CPU differs.
+#[derive(Debug)]
+struct PointCache {
+    frames: Vec<Option<(Vec<u8>, u32)>>,
+    bytes: usize,
+    budget: usize,
+}
+
+impl PointCache {
+    fn new(frames: usize, budget: usize) -> Self {
+        PointCache { frames: vec![None; if budget > 0 { frames } else { 0 }], bytes: 0, budget }
+    }
+
+    /// The parsed frame `k` and its point count, if kept.
+    fn get(&self, k: usize) -> Option<(&[u8], u32)> {
+        self.frames.get(k)?.as_ref().map(|(b, c)| (b.as_slice(), *c))
+    }
+
+    /// Keeps frame `k` if it fits the budget; whether it was kept.
+    fn put(&mut self, k: usize, bytes: &[u8], count: u32) -> bool {
+        if k >= self.frames.len() || self.bytes + bytes.len() > self.budget {
+            return false;
+        }
+        self.bytes += bytes.len();
+        self.frames[k] = Some((bytes.to_vec(), count));
+        true
+    }
 }
 
 /// Settings of the context driver.
@@ -315,6 +376,20 @@ pub fn publish_context(cfg: &ContextConfig, stop: &AtomicBool) -> Result<u64, Re
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_point_cache_keeps_frames_within_its_budget() {
+        let mut c = PointCache::new(3, 10);
+        assert!(c.get(0).is_none());
+        assert!(c.put(0, &[1, 2, 3, 4, 5, 6], 1));
+        assert_eq!(c.get(0), Some((&[1u8, 2, 3, 4, 5, 6][..], 1)));
+        assert!(!c.put(1, &[7; 5], 1), "6 + 5 bytes exceed the budget of 10");
+        assert!(c.get(1).is_none());
+        assert!(c.put(2, &[8; 4], 2));
+        assert!(!c.put(3, &[9], 1), "no frame 3");
+        let off = PointCache::new(3, 0);
+        assert!(off.frames.is_empty() && off.get(0).is_none());
+    }
 
     #[test]
     fn schedule_scales_and_wraps() {
