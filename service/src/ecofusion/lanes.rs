@@ -1,19 +1,19 @@
-//! Branch lanes: which of φ*'s branches run side by side on which thread.
+//! Lanes: which of a cycle's stem runs and branches run side by side on
+//! which thread.
 //!
 //! The branches of one configuration share nothing but their read-only stem
 //! features, and on a small CPU one Faster R-CNN branch does not keep two
-//! cores busy (its RPN, RoI align and NMS are largely serial). So the
-//! pipeline runs its branches on up to `lanes` threads at once, each lane
-//! its branches in turn. [`assign`] balances the lanes by the energy
-//! profile's branch latencies: longest first, each onto the lane that is
-//! free soonest (the LPT rule), so the cycle ends with the slowest lane.
+//! cores busy (its RPN, RoI align and NMS are largely serial); stems on
+//! different sessions are as independent. So the pipeline runs them on up
+//! to `lanes` threads at once, each lane its items in turn. [`assign`]
+//! balances the lanes by the energy profile's latencies: longest first, each
+//! onto the lane that is free soonest (the LPT rule), so the stage ends with
+//! the slowest lane.
 
-use ecofusion_types::Branch;
-
-/// `branches` spread over at most `lanes` lanes by `latency_ms` (longest
+/// `items` spread over at most `lanes` lanes by `latency_ms` (longest
 /// first, each to the least-loaded lane); empty lanes are left out, and
-/// within a lane branches keep the order they are given in. `lanes` 0 or 1
-/// gives one lane with every branch.
+/// within a lane items keep the order they are given in. `lanes` 0 or 1
+/// gives one lane with every item.
 ///
 /// ```
 /// use ecofusion_service::ecofusion::lanes::assign;
@@ -23,7 +23,7 @@ use ecofusion_types::Branch;
 /// assert_eq!(lanes, vec![vec![Radar, CameraLeft], vec![CameraRight, Lidar]]);
 /// assert_eq!(assign(&[Radar, Lidar], 1, cost), vec![vec![Radar, Lidar]]);
 /// ```
-pub fn assign(branches: &[Branch], lanes: usize, latency_ms: impl Fn(Branch) -> f64) -> Vec<Vec<Branch>> {
+pub fn assign<T: Copy>(branches: &[T], lanes: usize, latency_ms: impl Fn(T) -> f64) -> Vec<Vec<T>> {
     let n = lanes.clamp(1, branches.len().max(1));
     let mut order: Vec<usize> = (0..branches.len()).collect();
     // Stable: equal latencies keep the given order.
@@ -35,7 +35,7 @@ pub fn assign(branches: &[Branch], lanes: usize, latency_ms: impl Fn(Branch) -> 
         load[lane] += latency_ms(branches[i]).max(0.0);
         lane_of[i] = lane;
     }
-    let mut out: Vec<Vec<Branch>> = vec![Vec::new(); n];
+    let mut out: Vec<Vec<T>> = (0..n).map(|_| Vec::new()).collect();
     for (i, &b) in branches.iter().enumerate() {
         out[lane_of[i]].push(b);
     }
@@ -46,7 +46,7 @@ pub fn assign(branches: &[Branch], lanes: usize, latency_ms: impl Fn(Branch) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ecofusion_types::Branch::*;
+    use ecofusion_types::Branch::{self, *};
 
     #[test]
     fn every_branch_runs_once_and_the_slowest_lane_is_balanced() {
@@ -68,6 +68,6 @@ mod tests {
     #[test]
     fn fewer_branches_than_lanes_and_none_at_all() {
         assert_eq!(assign(&[Radar], 4, |_| 1.0), vec![vec![Radar]]);
-        assert!(assign(&[], 2, |_| 1.0).is_empty());
+        assert!(assign::<Branch>(&[], 2, |_| 1.0).is_empty());
     }
 }

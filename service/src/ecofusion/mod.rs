@@ -24,7 +24,7 @@ use crate::pack::{ModelPack, PackError, PackSessions};
 use crate::pipeline::{CycleInput, CycleOutput, CycleTrace, Pipeline, Stage};
 use crate::raster::RasterError;
 use crate::runtime::{ExecutionProvider, Runtime, RuntimeConfig, RuntimeError};
-use crate::stems::{FeatureMap, StageError, StemRunner};
+use crate::stems::{Feature, FeatureMap, StageError, StemRunner};
 use ecofusion_types::manifest::StemKind;
 use ecofusion_types::{Branch, BranchSet, Detection, MAX_DETECTIONS, SensorSet};
 use std::path::PathBuf;
@@ -238,25 +238,142 @@ impl EcoFusionPipeline {
         &self.features
     }
 
-    fn run_stem(&mut self, run: StemRun, input: &CycleInput<'_>, guard: &CycleGuard) -> Result<(), StageError> {
-        let view = input.frame(run.1).ok_or_else(|| StageError::Input {
-            stage: format!("stem {:?}@{}", run.0, run.1),
-            message: "no fresh frame".into(),
-        })?;
-        if guard.fired() {
-            return Err(StageError::Terminated { stage: format!("stem {:?}@{}", run.0, run.1) });
+    /// Runs the stem runs of `runs` that have not run this cycle, on up to
+    /// [`EcoFusionConfig::branch_lanes`] threads: runs that share a session
+    /// (the camera stem on both cameras) or the lidar raster stay on one
+    /// lane. Records each run's span in start order; `Ok(false)` when the
+    /// deadline terminated one (the trace then names it).
+    fn run_stems(
+        &mut self,
+        runs: &[StemRun],
+        input: &CycleInput<'_>,
+        guard: &CycleGuard,
+        trace: &mut CycleTrace,
+    ) -> Result<bool, StageError> {
+        // One group per resource: a stem session, or the lidar raster with both lidar stems.
+        let resource = |k: StemKind| match k {
+            StemKind::LidarBev | StemKind::LidarForward => StemKind::LidarBev,
+            k => k,
+        };
+        let mut groups: Vec<Vec<StemRun>> = Vec::new();
+        for &run in runs {
+            if self.features.contains(run) {
+                continue;
+            }
+            match groups.iter_mut().find(|g| resource(g[0].0) == resource(run.0)) {
+                Some(g) => g.push(run),
+                None => groups.push(vec![run]),
+            }
         }
-        let fired = || guard.fired();
-        self.stems.run(
-            &mut self.sessions,
-            self.pack.manifest(),
-            run,
-            view,
-            guard.run_options(),
-            fired,
-            &mut self.features,
-        )
+        if groups.is_empty() {
+            return Ok(true);
+        }
+        let costs = &self.costs;
+        let cost = |g: usize| groups[g].iter().map(|r| costs.stem_cost(r.0).latency_ms).sum::<f64>();
+        let ids: Vec<usize> = (0..groups.len()).collect();
+        let plan = lanes::assign(&ids, self.lanes, cost);
+        // Each group gets the sessions of its stem kinds (disjoint `&mut`s), the lidar group the raster.
+        let mut sessions: Vec<(StemKind, Option<&mut ort::session::Session>)> =
+            self.sessions.stems.iter_mut().map(|(k, s)| (*k, Some(s))).collect();
+        let mut runner = Some(&mut self.stems);
+        let mut work: Vec<Vec<StemGroup<'_>>> = Vec::with_capacity(plan.len());
+        for lane in &plan {
+            let mut l = Vec::with_capacity(lane.len());
+            for &g in lane {
+                let mut own: Vec<(StemKind, &mut ort::session::Session)> = Vec::new();
+                for &run in &groups[g] {
+                    if own.iter().any(|(k, _)| *k == run.0) {
+                        continue;
+                    }
+                    let session =
+                        sessions.iter_mut().find(|(k, _)| *k == run.0).and_then(|(_, s)| s.take()).ok_or_else(
+                            || StageError::Input {
+                                stage: format!("stem {:?}@{}", run.0, run.1),
+                                message: "stem not opened".into(),
+                            },
+                        )?;
+                    own.push((run.0, session));
+                }
+                let lidar = resource(groups[g][0].0) == StemKind::LidarBev;
+                l.push(StemGroup {
+                    runs: groups[g].clone(),
+                    sessions: own,
+                    raster: if lidar { runner.take() } else { None },
+                });
+            }
+            work.push(l);
+        }
+        let manifest = self.pack.manifest();
+        let run_lane = |lane: Vec<StemGroup<'_>>| {
+            let mut done: Vec<(StemRun, std::time::Instant, f64, Result<Feature, StageError>)> = Vec::new();
+            for mut group in lane {
+                for run in group.runs {
+                    let started = std::time::Instant::now();
+                    let stage = format!("stem {:?}@{}", run.0, run.1);
+                    let session = group.sessions.iter_mut().find(|(k, _)| *k == run.0).map(|(_, s)| &mut **s);
+                    let result = match (input.frame(run.1), session) {
+                        _ if guard.fired() => Err(StageError::Terminated { stage }),
+                        (None, _) => Err(StageError::Input { stage, message: "no fresh frame".into() }),
+                        (_, None) => Err(StageError::Input { stage, message: "stem not opened".into() }),
+                        (Some(view), Some(session)) => match group.raster.as_deref_mut() {
+                            Some(r) => r.run_on(session, manifest, run, view, guard.run_options(), || guard.fired()),
+                            None => crate::stems::frame_stem(session, manifest, run, view, guard.run_options(), || {
+                                guard.fired()
+                            }),
+                        },
+                    };
+                    done.push((run, started, started.elapsed().as_secs_f64() * 1e3, result));
+                }
+            }
+            done
+        };
+        let mut done = run_on_lanes(work, run_lane);
+        done.sort_by_key(|d| d.1);
+        let mut finished = true;
+        for (run, started, ms, result) in done {
+            let stage = Stage::Stem(run.0, run.1);
+            trace.record(stage, trace.offset_ms(started), ms);
+            match result {
+                Ok(f) => self.features.insert(run, f),
+                Err(StageError::Terminated { .. }) => {
+                    if finished {
+                        trace.overrun = Some(stage);
+                    }
+                    finished = false;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(finished)
     }
+}
+
+/// Runs each lane of `work` with `run_lane`, the first on this thread and
+/// the others on threads of their own; the results of every lane, in lane order.
+fn run_on_lanes<L: Send, R: Send>(work: Vec<L>, run_lane: impl Fn(L) -> Vec<R> + Sync) -> Vec<R> {
+    if work.len() <= 1 {
+        return work.into_iter().flat_map(&run_lane).collect();
+    }
+    std::thread::scope(|scope| {
+        let mut lanes = work.into_iter();
+        let first = lanes.next();
+        let run_lane = &run_lane;
+        let handles: Vec<_> = lanes.map(|lane| scope.spawn(move || run_lane(lane))).collect();
+        let mut out = first.map(run_lane).unwrap_or_default();
+        for h in handles {
+            // A lane returns its errors; only a panic in ONNX Runtime's bindings ends up here.
+            out.extend(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+        }
+        out
+    })
+}
+
+/// Stem runs that share a resource, with the sessions of their stem kinds
+/// and, for the lidar stems, the raster.
+struct StemGroup<'a> {
+    runs: Vec<StemRun>,
+    sessions: Vec<(StemKind, &'a mut ort::session::Session)>,
+    raster: Option<&'a mut StemRunner>,
 }
 
 /// One branch run on a lane: when it started, how long it took, what it gave.
@@ -311,16 +428,15 @@ impl EcoFusionPipeline {
             }
         };
         let available = input.available();
+        let mut runs: Vec<StemRun> = Vec::new();
         for i in &learned.inputs {
             let run = (i.stem, i.sensor);
-            if !available.contains(i.sensor) || input.gated.contains(i.sensor) || self.features.contains(run) {
-                continue;
+            if available.contains(i.sensor) && !input.gated.contains(i.sensor) && !runs.contains(&run) {
+                runs.push(run);
             }
-            let stage = Stage::Stem(run.0, run.1);
-            let r = trace.time(stage, || self.run_stem(run, input, guard));
-            if terminated(r, stage, trace)?.is_none() {
-                return Ok(vec![f32::NAN; n]);
-            }
+        }
+        if !self.run_stems(&runs, input, guard, trace)? {
+            return Ok(vec![f32::NAN; n]);
         }
         if guard.fired() {
             trace.overrun = Some(Stage::Gate);
@@ -364,15 +480,8 @@ impl EcoFusionPipeline {
         guard: &CycleGuard,
         trace: &mut CycleTrace,
     ) -> Result<(Vec<Vec<BoxDet>>, Vec<Branch>), PipelineError> {
-        for run in self.costs.stem_runs(chosen) {
-            if self.features.contains(run) {
-                continue;
-            }
-            let stage = Stage::Stem(run.0, run.1);
-            let r = trace.time(stage, || self.run_stem(run, input, guard));
-            if terminated(r, stage, trace)?.is_none() {
-                return Ok((Vec::new(), Vec::new()));
-            }
+        if !self.run_stems(&self.costs.stem_runs(chosen), input, guard, trace)? {
+            return Ok((Vec::new(), Vec::new()));
         }
         let order: Vec<Branch> = chosen.iter().collect();
         let costs = &self.costs;
@@ -408,21 +517,7 @@ impl EcoFusionPipeline {
             }
             done
         };
-        let mut runs: Vec<LaneRun> = if work.len() <= 1 {
-            work.into_iter().flat_map(run_lane).collect()
-        } else {
-            std::thread::scope(|scope| {
-                let mut lanes = work.into_iter();
-                let first = lanes.next();
-                let handles: Vec<_> = lanes.map(|lane| scope.spawn(|| run_lane(lane))).collect();
-                let mut runs = first.map(run_lane).unwrap_or_default();
-                for h in handles {
-                    // run_lane returns its errors; a panic in ONNX Runtime's bindings is not input's fault
-                    runs.extend(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
-                }
-                runs
-            })
-        };
+        let mut runs: Vec<LaneRun> = run_on_lanes(work, run_lane);
         // Spans in the order they started; outputs in `chosen`'s order.
         runs.sort_by_key(|r| r.started);
         let mut kept: Vec<(Branch, Vec<BoxDet>, Vec<BoxDet>)> = Vec::with_capacity(runs.len());

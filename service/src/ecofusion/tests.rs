@@ -198,7 +198,11 @@ fn the_trace_follows_algorithm_1() {
     assert!(t.stages.windows(2).all(|w| w[1].start_ms >= w[0].start_ms));
     let last = t.stages.last().unwrap();
     assert!(t.total_ms >= last.start_ms + last.ms - 1e-9 && t.overrun.is_none());
-    assert!(t.to_string().starts_with("stem Camera@camera_left:"), "{t}");
+    // The stems run on lanes, so which starts first is the lanes' choice.
+    assert!(t.to_string().starts_with("stem "), "{t}");
+    let stems: Vec<String> =
+        t.stages.iter().filter(|s| matches!(s.stage, Stage::Stem(..))).map(|s| s.stage.to_string()).collect();
+    assert_eq!(stems.len(), 5, "every stem once, for the gate: {stems:?}");
 }
 
 #[test]

@@ -105,13 +105,13 @@ impl FeatureMap {
     }
 }
 
-/// Runs stems on frames; owns the lidar rasteriser and a scratch buffer.
+/// Runs stems on frames; owns the lidar rasteriser (camera and radar stems
+/// need no state: [`frame_stem`]).
 #[derive(Debug)]
 pub struct StemRunner {
     raster: Rasterizer,
     /// (sequence, capture time) of the lidar frame currently rasterised.
     rastered: Option<(u64, u64)>,
-    scratch: Vec<u8>,
 }
 
 fn image_dims(spec: &TensorSpec, stage: &str) -> Result<[usize; 4], StageError> {
@@ -171,10 +171,71 @@ pub fn run_image(
     run_u8(&stage, session, dims, bytes, &ro, || false)
 }
 
+/// Runs camera or radar stem run `run` on the frame bytes of `view` with
+/// the stem's own `session`: ONNX Runtime reads the shared-memory bytes in
+/// place unless the rows are padded (then they are packed into a copy).
+/// `terminated` says whether the watchdog fired (to tell a termination from a
+/// failure).
+pub fn frame_stem(
+    session: &mut Session,
+    manifest: &Manifest,
+    run: StemRun,
+    view: &SensorView<'_>,
+    ro: &RunOptions,
+    terminated: impl Fn() -> bool,
+) -> Result<Feature, StageError> {
+    let (kind, sensor) = run;
+    let stage = format!("stem {kind:?}@{sensor}");
+    let (spec, dims) = stem_spec(manifest, run, &stage)?;
+    if !matches!(kind, StemKind::Camera | StemKind::Radar) {
+        return Err(StageError::Input { stage, message: format!("{:?} is not a frame stem", spec.kind) });
+    }
+    let h = view.header;
+    let c = dims[3];
+    if h.width as usize != dims[2] || h.height as usize != dims[1] {
+        return Err(StageError::Input {
+            stage,
+            message: format!("frame {}x{} but the stem takes {}x{}", h.width, h.height, dims[2], dims[1]),
+        });
+    }
+    let row = dims[2] * c;
+    let stride = h.stride as usize;
+    if stride < row || view.payload.len() < stride * dims[1] {
+        return Err(StageError::Input {
+            stage,
+            message: format!(
+                "stride {stride} / payload {} too small for {c}-channel rows of {row} bytes",
+                view.payload.len()
+            ),
+        });
+    }
+    if stride == row {
+        // Zero copy: ONNX Runtime reads the shared-memory bytes.
+        run_u8(&stage, session, dims, &view.payload[..row * dims[1]], ro, &terminated)
+    } else {
+        let mut packed = Vec::with_capacity(row * dims[1]);
+        for r in 0..dims[1] {
+            packed.extend_from_slice(&view.payload[r * stride..r * stride + row]);
+        }
+        run_u8(&stage, session, dims, &packed, ro, &terminated)
+    }
+}
+
+fn stem_spec<'m>(
+    manifest: &'m Manifest,
+    run: StemRun,
+    stage: &str,
+) -> Result<(&'m ecofusion_types::manifest::StemSpec, [usize; 4]), StageError> {
+    let spec = manifest
+        .stem(run.0)
+        .ok_or_else(|| StageError::Input { stage: stage.into(), message: "no such stem in the manifest".into() })?;
+    Ok((spec, image_dims(&spec.input, stage)?))
+}
+
 impl StemRunner {
     /// A runner for `manifest`'s stems.
     pub fn new(manifest: &Manifest) -> Result<Self, crate::raster::RasterError> {
-        Ok(StemRunner { raster: Rasterizer::new(&manifest.lidar_raster)?, rastered: None, scratch: Vec::new() })
+        Ok(StemRunner { raster: Rasterizer::new(&manifest.lidar_raster)?, rastered: None })
     }
 
     /// Runs stem run `run` on `view` and stores its features in `out`.
@@ -192,76 +253,55 @@ impl StemRunner {
         terminated: impl Fn() -> bool,
         out: &mut FeatureMap,
     ) -> Result<(), StageError> {
-        let (kind, sensor) = run;
-        let stage = format!("stem {kind:?}@{sensor}");
-        let spec = manifest.stem(kind).ok_or_else(|| StageError::Input {
-            stage: stage.clone(),
-            message: "no such stem in the manifest".into(),
+        let session = sessions.stems.get_mut(&run.0).ok_or_else(|| StageError::Input {
+            stage: format!("stem {:?}@{}", run.0, run.1),
+            message: "stem not opened".into(),
         })?;
-        let session = sessions
-            .stems
-            .get_mut(&kind)
-            .ok_or_else(|| StageError::Input { stage: stage.clone(), message: "stem not opened".into() })?;
-        let dims = image_dims(&spec.input, &stage)?;
-        let feature = match kind {
-            StemKind::Camera | StemKind::Radar => {
-                let h = view.header;
-                let c = dims[3];
-                if h.width as usize != dims[2] || h.height as usize != dims[1] {
-                    return Err(StageError::Input {
-                        stage,
-                        message: format!("frame {}x{} but the stem takes {}x{}", h.width, h.height, dims[2], dims[1]),
-                    });
-                }
-                let row = dims[2] * c;
-                let stride = h.stride as usize;
-                if stride < row || view.payload.len() < stride * dims[1] {
-                    return Err(StageError::Input {
-                        stage,
-                        message: format!(
-                            "stride {stride} / payload {} too small for {c}-channel rows of {row} bytes",
-                            view.payload.len()
-                        ),
-                    });
-                }
-                if stride == row {
-                    // Zero copy: ONNX Runtime reads the shared-memory bytes.
-                    run_u8(&stage, session, dims, &view.payload[..row * dims[1]], ro, &terminated)?
-                } else {
-                    self.scratch.clear();
-                    for r in 0..dims[1] {
-                        self.scratch.extend_from_slice(&view.payload[r * stride..r * stride + row]);
-                    }
-                    run_u8(&stage, session, dims, &self.scratch, ro, &terminated)?
-                }
-            }
-            StemKind::LidarBev | StemKind::LidarForward => {
-                if sensor != Sensor::Lidar {
-                    return Err(StageError::Input { stage, message: "lidar stems serve the lidar only".into() });
-                }
-                let key = (view.header.sequence, view.header.capture_time_ns);
-                if self.rastered != Some(key) {
-                    self.rastered = None;
-                    self.raster
-                        .rasterize(view.payload)
-                        .map_err(|e| StageError::Input { stage: stage.clone(), message: e.to_string() })?;
-                    self.rastered = Some(key);
-                }
-                let (img, [w, h]) = if kind == StemKind::LidarBev {
-                    (self.raster.bev(), self.raster.params().bev_size_px)
-                } else {
-                    (self.raster.forward(), self.raster.params().forward_size_px)
-                };
-                if dims[1] != h as usize || dims[2] != w as usize || dims[3] != 1 {
-                    return Err(StageError::Input {
-                        stage,
-                        message: format!("raster {w}x{h}x1 but the stem takes {:?}", spec.input.shape),
-                    });
-                }
-                run_u8(&stage, session, dims, img, ro, &terminated)?
-            }
-        };
+        let feature = self.run_on(session, manifest, run, view, ro, terminated)?;
         out.insert(run, feature);
         Ok(())
+    }
+
+    /// Runs stem run `run` on `view` with the stem's `session` and returns
+    /// its features: [`frame_stem`] for camera and radar, the rasteriser then
+    /// the stem for lidar (a lidar frame is rasterised once for both of its stems).
+    pub fn run_on(
+        &mut self,
+        session: &mut Session,
+        manifest: &Manifest,
+        run: StemRun,
+        view: &SensorView<'_>,
+        ro: &RunOptions,
+        terminated: impl Fn() -> bool,
+    ) -> Result<Feature, StageError> {
+        let (kind, sensor) = run;
+        if matches!(kind, StemKind::Camera | StemKind::Radar) {
+            return frame_stem(session, manifest, run, view, ro, terminated);
+        }
+        let stage = format!("stem {kind:?}@{sensor}");
+        let (spec, dims) = stem_spec(manifest, run, &stage)?;
+        if sensor != Sensor::Lidar {
+            return Err(StageError::Input { stage, message: "lidar stems serve the lidar only".into() });
+        }
+        let key = (view.header.sequence, view.header.capture_time_ns);
+        if self.rastered != Some(key) {
+            self.rastered = None;
+            self.raster
+                .rasterize(view.payload)
+                .map_err(|e| StageError::Input { stage: stage.clone(), message: e.to_string() })?;
+            self.rastered = Some(key);
+        }
+        let (img, [w, h]) = if kind == StemKind::LidarBev {
+            (self.raster.bev(), self.raster.params().bev_size_px)
+        } else {
+            (self.raster.forward(), self.raster.params().forward_size_px)
+        };
+        if dims[1] != h as usize || dims[2] != w as usize || dims[3] != 1 {
+            return Err(StageError::Input {
+                stage,
+                message: format!("raster {w}x{h}x1 but the stem takes {:?}", spec.input.shape),
+            });
+        }
+        run_u8(&stage, session, dims, img, ro, &terminated)
     }
 }
