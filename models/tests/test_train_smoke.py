@@ -81,8 +81,10 @@ def test_smoke_profile_end_to_end(tmp_path):
     assert "eta" in log and "pack written" in log
 
     timing = dict(metrics["timing_s"])
-    assert set(timing) == {"data", "detectors", "calibration", "targets", "gates", "this_run_before_export"}
+    assert set(timing) == {"data", "detectors", "camera", "calibration", "targets", "gates", "this_run_before_export"}
     assert 0 < timing["detectors"] < timing["this_run_before_export"]
+    assert 0 < timing["camera"] < timing["this_run_before_export"]
+    assert metrics["camera_steps"] >= 1
 
     # Rerunning resumes: every stage is found complete, and the pack is rewritten identically.
     before = json.loads((out / "parity.json").read_text())
