@@ -14,16 +14,18 @@
 //! with a message when absent. Builds the drivers' binaries on demand.
 //!
 //! Ignored by default: it is the acceptance check of issue 5 and the reference
-//! packs so far fail it. The current one (retrained 18 Dec 2026) has radar as the
-//! best single-sensor branch in every scene kind and camera branches at mAP 0.04
-//! to 0.06 (`docs/eval/report.md`); the test was not run on it. The pack before
-//! it failed as follows. Its knowledge table, the lowest mean fusion loss
-//! per scene on the calibration sequences, maps the motorway to `radar` and
-//! fog to `radar + radar_lidar`: the radar branch is the best single branch
-//! by mAP in seven of the eight scene kinds and the camera branches the
-//! weakest (measured camera-only share motorway 0.01, fog 0.01, 18 Dec 2026;
-//! the pack before it mapped both to `camera_lidar`: 0.00 and 0.01; earlier
-//! packs: radar on the motorway, and before that fog 0.90). Run it with
+//! packs so far fail it. The current one (retrained with a camera stage, 18 Dec
+//! 2026) raised the camera branches to mAP 0.17 / 0.13 (0.30 / 0.28 on the
+//! motorway), but radar stays the best single-sensor branch in every scene kind
+//! (`docs/eval/report.md`), so its knowledge table maps no scene to a camera
+//! configuration. Measured on it (18 Dec 2026): camera-only share motorway
+//! 0.00 (88 frames), fog 0.00 (100 frames); the test stops at "the motorway
+//! never chose a camera-only configuration". The packs before it failed the
+//! same way: the one before it was not run (cameras at 0.04 to 0.06); the one
+//! before that mapped the motorway to `radar` and fog to `radar + radar_lidar`
+//! (camera-only share motorway 0.01, fog 0.01); the one before it mapped both
+//! to `camera_lidar` (0.00 and 0.01); earlier packs: radar on the motorway, and
+//! before that fog 0.90. Run it with
 //! `cargo test -p ecofusion-cli --test scenes -- --ignored` after
 //! retraining the pack; it must pass before issue 5 is closed.
 
@@ -122,7 +124,7 @@ fn camera_only(branches: BranchSet) -> bool {
 }
 
 #[test]
-#[ignore = "the reference pack's camera branches are its weakest in every scene kind (eval, 18 Dec 2026), so no scene prefers them; see the module docs"]
+#[ignore = "radar is the reference pack's best single-sensor branch in every scene kind, cameras included (eval, 18 Dec 2026), so no scene prefers a camera; see the module docs"]
 fn fog_avoids_cameras_and_gating_follows_the_scene() {
     let Some(pack) = pack() else {
         eprintln!("scenes: SKIPPED: no reference pack (models/pack or $ECOFUSION_SCENE_PACK)");
