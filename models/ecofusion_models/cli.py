@@ -1,5 +1,7 @@
 """``python -m ecofusion_models.cli train --profile smoke|full --data DIR --out DIR``, and
-``python -m ecofusion_models.cli rescore --pack DIR --data DIR`` (:mod:`ecofusion_models.rescore`).
+``python -m ecofusion_models.cli rescore --pack DIR --data DIR`` (:mod:`ecofusion_models.rescore`),
+``prepare`` (the profile's data only) and ``simulate --profile full --data DIR`` (only the raw
+test sequences, :func:`ecofusion_models.dataplan.simulate`: what ``ecofusion eval`` reads).
 
 Rebuilds a model pack from nothing: the profile's data plan (:mod:`ecofusion_models.dataplan`)
 is simulated with the project's simulator (``$ECOFUSION_SIM`` if set, else ``cargo run
@@ -130,6 +132,18 @@ def load_frames(data: Path, cache: Path) -> tuple[dict[str, list[Frame]], list[P
 PLAN_FILE = "plan.json"
 
 
+def claim_data_folder(data: Path, plan: dataplan.DataPlan) -> None:
+    """Records in ``data/plan.json`` the plan the folder is built for; a folder built for another plan is refused."""
+    import json
+
+    want = {**plan.to_dict(), "sequences": [s.name for s in plan.sequences()]}
+    pf = data / PLAN_FILE
+    if pf.is_file() and json.loads(pf.read_text()) != want:
+        raise TrainError(f"{data} was built for another data plan ({pf}); remove the folder or pass another --data")
+    data.mkdir(parents=True, exist_ok=True)
+    pf.write_text(json.dumps(want, indent=1) + "\n")
+
+
 def load_planned(data: Path, cache: Path, profile: Profile, load: bool = True) -> tuple[dict[str, list[Frame]], list[Path], dict[str, list[str]]]:
     """Builds the profile's data plan (:mod:`ecofusion_models.dataplan`) and loads it as frames per split.
 
@@ -139,12 +153,7 @@ def load_planned(data: Path, cache: Path, profile: Profile, load: bool = True) -
     import json
 
     plan = profile.data
-    want = {**plan.to_dict(), "sequences": [s.name for s in plan.sequences()]}
-    pf = data / PLAN_FILE
-    if pf.is_file() and json.loads(pf.read_text()) != want:
-        raise TrainError(f"{data} was built for another data plan ({pf}); remove the folder or pass another --data")
-    data.mkdir(parents=True, exist_ok=True)
-    pf.write_text(json.dumps(want, indent=1) + "\n")
+    claim_data_folder(data, plan)
     building = bool(dataplan.pending(plan, data, cache))
     t0 = time.monotonic()
     seqs = dataplan.prepare(plan, data, cache, simulator_command(), cwd=REPO, workers=profile.data_workers)
@@ -245,6 +254,15 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """``simulate``: the raw sequences of some purposes of the profile's plan, not cached (what eval reads)."""
+    plan = PROFILES[args.profile].data
+    claim_data_folder(args.data, plan)
+    seqs = dataplan.simulate(plan, args.data, simulator_command(), cwd=REPO, purposes=args.purposes)
+    log.info("simulate: %d sequences in %s (%.1f GB)", len(seqs), args.data, dataplan.disk_use(args.data) / 1e9)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """CLI entry point."""
     ap = argparse.ArgumentParser(prog="python -m ecofusion_models.cli", description="EcoFusion training pipeline")
@@ -263,6 +281,10 @@ def main(argv: list[str] | None = None) -> int:
     pr.add_argument("--profile", choices=sorted(PROFILES), default="smoke")
     pr.add_argument("--data", type=Path, required=True, help="folder for the raw sequences the plan keeps")
     pr.add_argument("--work", type=Path, help="work folder whose cache/ is filled (default models/runs/<profile>)")
+    sm = sub.add_parser("simulate", help="simulate the plan's raw sequences of some purposes only, without caching (the test split that ecofusion eval reads)")
+    sm.add_argument("--profile", choices=sorted(PROFILES), default="smoke")
+    sm.add_argument("--data", type=Path, required=True, help="folder for the raw sequences")
+    sm.add_argument("--purposes", nargs="+", choices=dataplan.PURPOSES, default=["test"], help="which purposes' sequences (default: test)")
     r = sub.add_parser("rescore", help="re-score an exported pack on the test split with its ONNX files (rewrites SCENES.md and rescore.json)")
     r.add_argument("--pack", type=Path, required=True, help="pack folder (manifest.json and its ONNX files)")
     r.add_argument("--data", type=Path, required=True, help="RADIATE-layout data folder holding the test sequences")
@@ -280,6 +302,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_rescore(args)
         if args.command == "prepare":
             return cmd_prepare(args)
+        if args.command == "simulate":
+            return cmd_simulate(args)
     except (TrainError, ds.DatasetError, dataplan.DataPlanError, RescoreError) as e:
         log.error("%s", e)
         return 1

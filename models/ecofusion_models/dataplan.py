@@ -200,6 +200,41 @@ def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str
     return seqs
 
 
+def simulate(plan: DataPlan, data: Path, simulator: Sequence[str], cwd: Path | None = None, purposes: Sequence[str] = ("test",), workers: int = 2) -> list[PlannedSequence]:
+    """Simulates the planned sequences of ``purposes`` into ``data`` as raw folders, without caching them.
+
+    What ``ecofusion eval`` and the parity fixture read is the raw test split, so a machine
+    that only evaluates a pack needs the 24 test sequences of the full profile (about two
+    minutes on two cores), not the whole plan with its cache. The sequences are the plan's
+    own (the same names and seeds as :func:`prepare` writes), so a later :func:`prepare` on
+    the same folder caches them without simulating again. ``workers`` simulator processes run
+    at once; a sequence already there (its ``meta.json`` written) is skipped. Returns the
+    planned sequences of ``purposes``.
+    """
+    unknown = [q for q in purposes if q not in PURPOSES]
+    if unknown or not purposes:
+        raise DataPlanError(f"simulate: purposes must be some of {list(PURPOSES)}, got {list(purposes)}")
+    data = Path(data).resolve()
+    data.mkdir(parents=True, exist_ok=True)
+    wanted = [s for s in plan.sequences() if s.purpose in purposes]
+    todo = [s for s in wanted if not (data / s.name / "meta.json").is_file()]
+    t0 = time.monotonic()
+    running: list[_Simulation] = []
+    try:
+        for n, s in enumerate(todo):
+            running.append(_Simulation(s, data / s.name, simulator, cwd))
+            if len(running) >= max(1, workers):
+                running.pop(0).wait()
+                log.info("simulate: %d/%d sequences; elapsed %.0f s", n + 1 - len(running), len(todo), time.monotonic() - t0)
+        while running:
+            running.pop(0).wait()
+    finally:
+        for sim in running:
+            sim.kill()
+    log.info("simulate: %d sequences of %s planned, %d were there, %d simulated in %.0f s", len(wanted), "/".join(purposes), len(wanted) - len(todo), len(todo), time.monotonic() - t0)
+    return wanted
+
+
 def _build(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str], cwd: Path | None, todo: list[PlannedSequence]) -> int:
     """Simulates and caches ``todo`` in order, one sequence ahead; returns how many it built."""
 

@@ -112,3 +112,35 @@ def test_band_ap_ignores_boxes_outside_the_band_and_unranged_boxes():
     det = [(np.array([[0.0, 0.0, 10.0, 10.0], [40.0, 0.0, 50.0, 10.0]]), np.array([0.9, 0.8]), np.array([1, 1]))]
     m = band_maps(det, gt, ranges, ((0, 20), (40, 70)))
     assert m == {"0-20": 1.0, "40-70": 0.0}
+
+
+def test_simulate_rejects_unknown_purposes(tmp_path):
+    plan = DataPlan(train=1, calib=1, test=1, seconds=0.5, seed=3, scenes=("fog",))
+    with pytest.raises(DataPlanError, match="purposes"):
+        dataplan.simulate(plan, tmp_path, ["true"], purposes=("holdout",))
+    with pytest.raises(DataPlanError, match="purposes"):
+        dataplan.simulate(plan, tmp_path, ["true"], purposes=())
+
+
+@pytest.mark.skipif(_simulator() is None, reason="needs ecofusion-sim ($ECOFUSION_SIM) or cargo")
+def test_simulate_writes_only_the_raw_test_split_that_prepare_then_reuses(tmp_path, caplog):
+    plan = DataPlan(train=1, calib=1, test=2, seconds=0.5, seed=3, scenes=("fog",))
+    data, cache = tmp_path / "data", tmp_path / "cache"
+    seqs = dataplan.simulate(plan, data, _simulator(), cwd=REPO)
+    assert [s.name for s in seqs] == ["fog_3_0", "fog_4_0"]
+    assert sorted(p.name for p in data.iterdir()) == ["fog_3_0", "fog_4_0"] and not cache.exists()
+    meta = json.loads((data / "fog_3_0" / "meta.json").read_text())
+    assert meta["set"] == "test"
+    stamp = (data / "fog_3_0" / "meta.json").stat().st_mtime_ns
+    caplog.set_level("INFO")
+    dataplan.simulate(plan, data, _simulator(), cwd=REPO)
+    assert "2 were there, 0 simulated" in caplog.text
+    # prepare finds the raw test sequences and caches them as they are: only train and calib are simulated
+    dataplan.prepare(plan, data, cache, _simulator(), cwd=REPO)
+    assert (data / "fog_3_0" / "meta.json").stat().st_mtime_ns == stamp
+    assert sorted(p.name for p in cache.iterdir() if not p.name.startswith(".")) == ["fog_1_0", "fog_2_0", "fog_3_0", "fog_4_0"]
+
+
+def test_the_simulate_command_refuses_a_folder_of_another_plan(tmp_path):
+    (tmp_path / cli.PLAN_FILE).write_text(json.dumps({"train": 99}))
+    assert cli.main(["simulate", "--profile", "smoke", "--data", str(tmp_path)]) != 0
