@@ -3,7 +3,9 @@
 The shared vectors pin the rules; on simulated sequences of every scene kind
 the annotations themselves, taken as a perfect BEV detector (axis-aligned box,
 right class, score 1, projected as the service projects BEV branches), must
-score at least 0.95 mAP: no BEV branch is capped by the evaluation. A sequence
+score at least 0.95 mAP, and so must the simulator's rendered right-camera boxes taken as
+a perfect camera detector (:mod:`ecofusion_models.ceiling`): no BEV or camera branch is
+capped by the evaluation. A sequence
 without the simulator's sensor truth (real RADIATE) gets the projections alone.
 """
 
@@ -19,7 +21,7 @@ import numpy as np
 import pytest
 
 from ecofusion_models import dataset as ds
-from ecofusion_models import evaluate, fusion, geometry, groundtruth, radiate, testvectors
+from ecofusion_models import ceiling, evaluate, groundtruth, radiate, testvectors
 
 SCENES = ("city", "fog", "junction", "motorway", "night", "rain", "rural", "snow")
 
@@ -66,31 +68,35 @@ def scenes(tmp_path_factory, simulator) -> Path:
     return root
 
 
-def _perfect_bev_map(seq_dir: Path) -> tuple[float, int]:
-    """mAP@0.5 of the annotations taken as BEV detections, scored against the camera ground truth."""
-    seq = radiate.Sequence(seq_dir)
+def test_perfect_detectors_score_at_least_095_in_every_scene(scenes):
+    """The annotations as BEV detections, and the simulator's rendered camera boxes as camera
+    detections: neither a BEV nor a camera branch is capped by the evaluation."""
+    got = ceiling.ceilings(sorted(scenes.iterdir()))
+    assert sorted(got) == sorted((*SCENES, "all"))
+    for scene, c in got.items():
+        assert c["counted_boxes"] > 0, f"{scene}: no counted ground truth"
+        assert c["perfect_bev"] >= 0.95, f"{scene}: a perfect BEV detector scores {c['perfect_bev']:.3f} ({got})"
+        assert c["perfect_camera"] >= 0.95, f"{scene}: a perfect camera detector scores {c['perfect_camera']:.3f} ({got})"
+
+
+def test_the_ceiling_command_reports_every_scene_of_the_split(scenes, capsys):
+    assert ceiling.main(["--data", str(scenes), "--split", radiate.Sequence(sorted(scenes.iterdir())[0]).meta.set, "--max-frames", "2"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["sequences"] == len(SCENES) and out["ceilings"]["all"]["frames"] == 2 * len(SCENES)
+    assert ceiling.main(["--data", str(scenes), "--split", "no-such-set"]) == 2
+
+
+def test_a_camera_detector_that_misses_the_far_half_is_scored_below_the_ceiling(scenes):
+    """The camera ceiling can fail: dropping every rendered box under 20 px tall lowers it."""
+    seq = radiate.Sequence(sorted(scenes.iterdir())[0])
     dets, gts = [], []
     for f in seq.frames("radar"):
-        objs = seq.annotated_objects(f.index)
-        boxes = [list(geometry.bev_aabb(o["position"], o["rotation"])) for o in objs]
-        labels = [geometry.CLASS_NAMES.index(o["class_name"]) + 1 for o in objs]
-        d = fusion.branch_to_camera("bev", fusion.Detections(np.array(boxes).reshape(-1, 4), np.ones(len(boxes)), np.array(labels, np.int64)))
+        b, s_, l = ceiling.perfect_camera(seq, f.index)
+        keep = (b[:, 3] - b[:, 1]) >= 20
+        dets.append((b[keep], s_[keep], l[keep]))
         t = ds.camera_target(seq, f.index)
-        dets.append((d.boxes, d.scores, d.labels))
         gts.append((t.boxes, t.labels, t.difficult))
-    r = evaluate.voc_map(dets, gts)
-    return r["map"], int(sum(r["n_gt"].values()))
-
-
-def test_annotations_as_bev_detections_score_at_least_095_in_every_scene(scenes):
-    got = {}
-    for d in sorted(scenes.iterdir()):
-        m, n = _perfect_bev_map(d)
-        got[radiate.Sequence(d).meta.scene] = (m, n)
-    assert sorted(got) == sorted(SCENES)
-    for scene, (m, n) in got.items():
-        assert n > 0, f"{scene}: no counted ground truth"
-        assert m >= 0.95, f"{scene}: a perfect BEV detector scores {m:.3f} ({got})"
+    assert evaluate.voc_map(dets, gts)["map"] < 0.95
 
 
 def test_sequence_without_sensor_truth_uses_the_projection_alone(scenes, tmp_path):
