@@ -14,7 +14,7 @@
 //! its schedule, its advisories and its status, but its frames are lost
 //! (counted as `frames_muted`), as with a cable or a sensor that hangs.
 
-use ecofusion_client::{ClientError, ContextPublisher, SensorPublisher, Transport};
+use ecofusion_client::{ClientError, ContextPublisher, FrameLoan, SensorPublisher, Transport};
 use ecofusion_radiate::{FrameShape, ReadError, Sequence};
 use ecofusion_types::{DrivingContext, Sensor, monotonic_ns};
 use std::path::PathBuf;
@@ -269,9 +269,7 @@ fn publish_frame(
     h.width = width;
     h.height = height;
     h.stride = stride;
-    h.source_time_ns = frame.timestamp_ns;
-    h.source_index = frame.index;
-    let sent = loan.send_counted()?;
+    let sent = stamp_and_send(loan, frame)?;
     publisher.record_delivery(sent.0, sent.1);
     Ok(true)
 }
@@ -289,13 +287,19 @@ fn publish_points(
     }
     let mut loan = publisher.loan(bytes.len())?;
     loan.payload_mut().copy_from_slice(bytes);
-    let h = loan.header_mut();
-    h.point_count = count;
-    h.source_time_ns = frame.timestamp_ns;
-    h.source_index = frame.index;
-    let sent = loan.send_counted()?;
+    loan.header_mut().point_count = count;
+    let sent = stamp_and_send(loan, frame)?;
     publisher.record_delivery(sent.0, sent.1);
     Ok(true)
+}
+
+/// Stamps `loan` with the recorded frame's time and index and sends it; returns what
+/// [`FrameLoan::send_counted`] counts, for the publisher's delivery record.
+fn stamp_and_send(mut loan: FrameLoan<'_>, frame: &ecofusion_radiate::FrameRef) -> Result<(u64, usize), ReplayError> {
+    let h = loan.header_mut();
+    h.source_time_ns = frame.timestamp_ns;
+    h.source_index = frame.index;
+    Ok(loan.send_counted()?)
 }
 
 /// How many bytes of parsed lidar frames a looping replay keeps (a 10 s
