@@ -59,10 +59,19 @@ def find_sequences(data: Path) -> list[Path]:
 
 
 def simulator_command() -> list[str]:
-    """How to run ``ecofusion-sim``."""
+    """How to run ``ecofusion-sim``: ``$ECOFUSION_SIM`` (split as a shell would), else cargo.
+
+    The simulator runs in the repository root, so a relative program path in
+    ``$ECOFUSION_SIM`` is made absolute against the directory the CLI was started in,
+    where the user wrote it (``ECOFUSION_SIM=../target/release/ecofusion-sim`` from
+    ``models/``); a bare program name is left to ``PATH``.
+    """
     exe = os.environ.get("ECOFUSION_SIM")
     if exe:
-        return shlex.split(exe)
+        cmd = shlex.split(exe)
+        if cmd and os.sep in cmd[0] and not os.path.isabs(cmd[0]):
+            cmd[0] = str(Path.cwd() / cmd[0])
+        return cmd
     return ["cargo", "run", "--release", "-q", "-p", "ecofusion-drivers", "--bin", "ecofusion-sim", "--"]
 
 

@@ -144,3 +144,14 @@ def test_simulate_writes_only_the_raw_test_split_that_prepare_then_reuses(tmp_pa
 def test_the_simulate_command_refuses_a_folder_of_another_plan(tmp_path):
     (tmp_path / cli.PLAN_FILE).write_text(json.dumps({"train": 99}))
     assert cli.main(["simulate", "--profile", "smoke", "--data", str(tmp_path)]) != 0
+
+
+def test_a_relative_simulator_path_is_taken_from_where_the_cli_started(monkeypatch, tmp_path):
+    """The simulator runs in the repository root; ``ECOFUSION_SIM=../target/...`` from models/ must still find it."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("ECOFUSION_SIM", "bin/sim --threads 2")
+    assert cli.simulator_command() == [str(tmp_path / "bin" / "sim"), "--threads", "2"]
+    monkeypatch.setenv("ECOFUSION_SIM", "/opt/sim")
+    assert cli.simulator_command() == ["/opt/sim"]
+    monkeypatch.setenv("ECOFUSION_SIM", "ecofusion-sim")
+    assert cli.simulator_command() == ["ecofusion-sim"]  # a bare name is left to PATH
