@@ -288,7 +288,7 @@ impl EcoFusionPipeline {
                     let session =
                         sessions.iter_mut().find(|(k, _)| *k == run.0).and_then(|(_, s)| s.take()).ok_or_else(
                             || StageError::Input {
-                                stage: format!("stem {:?}@{}", run.0, run.1),
+                                stage: Stage::Stem(run.0, run.1).to_string(),
                                 message: "stem not opened".into(),
                             },
                         )?;
@@ -309,7 +309,7 @@ impl EcoFusionPipeline {
             for mut group in lane {
                 for run in group.runs {
                     let started = std::time::Instant::now();
-                    let stage = format!("stem {:?}@{}", run.0, run.1);
+                    let stage = Stage::Stem(run.0, run.1).to_string();
                     let session = group.sessions.iter_mut().find(|(k, _)| *k == run.0).map(|(_, s)| &mut **s);
                     let result = match (input.frame(run.1), session) {
                         _ if guard.fired() => Err(StageError::Terminated { stage }),

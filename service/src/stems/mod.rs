@@ -9,7 +9,7 @@
 //! output into a [`FeatureMap`] (outputs borrow the session).
 
 use crate::pack::PackSessions;
-use crate::pipeline::SensorView;
+use crate::pipeline::{SensorView, Stage};
 use crate::raster::Rasterizer;
 use ecofusion_types::Sensor;
 use ecofusion_types::manifest::{Manifest, StemKind, TensorSpec};
@@ -185,7 +185,7 @@ pub fn frame_stem(
     terminated: impl Fn() -> bool,
 ) -> Result<Feature, StageError> {
     let (kind, sensor) = run;
-    let stage = format!("stem {kind:?}@{sensor}");
+    let stage = Stage::Stem(kind, sensor).to_string();
     let (spec, dims) = stem_spec(manifest, run, &stage)?;
     if !matches!(kind, StemKind::Camera | StemKind::Radar) {
         return Err(StageError::Input { stage, message: format!("{:?} is not a frame stem", spec.kind) });
@@ -254,7 +254,7 @@ impl StemRunner {
         out: &mut FeatureMap,
     ) -> Result<(), StageError> {
         let session = sessions.stems.get_mut(&run.0).ok_or_else(|| StageError::Input {
-            stage: format!("stem {:?}@{}", run.0, run.1),
+            stage: Stage::Stem(run.0, run.1).to_string(),
             message: "stem not opened".into(),
         })?;
         let feature = self.run_on(session, manifest, run, view, ro, terminated)?;
@@ -278,7 +278,7 @@ impl StemRunner {
         if matches!(kind, StemKind::Camera | StemKind::Radar) {
             return frame_stem(session, manifest, run, view, ro, terminated);
         }
-        let stage = format!("stem {kind:?}@{sensor}");
+        let stage = Stage::Stem(kind, sensor).to_string();
         let (spec, dims) = stem_spec(manifest, run, &stage)?;
         if sensor != Sensor::Lidar {
             return Err(StageError::Input { stage, message: "lidar stems serve the lidar only".into() });
