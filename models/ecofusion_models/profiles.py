@@ -107,10 +107,11 @@ PROFILES: dict[str, Profile] = {
         # then fits a 150-minute budget with room for a loaded machine; the previous
         # pack's 60 minutes made 840 steps with the costlier stride-2 camera heads
         det_budget_s=40 * 60.0,
-        # then 20 minutes for the camera-frame branches alone: after the joint 40 minutes
+        # then 30 minutes for the camera-frame branches alone: after the joint 40 minutes
         # their losses were still falling (camera_left 1.38 at step 153, 1.15 at 531) while
-        # the BEV branches' had levelled off at 0.43 to 0.57
-        camera_budget_s=20 * 60.0,
+        # the BEV branches' had levelled off at 0.43 to 0.57, and after 20 minutes of this
+        # stage they still were (camera_left 1.11 -> 1.06 over its second half)
+        camera_budget_s=30 * 60.0,
         # two single-threaded data-parallel processes train 1.7x the samples per second
         # of one with two threads (models/README.md); with ten times the frames the run
         # is short of samples, not of frames
