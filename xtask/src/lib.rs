@@ -81,9 +81,27 @@ pub enum Error {
     /// A supervised demo process misbehaved.
     #[error("demo: {0}")]
     Demo(String),
-    /// `cargo xtask bench-check`: a limit was exceeded or a run gave no figures.
+    /// A step needs more free disk than the filesystem has.
+    #[error(
+        "step `{step}` needs about {need_gib:.1} GiB free under {}, and {free_gib:.1} GiB are free.\n  {hint}",
+        path.display()
+    )]
+    DiskSpace {
+        /// The step.
+        step: String,
+        /// Where it writes.
+        path: PathBuf,
+        /// What it needs, GiB.
+        need_gib: f64,
+        /// What is free, GiB.
+        free_gib: f64,
+        /// What takes the room, and how to free it.
+        hint: String,
+    },
+    /// `cargo xtask soak`: the soak found a fault.
     #[error("soak: {0}")]
     Soak(String),
+    /// `cargo xtask bench-check`: a limit was exceeded or a run gave no figures.
     #[error("bench-check: {0}")]
     BenchCheck(String),
     /// Ctrl-C (or SIGTERM) arrived.

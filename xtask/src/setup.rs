@@ -120,6 +120,53 @@ pub fn python_env_current(ws: &Workspace) -> Result<bool> {
     Ok(ws.venv_python().is_file() && have.as_deref() == Some(want.as_str()))
 }
 
+/// Free disk an installer needs for `models/.venv`: torch's wheel pulls in
+/// the CUDA runtime wheels (the registry's Linux build), about 6 GiB
+/// installed, plus pip's unpacked downloads beside it.
+pub const VENV_NEED_BYTES: u64 = 8 << 30;
+
+/// Bytes an unprivileged writer may still use on the filesystem that holds
+/// `path` (or its nearest existing ancestor).
+///
+/// ```
+/// let free = xtask::setup::free_bytes(std::path::Path::new(".")).unwrap();
+/// assert!(free > 0);
+/// ```
+pub fn free_bytes(path: &Path) -> Result<u64> {
+    let mut p = path;
+    while !p.exists() {
+        p = p.parent().unwrap_or(Path::new("/"));
+    }
+    let c = std::ffi::CString::new(p.as_os_str().as_encoded_bytes())
+        .map_err(|e| Error::Io { path: p.to_owned(), source: std::io::Error::other(e) })?;
+    let mut st = std::mem::MaybeUninit::<libc::statvfs>::uninit();
+    // SAFETY: `c` is a NUL-terminated path and `st` is written by statvfs on success.
+    if unsafe { libc::statvfs(c.as_ptr(), st.as_mut_ptr()) } != 0 {
+        return Err(Error::Io { path: p.to_owned(), source: std::io::Error::last_os_error() });
+    }
+    // SAFETY: statvfs returned 0, so it filled `st`.
+    let st = unsafe { st.assume_init() };
+    Ok(st.f_bavail as u64 * st.f_frsize as u64)
+}
+
+/// Refuses a step before it starts when `path`'s filesystem has under
+/// `need` bytes free, so a full disk is named as such instead of failing
+/// deep inside an installer.
+pub fn ensure_free(step: &str, path: &Path, need: u64, hint: &str) -> Result<()> {
+    let free = free_bytes(path)?;
+    if free >= need {
+        return Ok(());
+    }
+    let gib = |b: u64| b as f64 / f64::from(1u32 << 30);
+    Err(Error::DiskSpace {
+        step: step.into(),
+        path: path.to_owned(),
+        need_gib: gib(need),
+        free_gib: gib(free),
+        hint: hint.into(),
+    })
+}
+
 /// Makes sure `models/.venv` exists and holds `models/requirements.txt`
 /// (plus `pip install -e models/` once `models/pyproject.toml` exists).
 /// Skipped when the stamp shows the same files were installed. Returns the
@@ -131,10 +178,17 @@ pub fn python_env(ws: &Workspace) -> Result<PathBuf> {
         say(STEP_PY, format_args!("{} matches models/requirements.txt, skipped", ws.rel(&ws.venv())));
         return Ok(py);
     }
+    let models = ws.root().join("models");
+    ensure_free(
+        STEP_PY,
+        &models,
+        VENV_NEED_BYTES,
+        "torch and its CUDA runtime wheels install there; free space on that filesystem (old clones, \
+         `target/`, `models/runs/`) and rerun",
+    )?;
     if !py.is_file() {
         cmd::run(STEP_PY, Command::new(cmd::system_python()).args(["-m", "venv"]).arg(ws.venv()))?;
     }
-    let models = ws.root().join("models");
     cmd::run(
         STEP_PY,
         Command::new(&py)
@@ -209,6 +263,19 @@ mod tests {
         fs::write(d.join("models/pyproject.toml"), "[project]\nname = \"x\"\n").unwrap();
         assert!(!python_env_current(&ws).unwrap(), "a new pyproject must reinstall");
         fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_full_disk_is_named_before_the_step_starts() {
+        let d = temp("disk");
+        let free = free_bytes(&d).unwrap();
+        assert!(free > 0);
+        ensure_free("setup python", &d, 1, "free space").unwrap();
+        let e = ensure_free("setup python", &d.join("not/yet"), free.saturating_mul(4).max(1 << 50), "free space")
+            .unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, Error::DiskSpace { .. }), "{msg}");
+        assert!(msg.contains("setup python") && msg.contains("GiB are free") && msg.contains("free space"), "{msg}");
     }
 
     #[test]
