@@ -4,6 +4,7 @@
 //! `scores [N]`, `labels [N]` (int64).
 
 use crate::fuse::BoxDet;
+use crate::pipeline::Stage;
 use crate::stems::{FeatureMap, StageError, run_error};
 use ecofusion_types::manifest::BranchSpec;
 use ort::session::{RunOptions, Session, SessionInputValue};
@@ -21,25 +22,25 @@ pub fn run_branch(
     ro: &RunOptions,
     terminated: impl Fn() -> bool,
 ) -> Result<Vec<BoxDet>, StageError> {
-    let stage = format!("branch {}", spec.branch);
+    let stage = Stage::Branch(spec.branch);
     let mut inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)> = Vec::with_capacity(spec.inputs.len());
     for i in &spec.inputs {
         let f = features.get((i.stem, i.sensor)).ok_or_else(|| StageError::Input {
-            stage: stage.clone(),
+            stage: stage.to_string(),
             message: format!("no features of stem {:?} on {} for input `{}`", i.stem, i.sensor, i.tensor.name),
         })?;
         let t = TensorRef::from_array_view((f.shape.clone(), &f.data[..]))
-            .map_err(|e| StageError::Input { stage: stage.clone(), message: e.to_string() })?;
+            .map_err(|e| StageError::Input { stage: stage.to_string(), message: e.to_string() })?;
         inputs.push((Cow::Borrowed(i.tensor.name.as_str()), t.into()));
     }
     let outputs = session.run_with_options(inputs, ro).map_err(|e| run_error(&stage, e, terminated()))?;
-    let bad = |m: String| StageError::Ort { stage: stage.clone(), message: m };
-    let name = |k: usize, d: &str| spec.outputs.get(k).map(|t| t.name.clone()).unwrap_or_else(|| d.into());
+    let bad = |m: String| StageError::Ort { stage: stage.to_string(), message: m };
+    let name = |k: usize, d: &'static str| spec.outputs.get(k).map_or(d, |t| t.name.as_str());
     let (bn, sn, ln) = (name(0, "boxes"), name(1, "scores"), name(2, "labels"));
     let get = |n: &str| outputs.get(n).ok_or_else(|| bad(format!("output `{n}` missing")));
-    let (bs, boxes) = get(&bn)?.try_extract_tensor::<f32>().map_err(|e| bad(format!("{bn}: {e}")))?;
-    let (_, scores) = get(&sn)?.try_extract_tensor::<f32>().map_err(|e| bad(format!("{sn}: {e}")))?;
-    let (_, labels) = get(&ln)?.try_extract_tensor::<i64>().map_err(|e| bad(format!("{ln}: {e}")))?;
+    let (bs, boxes) = get(bn)?.try_extract_tensor::<f32>().map_err(|e| bad(format!("{bn}: {e}")))?;
+    let (_, scores) = get(sn)?.try_extract_tensor::<f32>().map_err(|e| bad(format!("{sn}: {e}")))?;
+    let (_, labels) = get(ln)?.try_extract_tensor::<i64>().map_err(|e| bad(format!("{ln}: {e}")))?;
     let n = scores.len();
     if labels.len() != n || boxes.len() != 4 * n || bs.len() != 2 {
         return Err(bad(format!("{} boxes ({bs:?}), {} scores, {} labels", boxes.len() / 4, n, labels.len())));

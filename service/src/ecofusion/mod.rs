@@ -309,12 +309,16 @@ impl EcoFusionPipeline {
             for mut group in lane {
                 for run in group.runs {
                     let started = std::time::Instant::now();
-                    let stage = Stage::Stem(run.0, run.1).to_string();
+                    let stage = Stage::Stem(run.0, run.1);
                     let session = group.sessions.iter_mut().find(|(k, _)| *k == run.0).map(|(_, s)| &mut **s);
                     let result = match (input.frame(run.1), session) {
-                        _ if guard.fired() => Err(StageError::Terminated { stage }),
-                        (None, _) => Err(StageError::Input { stage, message: "no fresh frame".into() }),
-                        (_, None) => Err(StageError::Input { stage, message: "stem not opened".into() }),
+                        _ if guard.fired() => Err(StageError::Terminated { stage: stage.to_string() }),
+                        (None, _) => {
+                            Err(StageError::Input { stage: stage.to_string(), message: "no fresh frame".into() })
+                        }
+                        (_, None) => {
+                            Err(StageError::Input { stage: stage.to_string(), message: "stem not opened".into() })
+                        }
                         (Some(view), Some(session)) => match group.raster.as_deref_mut() {
                             Some(r) => r.run_on(session, manifest, run, view, guard.run_options(), || guard.fired()),
                             None => crate::stems::frame_stem(session, manifest, run, view, guard.run_options(), || {
@@ -507,7 +511,7 @@ impl EcoFusionPipeline {
             for (b, session) in lane {
                 let started = std::time::Instant::now();
                 let result = if guard.fired() {
-                    Err(StageError::Terminated { stage: format!("branch {b}") })
+                    Err(StageError::Terminated { stage: Stage::Branch(b).to_string() })
                 } else {
                     let spec = &manifest.branches[b.index()];
                     crate::branches::run_branch(session, spec, features, guard.run_options(), || guard.fired())

@@ -23,6 +23,15 @@ use ort::session::{RunOptions, Session, SessionInputValue};
 use ort::value::TensorRef;
 use std::borrow::Cow;
 
+/// A learned gate's stage name (`gate <file>`), formatted only when an error needs it.
+struct GateStage<'a>(&'a str);
+
+impl std::fmt::Display for GateStage<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "gate {}", self.0)
+    }
+}
+
 /// Which gate predicts the losses (the wire vocabulary, re-exported).
 pub use ecofusion_types::GateKind;
 
@@ -50,14 +59,14 @@ pub fn run_learned(
     terminated: impl Fn() -> bool,
     zeros: &mut Vec<Vec<f32>>,
 ) -> Result<Vec<f32>, StageError> {
-    let stage = format!("gate {}", spec.file);
+    let stage = GateStage(&spec.file);
     zeros.resize(spec.inputs.len(), Vec::new());
     let mut shapes: Vec<Vec<usize>> = Vec::with_capacity(spec.inputs.len());
     for (k, i) in spec.inputs.iter().enumerate() {
         if features.get((i.stem, i.sensor)).is_none() {
             if i.tensor.shape.iter().any(|&d| d < 0) {
                 return Err(StageError::Input {
-                    stage,
+                    stage: stage.to_string(),
                     message: format!(
                         "input `{}` has a dynamic shape {:?}: cannot feed zeros",
                         i.tensor.name, i.tensor.shape
@@ -79,15 +88,18 @@ pub fn run_learned(
             Some(f) => TensorRef::from_array_view((f.shape.clone(), &f.data[..])),
             None => TensorRef::from_array_view((shapes[k].clone(), &zeros[k][..])),
         }
-        .map_err(|e| StageError::Input { stage: stage.clone(), message: e.to_string() })?;
+        .map_err(|e| StageError::Input { stage: stage.to_string(), message: e.to_string() })?;
         inputs.push((Cow::Borrowed(i.tensor.name.as_str()), t.into()));
     }
     let outputs = session.run_with_options(inputs, ro).map_err(|e| run_error(&stage, e, terminated()))?;
     let (_, losses) = outputs[0]
         .try_extract_tensor::<f32>()
-        .map_err(|e| StageError::Ort { stage: stage.clone(), message: e.to_string() })?;
+        .map_err(|e| StageError::Ort { stage: stage.to_string(), message: e.to_string() })?;
     if losses.len() != n_configs {
-        return Err(StageError::Ort { stage, message: format!("{} losses for |Φ| = {n_configs}", losses.len()) });
+        return Err(StageError::Ort {
+            stage: stage.to_string(),
+            message: format!("{} losses for |Φ| = {n_configs}", losses.len()),
+        });
     }
     Ok(losses.to_vec())
 }

@@ -15,6 +15,7 @@ use ecofusion_types::Sensor;
 use ecofusion_types::manifest::{Manifest, StemKind, TensorSpec};
 use ort::session::{RunOptions, Session};
 use ort::value::TensorRef;
+use std::fmt::Display;
 
 /// A stem applied to a sensor's frame.
 pub use crate::energy::StemRun;
@@ -56,11 +57,15 @@ impl StageError {
 }
 
 /// Maps an ort run error to [`StageError`], as terminated when the watchdog fired.
-pub(crate) fn run_error(stage: &str, e: ort::Error, terminated: bool) -> StageError {
+///
+/// Stage names reach the error as `&dyn Display` (a [`Stage`] value, say) and
+/// are formatted only here, on the failure path: a cycle that succeeds
+/// allocates no label.
+pub(crate) fn run_error(stage: &dyn Display, e: ort::Error, terminated: bool) -> StageError {
     if terminated {
-        StageError::Terminated { stage: stage.into() }
+        StageError::Terminated { stage: stage.to_string() }
     } else {
-        StageError::Ort { stage: stage.into(), message: e.to_string() }
+        StageError::Ort { stage: stage.to_string(), message: e.to_string() }
     }
 }
 
@@ -114,9 +119,9 @@ pub struct StemRunner {
     rastered: Option<(u64, u64)>,
 }
 
-fn image_dims(spec: &TensorSpec, stage: &str) -> Result<[usize; 4], StageError> {
+fn image_dims(spec: &TensorSpec, stage: &dyn Display) -> Result<[usize; 4], StageError> {
     let bad = || StageError::Input {
-        stage: stage.into(),
+        stage: stage.to_string(),
         message: format!("stem input shape {:?} is not [1, H, W, C]", spec.shape),
     };
     if spec.shape.len() != 4 || spec.shape.iter().any(|&d| d <= 0) || spec.shape[0] != 1 {
@@ -125,11 +130,15 @@ fn image_dims(spec: &TensorSpec, stage: &str) -> Result<[usize; 4], StageError> 
     Ok([1, spec.shape[1] as usize, spec.shape[2] as usize, spec.shape[3] as usize])
 }
 
-fn extract(stage: &str, outputs: &ort::session::SessionOutputs<'_>, out: &mut Feature) -> Result<(), StageError> {
+fn extract(
+    stage: &dyn Display,
+    outputs: &ort::session::SessionOutputs<'_>,
+    out: &mut Feature,
+) -> Result<(), StageError> {
     let v = &outputs[0];
     let (shape, data) = v
         .try_extract_tensor::<f32>()
-        .map_err(|e| StageError::Ort { stage: stage.into(), message: format!("features: {e}") })?;
+        .map_err(|e| StageError::Ort { stage: stage.to_string(), message: format!("features: {e}") })?;
     out.shape = shape.iter().map(|&d| d.max(0) as usize).collect();
     out.data.clear();
     out.data.extend_from_slice(data);
@@ -137,7 +146,7 @@ fn extract(stage: &str, outputs: &ort::session::SessionOutputs<'_>, out: &mut Fe
 }
 
 fn run_u8(
-    stage: &str,
+    stage: &dyn Display,
     session: &mut Session,
     dims: [usize; 4],
     bytes: &[u8],
@@ -145,7 +154,7 @@ fn run_u8(
     terminated: impl Fn() -> bool,
 ) -> Result<Feature, StageError> {
     let t = TensorRef::from_array_view((dims, bytes))
-        .map_err(|e| StageError::Input { stage: stage.into(), message: e.to_string() })?;
+        .map_err(|e| StageError::Input { stage: stage.to_string(), message: e.to_string() })?;
     let outputs = session.run_with_options(ort::inputs![t], ro).map_err(|e| run_error(stage, e, terminated()))?;
     let mut f = Feature::default();
     extract(stage, &outputs, &mut f)?;
@@ -163,11 +172,11 @@ pub fn run_image(
     let dims = image_dims(&spec.input, &stage)?;
     if bytes.len() != dims.iter().product::<usize>() {
         return Err(StageError::Input {
-            stage,
+            stage: stage.to_string(),
             message: format!("{} bytes for input shape {:?}", bytes.len(), spec.input.shape),
         });
     }
-    let ro = RunOptions::new().map_err(|e| StageError::Ort { stage: stage.clone(), message: e.to_string() })?;
+    let ro = RunOptions::new().map_err(|e| StageError::Ort { stage: stage.to_string(), message: e.to_string() })?;
     run_u8(&stage, session, dims, bytes, &ro, || false)
 }
 
@@ -185,16 +194,19 @@ pub fn frame_stem(
     terminated: impl Fn() -> bool,
 ) -> Result<Feature, StageError> {
     let (kind, sensor) = run;
-    let stage = Stage::Stem(kind, sensor).to_string();
+    let stage = Stage::Stem(kind, sensor);
     let (spec, dims) = stem_spec(manifest, run, &stage)?;
     if !matches!(kind, StemKind::Camera | StemKind::Radar) {
-        return Err(StageError::Input { stage, message: format!("{:?} is not a frame stem", spec.kind) });
+        return Err(StageError::Input {
+            stage: stage.to_string(),
+            message: format!("{:?} is not a frame stem", spec.kind),
+        });
     }
     let h = view.header;
     let c = dims[3];
     if h.width as usize != dims[2] || h.height as usize != dims[1] {
         return Err(StageError::Input {
-            stage,
+            stage: stage.to_string(),
             message: format!("frame {}x{} but the stem takes {}x{}", h.width, h.height, dims[2], dims[1]),
         });
     }
@@ -202,7 +214,7 @@ pub fn frame_stem(
     let stride = h.stride as usize;
     if stride < row || view.payload.len() < stride * dims[1] {
         return Err(StageError::Input {
-            stage,
+            stage: stage.to_string(),
             message: format!(
                 "stride {stride} / payload {} too small for {c}-channel rows of {row} bytes",
                 view.payload.len()
@@ -224,11 +236,12 @@ pub fn frame_stem(
 fn stem_spec<'m>(
     manifest: &'m Manifest,
     run: StemRun,
-    stage: &str,
+    stage: &dyn Display,
 ) -> Result<(&'m ecofusion_types::manifest::StemSpec, [usize; 4]), StageError> {
-    let spec = manifest
-        .stem(run.0)
-        .ok_or_else(|| StageError::Input { stage: stage.into(), message: "no such stem in the manifest".into() })?;
+    let spec = manifest.stem(run.0).ok_or_else(|| StageError::Input {
+        stage: stage.to_string(),
+        message: "no such stem in the manifest".into(),
+    })?;
     Ok((spec, image_dims(&spec.input, stage)?))
 }
 
@@ -278,17 +291,20 @@ impl StemRunner {
         if matches!(kind, StemKind::Camera | StemKind::Radar) {
             return frame_stem(session, manifest, run, view, ro, terminated);
         }
-        let stage = Stage::Stem(kind, sensor).to_string();
+        let stage = Stage::Stem(kind, sensor);
         let (spec, dims) = stem_spec(manifest, run, &stage)?;
         if sensor != Sensor::Lidar {
-            return Err(StageError::Input { stage, message: "lidar stems serve the lidar only".into() });
+            return Err(StageError::Input {
+                stage: stage.to_string(),
+                message: "lidar stems serve the lidar only".into(),
+            });
         }
         let key = (view.header.sequence, view.header.capture_time_ns);
         if self.rastered != Some(key) {
             self.rastered = None;
             self.raster
                 .rasterize(view.payload)
-                .map_err(|e| StageError::Input { stage: stage.clone(), message: e.to_string() })?;
+                .map_err(|e| StageError::Input { stage: stage.to_string(), message: e.to_string() })?;
             self.rastered = Some(key);
         }
         let (img, [w, h]) = if kind == StemKind::LidarBev {
@@ -298,7 +314,7 @@ impl StemRunner {
         };
         if dims[1] != h as usize || dims[2] != w as usize || dims[3] != 1 {
             return Err(StageError::Input {
-                stage,
+                stage: stage.to_string(),
                 message: format!("raster {w}x{h}x1 but the stem takes {:?}", spec.input.shape),
             });
         }
