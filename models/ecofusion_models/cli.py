@@ -163,9 +163,10 @@ def load_planned(data: Path, cache: Path, profile: Profile, load: bool = True) -
 
     plan = profile.data
     claim_data_folder(data, plan)
-    building = bool(dataplan.pending(plan, data, cache))
+    sim = simulator_command()
+    building = bool(dataplan.pending(plan, data, cache, dataplan.simulator_model_version(sim, REPO)))
     t0 = time.monotonic()
-    seqs = dataplan.prepare(plan, data, cache, simulator_command(), cwd=REPO, workers=profile.data_workers)
+    seqs = dataplan.prepare(plan, data, cache, sim, cwd=REPO, workers=profile.data_workers)
     if building:  # a resumed build adds its time to the time the cut-off runs took
         StageTimes(cache.parent / "timing.json").add("data", time.monotonic() - t0)
     names = split_sequences(cache, {s.name for s in seqs})

@@ -14,6 +14,10 @@ plan does not keep (``keep_raw``), deletes the simulator's output again, so the 
 holds the cache and the raw test sequences (which ``ecofusion eval`` and the parity
 fixture read), not the whole raw dataset (about 29 MB per simulated second). Rerunning
 resumes: a cached sequence is skipped, a raw one is cached without simulating again.
+Both count only when they come from the simulator's current world model: every
+sequence's ``meta.json`` records ``simulator_model_version``, which the cache copies, and
+a sequence of another version (:func:`simulator_model_version`) is simulated and cached
+again.
 
 >>> plan = DataPlan(train=2, calib=1, test=1, seconds=1.0, seed=7)
 >>> [s.name for s in plan.sequences()][:4]
@@ -124,21 +128,53 @@ class DataPlan:
         return out
 
 
-def _cached(cache_dir: Path, name: str) -> bool:
+def simulator_model_version(simulator: Sequence[str], cwd: Path | None = None) -> int:
+    """The world-model version ``simulator`` writes into each sequence (``ecofusion-sim model-version``)."""
+    cmd = [*simulator, "model-version"]
+    try:
+        out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, check=False)
+    except OSError as e:
+        raise DataPlanError(f"cannot run the simulator ({shlex.join(cmd)}): {e}; build it with `cargo build --release -p ecofusion-drivers` or set $ECOFUSION_SIM") from e
+    try:
+        if out.returncode != 0:
+            raise ValueError(f"exit {out.returncode}: {out.stderr.strip()[-500:]}")
+        version = json.loads(out.stdout)["model_version"]
+        if not isinstance(version, int):
+            raise ValueError(f"model_version {version!r} is not an integer")
+    except (ValueError, KeyError, TypeError) as e:
+        raise DataPlanError(f"{shlex.join(cmd)} gave no world-model version: {e}") from e
+    return version
+
+
+def _version_of(meta_path: Path) -> int | None:
+    """``simulator_model_version`` of a sequence's or cache's ``meta.json``; None if absent or unreadable."""
+    try:
+        return json.loads(meta_path.read_text()).get("simulator_model_version")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
+
+
+def raw_is_current(raw: Path, version: int) -> bool:
+    """Whether the raw sequence folder ``raw`` is complete and from world model ``version``."""
+    return _version_of(Path(raw) / "meta.json") == version
+
+
+def _cached(cache_dir: Path, name: str, version: int) -> bool:
     meta = cache_dir / name / "meta.json"
     try:
-        return json.loads(meta.read_text()).get("fingerprint") == ds.fingerprint()
+        m = json.loads(meta.read_text())
     except (OSError, json.JSONDecodeError):
         return False
+    return m.get("fingerprint") == ds.fingerprint() and m.get("simulator_model_version") == version
 
 
-def pending(plan: DataPlan, data: Path, cache_dir: Path) -> list[PlannedSequence]:
-    """The planned sequences :func:`prepare` still has to build (cache, or a raw folder it keeps)."""
+def pending(plan: DataPlan, data: Path, cache_dir: Path, version: int) -> list[PlannedSequence]:
+    """The planned sequences :func:`prepare` still has to build from world model ``version`` (cache, or a raw folder it keeps)."""
     data, cache_dir = Path(data), Path(cache_dir)
     return [
         s
         for s in plan.sequences()
-        if not (_cached(cache_dir, s.name) and (s.purpose not in plan.keep_raw or (data / s.name / "meta.json").is_file()))
+        if not (_cached(cache_dir, s.name, version) and (s.purpose not in plan.keep_raw or raw_is_current(data / s.name, version)))
     ]
 
 
@@ -185,7 +221,8 @@ def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str
     cache_dir.mkdir(parents=True, exist_ok=True)
     for stale in list(cache_dir.glob(".*.tmp*")) + list(data.glob(".*.sim.log")):  # left by a run cut off
         shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
-    todo = pending(plan, data, cache_dir)
+    version = simulator_model_version(simulator, cwd)
+    todo = pending(plan, data, cache_dir, version)
     for s in seqs:
         if s not in todo and s.purpose not in plan.keep_raw and (data / s.name).exists():
             shutil.rmtree(data / s.name)
@@ -195,7 +232,7 @@ def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str
         # plan (scene kinds differ in cost: night and rain cache slower than the city)
         w = max(1, workers)
         shares = [s for k in range(w) for s in todo[k::w]]
-        parallel.map_chunks(functools.partial(_build, plan, data, cache_dir, simulator, cwd), shares, workers)
+        parallel.map_chunks(functools.partial(_build, plan, data, cache_dir, simulator, cwd, version), shares, workers)
     log.info("data: %d sequences planned, %d were ready, %d built in %.0f s", len(seqs), len(seqs) - len(todo), len(todo), time.monotonic() - t0)
     return seqs
 
@@ -208,7 +245,7 @@ def simulate(plan: DataPlan, data: Path, simulator: Sequence[str], cwd: Path | N
     minutes on two cores), not the whole plan with its cache. The sequences are the plan's
     own (the same names and seeds as :func:`prepare` writes), so a later :func:`prepare` on
     the same folder caches them without simulating again. ``workers`` simulator processes run
-    at once; a sequence already there (its ``meta.json`` written) is skipped. Returns the
+    at once; a sequence already there from the current world model is skipped. Returns the
     planned sequences of ``purposes``.
     """
     unknown = [q for q in purposes if q not in PURPOSES]
@@ -217,7 +254,8 @@ def simulate(plan: DataPlan, data: Path, simulator: Sequence[str], cwd: Path | N
     data = Path(data).resolve()
     data.mkdir(parents=True, exist_ok=True)
     wanted = [s for s in plan.sequences() if s.purpose in purposes]
-    todo = [s for s in wanted if not (data / s.name / "meta.json").is_file()]
+    version = simulator_model_version(simulator, cwd)
+    todo = [s for s in wanted if not raw_is_current(data / s.name, version)]
     t0 = time.monotonic()
     running: list[_Simulation] = []
     try:
@@ -235,11 +273,11 @@ def simulate(plan: DataPlan, data: Path, simulator: Sequence[str], cwd: Path | N
     return wanted
 
 
-def _build(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str], cwd: Path | None, todo: list[PlannedSequence]) -> int:
+def _build(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str], cwd: Path | None, version: int, todo: list[PlannedSequence]) -> int:
     """Simulates and caches ``todo`` in order, one sequence ahead; returns how many it built."""
 
     def has_raw(s: PlannedSequence) -> bool:
-        return (data / s.name / "meta.json").is_file()
+        return raw_is_current(data / s.name, version)
 
     t0 = time.monotonic()
     running: dict[str, _Simulation] = {}

@@ -313,10 +313,16 @@ def cache_sequence(path: Path, cache_dir: Path, raster_params: raster.LidarRaste
     # Named after the sequence folder (RADIATE names folders after the sequence).
     out = Path(cache_dir) / Path(path).name
     fp = fingerprint(raster_params)
+    # the simulator's world model (None for recorded RADIATE data): a cache of another is stale
+    try:
+        sim_version = json.loads((Path(path) / "meta.json").read_text()).get("simulator_model_version")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        sim_version = None
     meta_path = out / "meta.json"
     if meta_path.exists() and not force:
         try:
-            if json.loads(meta_path.read_text()).get("fingerprint") == fp:
+            cached = json.loads(meta_path.read_text())
+            if cached.get("fingerprint") == fp and cached.get("simulator_model_version") == sim_version:
                 log.info("cache %s: up to date", name)
                 return out
         except json.JSONDecodeError:
@@ -362,6 +368,7 @@ def cache_sequence(path: Path, cache_dir: Path, raster_params: raster.LidarRaste
                 "set": set_,
                 "source": str(path),
                 "fingerprint": fp,
+                "simulator_model_version": sim_version,
                 "count": n,
                 "stem_size": preprocess.STEM_SIZE,
                 "raster": raster_params.to_json(),

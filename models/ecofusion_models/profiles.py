@@ -120,7 +120,11 @@ PROFILES: dict[str, Profile] = {
         warmup_steps=100,
         score_calibration=True,
         calibration_frames=768,
-        target_frames=1024,
+        # gate targets on all 1536 validation frames (1024 before: the gates scored
+        # within-frame Spearman 0.53 and EcoFusion sat 0.04 mAP under late fusion at
+        # 56 % of its energy, where the loss-based oracle beat it at 36 %); about
+        # 6 minutes more than 1024
+        target_frames=None,
         target_workers=2,
         data_workers=2,
         gate_epochs=60,

@@ -155,3 +155,31 @@ def test_a_relative_simulator_path_is_taken_from_where_the_cli_started(monkeypat
     assert cli.simulator_command() == ["/opt/sim"]
     monkeypatch.setenv("ECOFUSION_SIM", "ecofusion-sim")
     assert cli.simulator_command() == ["ecofusion-sim"]  # a bare name is left to PATH
+
+
+@pytest.mark.skipif(_simulator() is None, reason="needs ecofusion-sim ($ECOFUSION_SIM) or cargo")
+def test_sequences_of_another_world_model_are_simulated_and_cached_again(tmp_path, caplog):
+    """A simulator change (a new ``MODEL_VERSION``) must not leave a stale cache or raw test folder in use."""
+    plan = DataPlan(train=1, calib=1, test=1, seconds=0.5, seed=3, scenes=("fog",))
+    data, cache = tmp_path / "data", tmp_path / "cache"
+    dataplan.prepare(plan, data, cache, _simulator(), cwd=REPO)
+    version = dataplan.simulator_model_version(_simulator(), REPO)
+    assert json.loads((cache / "fog_1_0" / "meta.json").read_text())["simulator_model_version"] == version
+    assert dataplan.pending(plan, data, cache, version) == []
+    for meta in (cache / "fog_1_0" / "meta.json", data / "fog_3_0" / "meta.json"):
+        m = json.loads(meta.read_text())
+        m["simulator_model_version"] = version - 1
+        meta.write_text(json.dumps(m))
+    assert [s.name for s in dataplan.pending(plan, data, cache, version)] == ["fog_1_0", "fog_3_0"]
+    caplog.set_level("INFO")
+    dataplan.prepare(plan, data, cache, _simulator(), cwd=REPO)
+    assert "1 were ready, 2 built" in caplog.text
+    assert dataplan.raw_is_current(data / "fog_3_0", version)
+    assert json.loads((cache / "fog_3_0" / "meta.json").read_text())["simulator_model_version"] == version
+
+
+def test_a_simulator_without_a_model_version_is_a_clear_error():
+    with pytest.raises(DataPlanError, match="no world-model version"):
+        dataplan.simulator_model_version(["false"])
+    with pytest.raises(DataPlanError, match="cannot run the simulator"):
+        dataplan.simulator_model_version(["/nonexistent/ecofusion-sim"])

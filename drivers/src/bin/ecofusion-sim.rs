@@ -5,6 +5,7 @@
 //! ecofusion-sim dataset --out data --sequences-per-scene 3 --seconds 10 --seed 7
 //! ecofusion-sim contact-sheet --out docs/contact-sheet.png [--data data]
 //! ecofusion-sim inspect --seq data/fog_1_0
+//! ecofusion-sim model-version
 //! ```
 
 use clap::{Parser, Subcommand};
@@ -71,6 +72,9 @@ enum Cmd {
         #[arg(long)]
         seq: PathBuf,
     },
+    /// Print the world model's version as JSON (`{"model_version": N}`), the
+    /// value every sequence's `meta.json` records as `simulator_model_version`.
+    ModelVersion,
     /// Write the contact sheet (one frame of every sensor for every scene kind).
     ContactSheet {
         /// PNG to write.
@@ -118,6 +122,10 @@ fn main() -> ExitCode {
         Cmd::Inspect { seq } => ecofusion_radiate::Sequence::open(&seq)
             .map(|s| println!("{}", s.summary_json()))
             .map_err(sim::SimError::from),
+        Cmd::ModelVersion => {
+            println!("{}", serde_json::json!({ "model_version": sim::MODEL_VERSION }));
+            Ok(())
+        }
         Cmd::ContactSheet { out, data, seed } => match data {
             Some(d) => sim::contact::contact_sheet_from_data(&d, &out),
             None => sim::contact::contact_sheet_fresh(&out, seed),

@@ -72,6 +72,22 @@ pub enum SimError {
     Read(#[from] radiate::ReadError),
 }
 
+/// Version of the world model: what the renderers, degradations and
+/// ground truth make of a seed. Bump it whenever a change alters the bytes
+/// a seed produces; every sequence's `meta.json` records it
+/// (`simulator_model_version`), so caches built from an older world model
+/// (`models/`, `python -m ecofusion_models.cli prepare`) are rebuilt rather
+/// than reused.
+///
+/// Version 2: lidar fog extinction equal to the camera's (0.055 /m) and radar
+/// returns from a vehicle's radar-facing skin only (`docs/simulator.md`,
+/// "Checked against physics").
+///
+/// ```
+/// assert!(ecofusion_drivers::sim::MODEL_VERSION >= 2);
+/// ```
+pub const MODEL_VERSION: u32 = 2;
+
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
     move |source| SimError::Io { path: path.to_owned(), source }
 }
@@ -437,7 +453,12 @@ pub fn generate(cfg: &SimConfig, dir: &Path) -> Result<Summary, SimError> {
     let file = SensorTruthFile { format: SENSOR_TRUTH_FORMAT.into(), version: SENSOR_TRUTH_VERSION, sensors: truth };
     let p = dir.join(SENSOR_TRUTH_FILE);
     std::fs::write(&p, serde_json::to_string(&file).expect("plain data serialises")).map_err(io_err(&p))?;
-    let meta = serde_json::json!({ "name": cfg.name, "type": cfg.scene.name(), "set": cfg.set });
+    let meta = serde_json::json!({
+        "name": cfg.name,
+        "type": cfg.scene.name(),
+        "set": cfg.set,
+        "simulator_model_version": MODEL_VERSION,
+    });
     let p = dir.join("meta.json");
     std::fs::write(&p, serde_json::to_string_pretty(&meta).expect("plain data serialises")).map_err(io_err(&p))?;
     tracing::info!(frames = ?counts, tracks = tracks.len(), "sequence written");

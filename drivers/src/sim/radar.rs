@@ -38,11 +38,39 @@ struct Sample {
     solid: bool,
 }
 
+/// Depth behind a radar-facing face from which an actor still returns energy,
+/// metres: bumpers, wheel houses and the underbody edge sit just behind the
+/// skin. A 77 GHz wave does not pass through a car body, so the far part of
+/// its footprint stays dark.
+const SKIN_DEPTH_M: f64 = 0.6;
+
+/// The faces of `p` that face the sensor (at the origin), as corner pairs.
+fn facing_edges(c: &[[f64; 2]; 4]) -> Vec<([f64; 2], [f64; 2])> {
+    (0..4)
+        .map(|i| (c[i], c[(i + 1) % 4]))
+        .filter(|(a, b)| {
+            // Corners are counter-clockwise: the outward normal is the edge turned clockwise.
+            let n = [b[1] - a[1], a[0] - b[0]];
+            let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+            n[0] * -mid[0] + n[1] * -mid[1] > 0.0
+        })
+        .collect()
+}
+
+/// Distance from `q` to the segment `a`-`b`.
+fn segment_distance(q: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let d = [b[0] - a[0], b[1] - a[1]];
+    let len2 = d[0] * d[0] + d[1] * d[1];
+    let t = if len2 > 0.0 { (((q[0] - a[0]) * d[0] + (q[1] - a[1]) * d[1]) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    (q[0] - a[0] - t * d[0]).hypot(q[1] - a[1] - t * d[1])
+}
+
 fn radar_facing_samples(p: &Part, amp_of: impl Fn(f64) -> f32, out: &mut Vec<Sample>) {
     let c = p.corners();
     let solid = !matches!(p.surface, Surface::Person | Surface::Glass);
-    // Scatterers inside actors (vehicles, people) fill the blob; scenery only
-    // returns from its faces.
+    let faces = facing_edges(&c);
+    // Actors (vehicles, people) also return from just behind their facing
+    // skin; scenery only returns from its faces.
     if p.owner.is_some() {
         let (nu, nv) = ((p.half[0] / 0.35).ceil() as usize, (p.half[1] / 0.35).ceil() as usize);
         for i in 0..nu {
@@ -51,6 +79,9 @@ fn radar_facing_samples(p: &Part, amp_of: impl Fn(f64) -> f32, out: &mut Vec<Sam
                 let fv = ((j as f64 + 0.5) / nv as f64) * 2.0 - 1.0;
                 let (a, b) = (fu * p.half[0], fv * p.half[1]);
                 let q = [p.centre[0] + a * p.axis[0] - b * p.axis[1], p.centre[1] + a * p.axis[1] + b * p.axis[0]];
+                if !faces.iter().any(|&(e0, e1)| segment_distance(q, e0, e1) <= SKIN_DEPTH_M) {
+                    continue;
+                }
                 let range = q[0].hypot(q[1]);
                 out.push(Sample {
                     az: q[0].atan2(q[1]).rem_euclid(std::f64::consts::TAU),
@@ -62,15 +93,7 @@ fn radar_facing_samples(p: &Part, amp_of: impl Fn(f64) -> f32, out: &mut Vec<Sam
             }
         }
     }
-    for i in 0..4 {
-        let a = c[i];
-        let b = c[(i + 1) % 4];
-        // Corners are counter-clockwise: the outward normal is the edge turned clockwise.
-        let n = [b[1] - a[1], a[0] - b[0]];
-        let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
-        if n[0] * -mid[0] + n[1] * -mid[1] <= 0.0 {
-            continue;
-        }
+    for (a, b) in faces {
         let len = (b[0] - a[0]).hypot(b[1] - a[1]);
         let steps = (len / SAMPLE_M).ceil().max(1.0) as usize;
         for s in 0..=steps {
@@ -252,4 +275,47 @@ pub fn render_radar(world: &World, t: f64, parts: &[Part], fx: &RadarEffects, rn
     }
     let visible = seen.iter().map(|&(v, n)| if n == 0 { 1.0 } else { v as f32 / n as f32 }).collect();
     RadarFrame { gray, visible }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::world::Surface;
+
+    fn car_ahead(range: f64) -> Part {
+        Part {
+            owner: Some(0),
+            centre: [0.0, range],
+            axis: [0.0, 1.0],
+            half: [2.3, 0.9],
+            z: [0.0, 1.5],
+            color: [0.5; 3],
+            surface: Surface::Body,
+            reflectivity: 80.0,
+            rcs: 120.0,
+        }
+    }
+
+    #[test]
+    fn a_car_returns_from_its_facing_skin_not_its_far_half() {
+        let mut out = Vec::new();
+        radar_facing_samples(&car_ahead(20.0), |_| 1.0, &mut out);
+        // The rear face (17.7 m) faces the sensor; nothing comes from beyond
+        // the skin depth behind it.
+        assert!(out.iter().any(|s| (s.range - 17.7).abs() < 0.05), "no return from the facing face");
+        let deepest = out.iter().map(|s| s.range).fold(0.0, f64::max);
+        assert!(deepest <= 17.7 + SKIN_DEPTH_M + 0.2, "a return from {deepest:.2} m, inside the car body");
+        assert!(out.iter().any(|s| !s.solid && s.range > 17.8), "no scatterer just behind the skin");
+    }
+
+    #[test]
+    fn only_the_faces_towards_the_sensor_face_it() {
+        let c = car_ahead(20.0).corners();
+        let faces = facing_edges(&c);
+        assert_eq!(faces.len(), 1, "straight ahead, only the rear face is seen");
+        let side = Part { centre: [3.0, 20.0], ..car_ahead(20.0) };
+        assert_eq!(facing_edges(&side.corners()).len(), 2, "ahead and to the side: rear and one flank");
+        assert!((segment_distance([0.0, 0.0], [1.0, -1.0], [1.0, 1.0]) - 1.0).abs() < 1e-12);
+        assert!((segment_distance([3.0, 0.0], [0.0, 0.0], [1.0, 0.0]) - 2.0).abs() < 1e-12);
+    }
 }

@@ -153,7 +153,9 @@ impl Degradation {
                     contrast_loss: 0.1,
                     ..c
                 },
-                lidar: LidarEffects { extinction_per_m: 0.03, clutter_points: 3500, clutter_range_m: 9.0, ..l },
+                // Fog droplets are far larger than 905 nm, so the lidar's extinction
+                // is the camera's (Kim et al. 2001: q = 0 below 500 m visibility).
+                lidar: LidarEffects { extinction_per_m: 0.055, clutter_points: 3500, clutter_range_m: 9.0, ..l },
                 // 77 GHz attenuation in fog is negligible: radar as in clear weather.
                 radar: RadarEffects { clutter_blobs: 60, ..r },
             },
