@@ -153,6 +153,12 @@ pub struct Machine {
     pub os: String,
     /// ONNX Runtime's execution provider for the run.
     pub execution_provider: String,
+    /// The 1-minute load average (`/proc/loadavg`) when the run began, before
+    /// it loaded the machine itself: how busy the machine was with other jobs
+    /// while the host latencies were measured. Absent where the system does
+    /// not tell, and in reports written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub load_average_at_start: Option<f64>,
 }
 
 /// How a report's figures are computed, in words (`report.md`'s Method).
@@ -476,7 +482,12 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
     Ok((t2, t3, t4, fig4, fig5, bar))
 }
 
-fn machine() -> Machine {
+/// The 1-minute load average, where `/proc/loadavg` tells.
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg").ok()?.split_whitespace().next()?.parse().ok()
+}
+
+fn machine(load_average_at_start: Option<f64>) -> Machine {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|s| {
@@ -499,6 +510,7 @@ fn machine() -> Machine {
         memory_gib: mem_gib.map(|k| (k / 1048576.0 * 10.0).round() / 10.0),
         os,
         execution_provider: "cpu".into(),
+        load_average_at_start,
     }
 }
 
@@ -509,6 +521,7 @@ fn write(path: &Path, bytes: &[u8]) -> Result<(), EvalError> {
 /// Runs the evaluation of `args` and writes its outputs; returns the report.
 #[tracing::instrument(name = "eval", skip_all, fields(data = %args.data.display(), pack = %args.pack.display(), split = %args.split))]
 pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
+    let load_at_start = load_average();
     let pack = ModelPack::load(&args.pack).map_err(PipelineError::from)?;
     let m = pack.manifest();
     let px2 = CostModel::new(m, "px2", pack.energy_profile("px2").map_err(PipelineError::from)?)
@@ -626,7 +639,7 @@ pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
             energy_profiles: m.energy.keys().cloned().collect(),
             provenance: m.provenance.clone(),
         },
-        machine: machine(),
+        machine: machine(load_at_start),
         method: Method {
             map: "mAP@0.5, right-camera frame, PASCAL VOC all-point interpolation (VOC2010+), difficult ground truth ignored, mean over classes with ground truth".into(),
             ground_truth: "RADIATE's definition (docs/ground-truth.md): the radar frame's annotations projected into the synchronised right-camera frame with the pseudo-3D box and class heights".into(),
@@ -727,9 +740,13 @@ pub fn markdown(r: &Report) -> String {
         r.pack.configurations,
         serde_json::to_string(&r.pack.energy_profiles).unwrap_or_default()
     );
+    let load = match r.machine.load_average_at_start {
+        Some(l) => format!("; the 1-minute load average was {l:.2} when the run began (other jobs on the machine)"),
+        None => "; the machine's load when the run began is not recorded".into(),
+    };
     let _ = writeln!(
         s,
-        "Machine: {} ({} cores, {} GiB, {}), ONNX Runtime CPU. Host latencies are medians measured on this machine during this run, with the other jobs of the machine running.\n",
+        "Machine: {} ({} cores, {} GiB, {}), ONNX Runtime CPU. Host latencies are medians measured on this machine during this run{load}.\n",
         r.machine.cpu,
         r.machine.cores,
         serde_json::to_string(&r.machine.memory_gib).unwrap_or_default(),
@@ -844,4 +861,22 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(s, "- {k}: {v:.2}");
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_load_at_start_is_read_and_old_reports_still_parse() {
+        #[cfg(target_os = "linux")]
+        assert!(load_average().is_some_and(|l| l >= 0.0 && l.is_finite()));
+        let m = machine(Some(0.25));
+        assert_eq!(m.load_average_at_start, Some(0.25));
+        let mut v = serde_json::to_value(&m).unwrap();
+        assert_eq!(v["load_average_at_start"], 0.25);
+        v.as_object_mut().unwrap().remove("load_average_at_start");
+        let old: Machine = serde_json::from_value(v).unwrap();
+        assert_eq!(old.load_average_at_start, None);
+    }
 }
