@@ -32,6 +32,12 @@ fn opt(v: Option<f64>, d: usize) -> String {
     v.map_or_else(|| "-".into(), |v| format!("{v:.d$}"))
 }
 
+/// Joules to one decimal; float noise around zero (the drivers' own sums
+/// against periods x per-frame energy) prints as 0.0, never -0.0.
+fn joules(j: f64) -> String {
+    format!("{:.1}", if j.abs() < 0.05 { 0.0 } else { j })
+}
+
 fn pct(part: f64, whole: f64) -> String {
     if whole > 0.0 {
         let p = 100.0 * part / whole;
@@ -77,12 +83,12 @@ impl fmt::Display for Dashboard<'_> {
             let late = l * total.active() as f64;
             write!(
                 f,
-                "compute {:.1} of {late:.1} J ({})   ",
-                late - total.energy_j(),
+                "compute {} of {late:.1} J ({})   ",
+                joules(late - total.energy_j()),
                 pct(late - total.energy_j(), late)
             )?;
         }
-        writeln!(f, "sensor {:.1} of {all:.1} J ({}, clock gating)", all - used, pct(all - used, all))?;
+        writeln!(f, "sensor {} of {all:.1} J ({}, clock gating)", joules(all - used), pct(all - used, all))?;
         writeln!(
             f,
             "latency          p50 {} ms  p99 {} ms (drive)   p50 {} p99 {} (last 1 s)",
@@ -252,6 +258,8 @@ fog            3 radar                                           1.000   50.0%  
 all            5 radar                                           0.800   60.0%    40.0   120.0      1    0.500      2
 ";
         assert_eq!(d, want, "\n{d}");
+        assert_eq!(joules(-1e-12), "0.0");
+        assert_eq!(joules(-0.2), "-0.2");
         let empty = Window::default();
         let d = Dashboard {
             t_s: 0.5,
