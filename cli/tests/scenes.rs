@@ -14,15 +14,17 @@
 //! with a message when absent. Builds the drivers' binaries on demand.
 //!
 //! Ignored by default: it is the acceptance check of issue 5 and the reference
-//! packs so far fail it. The current one (retrained from scratch, 18 Dec
-//! 2026) raised the camera branches to mAP 0.35 / 0.36 (0.48 / 0.49 on the
-//! motorway, against radar's 0.57), but radar stays the best single-sensor
-//! branch in every scene kind (`docs/eval/report.md`), so its knowledge table
-//! maps no scene to a camera configuration. Measured on it (18 Dec 2026):
-//! camera-only share motorway 0.00 (100 frames), fog 0.00 (98 frames); the test
-//! stops at "the motorway never chose a camera-only configuration". The packs
-//! before it failed the same way: the previous one (cameras 0.17 / 0.13)
-//! measured motorway 0.00 (88 frames), fog 0.00 (100); the one before it was not
+//! packs so far fail it. The current one (retrained from scratch on the
+//! simulator's world model 2, 18 Dec 2026) raised the camera branches to mAP
+//! 0.375 / 0.392 (0.48 / 0.53 on the motorway, against radar's 0.58), but
+//! radar stays the best single-sensor branch in every scene kind
+//! (`docs/eval/report.md`), so its knowledge table maps no scene to a camera
+//! configuration. Measured on it (18 Dec 2026): camera-only share motorway 0.00
+//! (100 frames), fog 0.00 (101 frames); the test stops at "the motorway never
+//! chose a camera-only configuration". The packs before it failed the same
+//! way: the previous one (world model 1, cameras 0.35 / 0.36) measured motorway
+//! 0.00 (100 frames), fog 0.00 (98); the one before it (cameras 0.17 / 0.13)
+//! measured motorway 0.00 (88 frames), fog 0.00 (100); the one before that was not
 //! run (cameras at 0.04 to 0.06); the one before that mapped the motorway to
 //! `radar` and fog to `radar + radar_lidar` (camera-only share motorway 0.01,
 //! fog 0.01); the one before it mapped both
@@ -126,7 +128,7 @@ fn camera_only(branches: BranchSet) -> bool {
 }
 
 #[test]
-#[ignore = "radar is the reference pack's best single-sensor branch in every scene kind (motorway cameras 0.49 against radar 0.57, eval 18 Dec 2026), so no scene prefers a camera; see the module docs"]
+#[ignore = "radar is the reference pack's best single-sensor branch in every scene kind (motorway cameras 0.53 against radar 0.58, eval 18 Dec 2026), so no scene prefers a camera; see the module docs"]
 fn fog_avoids_cameras_and_gating_follows_the_scene() {
     let Some(pack) = pack() else {
         eprintln!("scenes: SKIPPED: no reference pack (models/pack or $ECOFUSION_SCENE_PACK)");
