@@ -164,9 +164,10 @@ def load_planned(data: Path, cache: Path, profile: Profile, load: bool = True) -
     plan = profile.data
     claim_data_folder(data, plan)
     sim = simulator_command()
-    building = bool(dataplan.pending(plan, data, cache, dataplan.simulator_model_version(sim, REPO)))
+    version = dataplan.simulator_model_version(sim, REPO)
+    building = bool(dataplan.pending(plan, data, cache, version))
     t0 = time.monotonic()
-    seqs = dataplan.prepare(plan, data, cache, sim, cwd=REPO, workers=profile.data_workers)
+    seqs = dataplan.prepare(plan, data, cache, sim, cwd=REPO, workers=profile.data_workers, version=version)
     if building:  # a resumed build adds its time to the time the cut-off runs took
         StageTimes(cache.parent / "timing.json").add("data", time.monotonic() - t0)
     names = split_sequences(cache, {s.name for s in seqs})

@@ -146,17 +146,9 @@ def simulator_model_version(simulator: Sequence[str], cwd: Path | None = None) -
     return version
 
 
-def _version_of(meta_path: Path) -> int | None:
-    """``simulator_model_version`` of a sequence's or cache's ``meta.json``; None if absent or unreadable."""
-    try:
-        return json.loads(meta_path.read_text()).get("simulator_model_version")
-    except (OSError, json.JSONDecodeError, AttributeError):
-        return None
-
-
 def raw_is_current(raw: Path, version: int) -> bool:
     """Whether the raw sequence folder ``raw`` is complete and from world model ``version``."""
-    return _version_of(Path(raw) / "meta.json") == version
+    return ds.model_version_of(Path(raw) / "meta.json") == version
 
 
 def _cached(cache_dir: Path, name: str, version: int) -> bool:
@@ -204,7 +196,9 @@ class _Simulation:
         self._log.close()
 
 
-def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str], cwd: Path | None = None, workers: int = 1) -> list[PlannedSequence]:
+def prepare(
+    plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str], cwd: Path | None = None, workers: int = 1, version: int | None = None
+) -> list[PlannedSequence]:
     """Builds every planned sequence into ``cache_dir`` (see the module docstring); returns the plan.
 
     ``simulator`` is the command that runs ``ecofusion-sim`` (its arguments follow). The
@@ -213,7 +207,8 @@ def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str
     (:func:`ecofusion_models.parallel.map_chunks`) each build an interleaved share of the
     sequences still to build (so each gets every scene kind): caching is single-threaded Python, so one process leaves a
     second core mostly idle. The cache does not depend on ``workers``. Progress with an ETA
-    goes to the log after every sequence.
+    goes to the log after every sequence. ``version`` is the simulator's world-model version
+    when the caller already asked it (:func:`simulator_model_version`).
     """
     seqs = plan.sequences()
     data, cache_dir = Path(data).resolve(), Path(cache_dir).resolve()  # the simulator runs in ``cwd``
@@ -221,7 +216,8 @@ def prepare(plan: DataPlan, data: Path, cache_dir: Path, simulator: Sequence[str
     cache_dir.mkdir(parents=True, exist_ok=True)
     for stale in list(cache_dir.glob(".*.tmp*")) + list(data.glob(".*.sim.log")):  # left by a run cut off
         shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
-    version = simulator_model_version(simulator, cwd)
+    if version is None:
+        version = simulator_model_version(simulator, cwd)
     todo = pending(plan, data, cache_dir, version)
     for s in seqs:
         if s not in todo and s.purpose not in plan.keep_raw and (data / s.name).exists():

@@ -306,6 +306,14 @@ def _stem_array(kind: str, img: np.ndarray) -> np.ndarray:
     return out
 
 
+def model_version_of(meta_path: Path) -> int | None:
+    """``simulator_model_version`` of a sequence's or cache's ``meta.json``; None if absent or unreadable."""
+    try:
+        return json.loads(Path(meta_path).read_text()).get("simulator_model_version")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
+
+
 def cache_sequence(path: Path, cache_dir: Path, raster_params: raster.LidarRaster = raster.DEFAULT, force: bool = False) -> Path:
     """Caches one sequence into ``cache_dir/<folder name>/`` (skips a complete cache with the same fingerprint)."""
     seq = open_sequence(path)
@@ -314,10 +322,7 @@ def cache_sequence(path: Path, cache_dir: Path, raster_params: raster.LidarRaste
     out = Path(cache_dir) / Path(path).name
     fp = fingerprint(raster_params)
     # the simulator's world model (None for recorded RADIATE data): a cache of another is stale
-    try:
-        sim_version = json.loads((Path(path) / "meta.json").read_text()).get("simulator_model_version")
-    except (OSError, json.JSONDecodeError, AttributeError):
-        sim_version = None
+    sim_version = model_version_of(Path(path) / "meta.json")
     meta_path = out / "meta.json"
     if meta_path.exists() and not force:
         try:

@@ -44,17 +44,23 @@ struct Sample {
 /// its footprint stays dark.
 const SKIN_DEPTH_M: f64 = 0.6;
 
-/// The faces of `p` that face the sensor (at the origin), as corner pairs.
-fn facing_edges(c: &[[f64; 2]; 4]) -> Vec<([f64; 2], [f64; 2])> {
-    (0..4)
-        .map(|i| (c[i], c[(i + 1) % 4]))
-        .filter(|(a, b)| {
-            // Corners are counter-clockwise: the outward normal is the edge turned clockwise.
-            let n = [b[1] - a[1], a[0] - b[0]];
-            let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
-            n[0] * -mid[0] + n[1] * -mid[1] > 0.0
-        })
-        .collect()
+/// The faces of a footprint (corners `c`, counter-clockwise) that face the
+/// sensor at the origin, as corner pairs: the first `n` of the array, on the
+/// stack (this runs for every part of every frame).
+fn facing_edges(c: &[[f64; 2]; 4]) -> ([([f64; 2], [f64; 2]); 4], usize) {
+    let mut out = [([0.0; 2], [0.0; 2]); 4];
+    let mut n = 0;
+    for i in 0..4 {
+        let (a, b) = (c[i], c[(i + 1) % 4]);
+        // Corners are counter-clockwise: the outward normal is the edge turned clockwise.
+        let normal = [b[1] - a[1], a[0] - b[0]];
+        let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+        if normal[0] * -mid[0] + normal[1] * -mid[1] > 0.0 {
+            out[n] = (a, b);
+            n += 1;
+        }
+    }
+    (out, n)
 }
 
 /// Distance from `q` to the segment `a`-`b`.
@@ -68,7 +74,8 @@ fn segment_distance(q: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
 fn radar_facing_samples(p: &Part, amp_of: impl Fn(f64) -> f32, out: &mut Vec<Sample>) {
     let c = p.corners();
     let solid = !matches!(p.surface, Surface::Person | Surface::Glass);
-    let faces = facing_edges(&c);
+    let (edges, n_faces) = facing_edges(&c);
+    let faces = &edges[..n_faces];
     // Actors (vehicles, people) also return from just behind their facing
     // skin; scenery only returns from its faces.
     if p.owner.is_some() {
@@ -93,7 +100,7 @@ fn radar_facing_samples(p: &Part, amp_of: impl Fn(f64) -> f32, out: &mut Vec<Sam
             }
         }
     }
-    for (a, b) in faces {
+    for &(a, b) in faces {
         let len = (b[0] - a[0]).hypot(b[1] - a[1]);
         let steps = (len / SAMPLE_M).ceil().max(1.0) as usize;
         for s in 0..=steps {
@@ -311,10 +318,9 @@ mod tests {
     #[test]
     fn only_the_faces_towards_the_sensor_face_it() {
         let c = car_ahead(20.0).corners();
-        let faces = facing_edges(&c);
-        assert_eq!(faces.len(), 1, "straight ahead, only the rear face is seen");
+        assert_eq!(facing_edges(&c).1, 1, "straight ahead, only the rear face is seen");
         let side = Part { centre: [3.0, 20.0], ..car_ahead(20.0) };
-        assert_eq!(facing_edges(&side.corners()).len(), 2, "ahead and to the side: rear and one flank");
+        assert_eq!(facing_edges(&side.corners()).1, 2, "ahead and to the side: rear and one flank");
         assert!((segment_distance([0.0, 0.0], [1.0, -1.0], [1.0, 1.0]) - 1.0).abs() < 1e-12);
         assert!((segment_distance([3.0, 0.0], [0.0, 0.0], [1.0, 0.0]) - 2.0).abs() < 1e-12);
     }
