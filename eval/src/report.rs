@@ -95,6 +95,9 @@ pub struct Bar {
     /// The least the attention gate can spend / late-fusion energy: its
     /// input stems (run before it decides) plus the cheapest configuration.
     pub attention_floor_energy_ratio: f64,
+    /// The stem runs the attention gate reads, as `kind on sensor`.
+    #[serde(default)]
+    pub attention_gate_stems: Vec<String>,
 }
 
 /// What a report was computed on.
@@ -478,6 +481,7 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
             })
             .fold(f64::INFINITY, f64::min)
             / late_r.energy_px2_j,
+        attention_gate_stems: setup.gate_stems[1].iter().map(|(k, s)| format!("{k:?} on {s}")).collect(),
     };
     Ok((t2, t3, t4, fig4, fig5, bar))
 }
@@ -796,7 +800,8 @@ pub fn markdown(r: &Report) -> String {
         if !b.energy_met && b.attention_floor_energy_ratio > 0.45 {
             let _ = writeln!(
                 s,
-                "- The energy bar is out of reach of the attention gate under this accounting: it first runs every stem it takes (both cameras, radar, lidar BEV and forward), so its cheapest cycle (those stems plus one branch) already costs {:.1}% of late fusion's energy. Closing it needs a cheaper gate input (fewer stems, e.g. no lidar-forward stem, or stems shared with the branches it then runs) or a gate that decides before the stems (knowledge).",
+                "- The energy bar is out of reach of the attention gate under this accounting: it first runs every stem it takes ({}), so its cheapest cycle (those stems plus one branch) already costs {:.1}% of late fusion's energy. Closing it needs a cheaper gate input (fewer stems, or stems shared with the branches it then runs) or a gate that decides before the stems (knowledge).",
+                b.attention_gate_stems.join(", "),
                 100.0 * b.attention_floor_energy_ratio
             );
         }

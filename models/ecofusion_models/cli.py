@@ -1,5 +1,6 @@
 """``python -m ecofusion_models.cli train --profile smoke|full --data DIR --out DIR``, and
 ``python -m ecofusion_models.cli rescore --pack DIR --data DIR`` (:mod:`ecofusion_models.rescore`),
+``regate --pack DIR --data DIR`` (new learned gates for a pack, :mod:`ecofusion_models.regate`),
 ``prepare`` (the profile's data only) and ``simulate --profile full --data DIR`` (only the raw
 test sequences, :func:`ecofusion_models.dataplan.simulate`: what ``ecofusion eval`` reads).
 
@@ -296,6 +297,13 @@ def main(argv: list[str] | None = None) -> int:
     sm.add_argument("--profile", choices=sorted(PROFILES), default="smoke")
     sm.add_argument("--data", type=Path, required=True, help="folder for the raw sequences")
     sm.add_argument("--purposes", nargs="+", choices=dataplan.PURPOSES, default=["test"], help="which purposes' sequences (default: test)")
+    rg = sub.add_parser("regate", help="retrain a pack's deep and attention gates on its own ONNX stems and branches (calibration frames), score them on the test frames, write them into the pack")
+    rg.add_argument("--profile", choices=sorted(PROFILES), default="full", help="the profile whose gate training settings apply (default full)")
+    rg.add_argument("--pack", type=Path, required=True, help="pack folder (manifest.json and its ONNX files); its gates are replaced")
+    rg.add_argument("--data", type=Path, required=True, help="RADIATE-layout data folder holding the calibration and test sequences")
+    rg.add_argument("--work", type=Path, help="targets cache and gate checkpoint (default models/runs/<profile>-regate)")
+    rg.add_argument("--gate-features", nargs="+", choices=list(FEATURES), help="feature keys the gates read (default: the profile's, ecofusion_models.nets.GATE_FEATURES)")
+    rg.add_argument("--threads", type=int, help="ONNX Runtime intra-op threads (default: the machine's cores, at most 2)")
     r = sub.add_parser("rescore", help="re-score an exported pack on the test split with its ONNX files (rewrites SCENES.md and rescore.json)")
     r.add_argument("--pack", type=Path, required=True, help="pack folder (manifest.json and its ONNX files)")
     r.add_argument("--data", type=Path, required=True, help="RADIATE-layout data folder holding the test sequences")
@@ -304,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--max-frames", type=int, default=0, help="only the first N radar frames of each sequence (0: all)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    from .regate import RegateError
     from .rescore import RescoreError
 
     try:
@@ -315,10 +324,32 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_prepare(args)
         if args.command == "simulate":
             return cmd_simulate(args)
-    except (TrainError, ds.DatasetError, dataplan.DataPlanError, RescoreError) as e:
+        if args.command == "regate":
+            return cmd_regate(args)
+    except (TrainError, ds.DatasetError, dataplan.DataPlanError, RescoreError, RegateError) as e:
         log.error("%s", e)
         return 1
     return 2
+
+
+def cmd_regate(args) -> int:
+    """``regate``: new learned gates for a pack, from its own ONNX stems and branches."""
+    from . import regate
+
+    profile = PROFILES[args.profile]
+    work = args.work or REPO / "models" / "runs" / f"{profile.name}-regate"
+    argv = ["regate", "--profile", profile.name, "--pack", _rel(args.pack), "--data", _rel(args.data)]
+    if args.gate_features:
+        argv += ["--gate-features", *args.gate_features]
+    prov = {"command": "python -m ecofusion_models.cli " + " ".join(argv), "commit": git_commit()}
+    metrics = regate.regate(args.pack, args.data, work, profile, args.gate_features, args.threads, prov)
+    sel = metrics["ecofusion_selection"]
+    log.info(
+        "regate: attention mAP %.3f at %.3f J (run), deep mAP %.3f at %.3f J, late fusion %.3f J; wrote the gates into %s",
+        sel["attention"]["map"], sel["attention"]["mean_energy_run_j"], sel["deep"]["map"], sel["deep"]["mean_energy_run_j"],
+        sel["late_fusion"]["mean_energy_j"], args.pack,
+    )
+    return 0
 
 
 def cmd_rescore(args) -> int:

@@ -6,8 +6,8 @@ Graph names, which ``manifest.json`` repeats and the service checks:
   (``float32 [1, width, h, w]``);
 * branch: one input per feature key it consumes (``camera_right``, ``lidar_bev``, ...),
   outputs ``boxes [N, 4]``, ``scores [N]``, ``labels [N]`` (int64), native pixels;
-* gate: the five feature keys in :data:`~ecofusion_models.nets.FEATURES` order, output
-  ``losses [1, |Φ|]``.
+* gate: one input per feature key it reads (``NetConfig.gate_features``, in
+  :data:`~ecofusion_models.nets.FEATURES` order), output ``losses [1, |Φ|]``.
 
 >>> import tempfile, os
 >>> from ecofusion_models.nets import NetConfig, EcoFusionNet
@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import warnings
 from pathlib import Path
+from typing import Sequence
 
 import onnx
 import torch
@@ -95,9 +96,10 @@ def export_branch(branch: DetBranch, name: str, feature_shapes: dict[str, tuple]
     }
 
 
-def export_gate(gate: DeepGate, feature_shapes: dict[str, tuple], n_configs: int, path: str | Path) -> dict:
-    """Exports a gate; returns its ``inputs`` and ``output`` specs (manifest form)."""
-    keys = list(FEATURES)
+def export_gate(gate: DeepGate, feature_shapes: dict[str, tuple], n_configs: int, path: str | Path, gate_features: Sequence[str]) -> dict:
+    """Exports a gate reading the feature keys ``gate_features``; returns its ``inputs`` and
+    ``output`` specs (manifest form; each input is named by its feature key)."""
+    keys = list(gate_features)
     args = tuple(torch.randn(*feature_shapes[k]) for k in keys)
     _export(ExportGate(gate), args, path, keys, ["losses"])
     return {"inputs": [_spec(k, "float32", feature_shapes[k]) for k in keys], "output": _spec("losses", "float32", [1, n_configs])}
@@ -135,7 +137,7 @@ def write_pack(
         if got != tuple(shapes[k]):
             raise ExportError(f"stem {FEATURES[k][0]}: output {got}, the branches expect {shapes[k]}")
     branch_specs = {b: export_branch(net.branches[b], b, shapes, out / mf.branch_file(b)) for b in BRANCHES}
-    gate_specs = {g: export_gate(net.gates[g], shapes, len(phi), out / mf.gate_file(g)) for g in ("deep", "attention")}
+    gate_specs = {g: export_gate(net.gates[g], shapes, len(phi), out / mf.gate_file(g), cfg.gate_features) for g in ("deep", "attention")}
     m = mf.build_manifest(
         name=name,
         stem_specs=stem_specs,

@@ -159,7 +159,7 @@ def build_manifest(
         spec = gate_specs[kind]
         gates[kind] = {
             "file": gate_file(kind),
-            "inputs": [_feature_input(k, t) for k, t in zip(FEATURES, spec["inputs"])],
+            "inputs": [_feature_input(t["name"], t) for t in spec["inputs"]],
             "output": spec["output"],
         }
     gates["knowledge"] = dict(knowledge)
@@ -197,10 +197,10 @@ _TOP_KEYS = {
 }
 
 
-def _keys(obj: dict, expected: set[str], where: str) -> None:
+def _keys(obj: dict, expected: set[str], where: str, optional: set[str] = frozenset()) -> None:
     if not isinstance(obj, dict):
         raise ManifestError(f"{where}: expected an object, found {type(obj).__name__}")
-    missing, extra = expected - obj.keys(), obj.keys() - expected
+    missing, extra = expected - obj.keys(), obj.keys() - expected - optional
     if missing or extra:
         raise ManifestError(f"{where}: missing keys {sorted(missing)}, unknown keys {sorted(extra)}")
 
@@ -281,7 +281,8 @@ def validate(m: dict) -> None:
         {"bev_size_px", "bev_cell_m", "ground_z_m", "forward_size_px", "forward_max_range_m"},
         "lidar_raster",
     )
-    _keys(m["provenance"], {"dataset", "command", "commit", "profile", "metrics"}, "provenance")
+    # ``regate``: the gates were retrained after training (ecofusion_models.regate)
+    _keys(m["provenance"], {"dataset", "command", "commit", "profile", "metrics"}, "provenance", {"regate"})
 
 
 def write(m: dict, path: str | Path) -> None:

@@ -171,7 +171,7 @@ def _session_json(so: ort.SessionOptions) -> dict:
 def _raw_outputs(stem_fn, branch_fn, gate_fn, inputs: dict[str, np.ndarray]) -> dict:
     feats = {k: stem_fn(FEATURES[k][0], inputs[k]) for k in FEATURES}
     branches = {b: branch_fn(b, [feats[k] for k in BRANCH_INPUTS[b]]) for b in BRANCHES}
-    gates = {g: gate_fn(g, [feats[k] for k in FEATURES]) for g in ("deep", "attention")}
+    gates = {g: gate_fn(g, feats) for g in ("deep", "attention")}
     return {"feats": feats, "branches": branches, "gates": gates}
 
 
@@ -205,8 +205,8 @@ def torch_outputs(net: EcoFusionNet, inputs: dict[str, np.ndarray]) -> dict:
         return b.numpy(), s.numpy(), l.numpy()
 
     @torch.no_grad()
-    def gate(kind, fs):
-        return net.gates[kind]([torch.from_numpy(f) for f in fs]).numpy()
+    def gate(kind, feats):
+        return net.gates[kind]([torch.from_numpy(feats[k]) for k in net.cfg.gate_features]).numpy()
 
     return _outputs(stem, branch, gate, inputs)
 
@@ -236,9 +236,9 @@ def onnx_outputs(pack: Path, manifest: dict, inputs: dict[str, np.ndarray], thre
         b, s, l = sess.run(None, dict(zip(names, fs)))
         return b, s, l
 
-    def gate(kind, fs):
-        sess, names = gates[kind]
-        return sess.run(None, dict(zip(names, fs)))[0]
+    def gate(kind, feats):
+        sess, names = gates[kind]  # each gate input is named by its feature key
+        return sess.run(None, {n: feats[n] for n in names})[0]
 
     out = _outputs(stem, branch, gate, inputs)
     out["session"] = _session_json(so)

@@ -59,10 +59,20 @@ class PackRunner:
         self.gates = {g: (session(m["gates"][g]["file"]), [i["tensor"]["name"] for i in m["gates"][g]["inputs"]]) for g in ("deep", "attention")}
         self.configurations = [list(c) for c in m["configurations"]]
 
-    def run(self, images: dict[str, np.ndarray]) -> tuple[dict, dict[str, np.ndarray]]:
-        """Native uint8 ``images`` (HWC, as :func:`dataset.load_sample` gives them) -> per-branch
-        camera-frame detections and each gate's predicted losses ``[|Φ|]``."""
-        feats = {k: self.stems[FEATURES[k][0]].run(None, {"image": np.ascontiguousarray(images[k][None])})[0] for k in FEATURES}
+    @property
+    def gate_features(self) -> list[str]:
+        """The feature keys the attention gate reads (its graph inputs are named by them)."""
+        return list(self.gates["attention"][1])
+
+    def features(self, images: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Native uint8 ``images`` (HWC, as :func:`dataset.load_sample` gives them) -> every
+        stem's features by feature key."""
+        return {k: self.stems[FEATURES[k][0]].run(None, {"image": np.ascontiguousarray(images[k][None])})[0] for k in FEATURES}
+
+    def run(self, images: dict[str, np.ndarray], feats: dict[str, np.ndarray] | None = None) -> tuple[dict, dict[str, np.ndarray]]:
+        """Native uint8 ``images`` -> per-branch camera-frame detections and each gate's
+        predicted losses ``[|Φ|]`` (``feats``: the stems' output, when already run)."""
+        feats = self.features(images) if feats is None else feats
         dets = {}
         for b in BRANCHES:
             sess, names = self.branches[b]
@@ -70,7 +80,7 @@ class PackRunner:
             dets[b] = tg.to_camera(b, boxes, scores, labels)
         gates = {}
         for g, (sess, names) in self.gates.items():
-            gates[g] = np.asarray(sess.run(None, dict(zip(names, [feats[k] for k in FEATURES])))[0], np.float32).reshape(-1)
+            gates[g] = np.asarray(sess.run(None, {n: feats[n] for n in names})[0], np.float32).reshape(-1)
         return dets, gates
 
 
@@ -114,7 +124,7 @@ def rescore(pack: Path, data: Path, split: str = "test", threads: int | None = N
                 preds[k].append(g_frame[k])
         log.info("rescore: %s (%d frames, %.0f s so far)", d.name, len(frames), time.monotonic() - t0)
     t = Targets(torch.zeros(0), np.stack(losses), dets, scenes, gts)
-    metrics = evaluate_split({k: np.stack(v) for k, v in preds.items()}, t, phi)
+    metrics = evaluate_split({k: np.stack(v) for k, v in preds.items()}, t, phi, gate_features=runner.gate_features)
     metrics["ground_truth"] = sorted(sources)
     metrics["rescored"] = {"pack": str(pack), "data": str(data), "split": split, "seconds": round(time.monotonic() - t0, 1)}
     return _jsonable(metrics)

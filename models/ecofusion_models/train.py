@@ -33,7 +33,7 @@ import random
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -400,7 +400,9 @@ def calibrate_branches(net: EcoFusionNet, frames: list[Frame], work: Path, max_f
 class Targets:
     """Per frame of one split: gate input (resampled features), true losses, branch detections."""
 
-    gate_in: torch.Tensor  # [N, 5*width, grid, grid]
+    #: ``[N, 5*width, grid, grid]``: every stem's features in :data:`FEATURES` order, whatever
+    #: the gates read (:func:`gate_input` takes their channels)
+    gate_in: torch.Tensor
     losses: np.ndarray  # [N, |Φ|]
     dets: list[dict[str, Detections]]
     scenes: list[str]
@@ -451,17 +453,42 @@ def sensor_masks(phi: list[list[int]]) -> dict[str, torch.Tensor]:
     return {s: torch.tensor([s in mf.configuration_sensors(c) for c in phi]) for s in ("radar", "lidar")}
 
 
-def feature_channels(width: int) -> dict[str, slice]:
-    """Channel range of each feature key in the gates' concatenated input."""
-    return {k: slice(i * width, (i + 1) * width) for i, k in enumerate(FEATURES)}
+def feature_channels(width: int, keys: Sequence[str] = tuple(FEATURES)) -> dict[str, slice]:
+    """Channel range of each feature key in a concatenated gate input of ``keys``."""
+    return {k: slice(i * width, (i + 1) * width) for i, k in enumerate(keys)}
 
 
-def sensor_dropout(x: torch.Tensor, valid: torch.Tensor, width: int, masks: dict[str, torch.Tensor], p: float, rng: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """Zeroes radar and/or lidar features of random samples; returns inputs and the loss mask."""
+def gate_input(t: Targets, cfg: NetConfig) -> torch.Tensor:
+    """The channels of ``t.gate_in`` (every feature key, :data:`FEATURES` order) that the
+    gates of ``cfg`` read (``cfg.gate_features``, in order).
+
+    Targets keep every stem's resampled features, so one cached targets file serves gates
+    of any input choice.
+    """
+    if len(t.gate_in) == 0:
+        return t.gate_in
+    want = len(FEATURES) * cfg.width
+    if t.gate_in.shape[1] != want:
+        raise TrainError(f"targets: gate input has {t.gate_in.shape[1]} channels, expected {want} (every stem at width {cfg.width})")
+    ch = feature_channels(cfg.width)
+    return torch.cat([t.gate_in[:, ch[k]] for k in cfg.gate_features], dim=1)
+
+
+def sensor_dropout(
+    x: torch.Tensor,
+    valid: torch.Tensor,
+    width: int,
+    masks: dict[str, torch.Tensor],
+    p: float,
+    rng: torch.Generator,
+    features: Sequence[str] = tuple(FEATURES),
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Zeroes radar and/or lidar features of random samples (``x`` holds the keys
+    ``features``, in order); returns inputs and the loss mask."""
     x = x.clone()
     valid = valid.clone()
-    ch = feature_channels(width)
-    keys = {"radar": ["radar"], "lidar": ["lidar_bev", "lidar_forward"]}
+    ch = feature_channels(width, features)
+    keys = {s: [k for k in features if FEATURES[k][1] == s] for s in ("radar", "lidar")}
     for i in range(x.shape[0]):
         if float(torch.rand((), generator=rng)) >= p:
             continue
@@ -486,7 +513,7 @@ def train_gates(net: EcoFusionNet, train_t: Targets, phi: list[list[int]], profi
     if len(train_t.losses) == 0:
         raise TrainError("gates: no training targets")
     masks = sensor_masks(phi)
-    x_all = train_t.gate_in
+    x_all = gate_input(train_t, net.cfg)
     y_all = torch.from_numpy(train_t.losses).float()
     n = x_all.shape[0]
     for kind in ("deep", "attention"):
@@ -506,14 +533,16 @@ def train_gates(net: EcoFusionNet, train_t: Targets, phi: list[list[int]], profi
             tot = 0.0
             for s in range(0, n, profile.gate_batch):
                 idx = perm[s : s + profile.gate_batch]
-                x, valid = sensor_dropout(x_all[idx], torch.ones(len(idx), len(phi), dtype=torch.bool), net.cfg.width, masks, profile.sensor_dropout, g)
+                x, valid = sensor_dropout(
+                    x_all[idx], torch.ones(len(idx), len(phi), dtype=torch.bool), net.cfg.width, masks, profile.sensor_dropout, g, net.cfg.gate_features
+                )
                 pred = gate.trunk(x)
                 err = torch.nn.functional.smooth_l1_loss(pred, y_all[idx], reduction="none", beta=0.5)
                 loss = (err * valid).sum() / valid.sum().clamp(min=1)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
-                tot += float(loss) * len(idx)
+                tot += float(loss.detach()) * len(idx)
             sched.step()
             prog.update(ep + 1, f"loss {tot / n:.4f}")
         prog.update(profile.gate_epochs, "done", force=True)
@@ -527,7 +556,7 @@ def predict_losses(net: EcoFusionNet, t: Targets, kind: str) -> np.ndarray:
     """Gate ``kind``'s predictions for every frame of ``t``."""
     if len(t.losses) == 0:
         return np.zeros_like(t.losses)
-    return net.gates[kind].eval().trunk(t.gate_in).numpy()
+    return net.gates[kind].eval().trunk(gate_input(t, net.cfg)).numpy()
 
 
 # ----------------------------------------------------------------------------- stage 5
@@ -574,12 +603,16 @@ def spearman(pred: np.ndarray, true: np.ndarray) -> dict:
     return {"pooled": pooled, "per_frame_mean": float(np.nanmean(per)) if per else float("nan")}
 
 
-def configuration_energy(config: list[int], profile: dict | None = None) -> float:
-    """E(φ) on the px2 profile: the stems φ's branches need (each feature once) plus its branches."""
+def configuration_energy(config: list[int], profile: dict | None = None, stems_ran: Sequence[str] = ()) -> float:
+    """E(φ) on the px2 profile: the stems φ's branches need (each feature once) plus its branches.
+
+    ``stems_ran``: feature keys whose stems ran before the decision (a learned gate's
+    inputs); they count once, whether φ needs them or not, as ``ecofusion eval`` counts them.
+    """
     from .nets import BRANCH_INPUTS
 
     p = profile or mf.px2_energy()
-    keys = sorted({k for b in config for k in BRANCH_INPUTS[BRANCHES[b]]})  # a fixed order: float sums repeat
+    keys = sorted({k for b in config for k in BRANCH_INPUTS[BRANCHES[b]]} | set(stems_ran))  # a fixed order: float sums repeat
     return float(sum(p["stems"][FEATURES[k][0]]["energy_j"] for k in keys) + sum(p["branches"][BRANCHES[b]]["energy_j"] for b in config))
 
 
@@ -588,15 +621,32 @@ def gate_predictions(net: EcoFusionNet, t: Targets) -> dict[str, np.ndarray]:
     return {kind: predict_losses(net, t, kind) for kind in ("deep", "attention")}
 
 
-def selection_metrics(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]], gamma: float = GAMMA, lambda_e: float = LAMBDA_E) -> dict:
-    """What EcoFusion would run on the test frames with each gate (its predicted losses in ``gates``): mAP, true loss, energy."""
+def selection_metrics(
+    gates: dict[str, np.ndarray],
+    t: Targets,
+    phi: list[list[int]],
+    gamma: float = GAMMA,
+    lambda_e: float = LAMBDA_E,
+    gate_features: Sequence[str] = tuple(FEATURES),
+) -> dict:
+    """What EcoFusion would run on the test frames with each gate (its predicted losses in ``gates``): mAP, true loss, energy.
+
+    ``mean_energy_j`` is E(φ*) alone; a learned gate's ``mean_energy_run_j`` adds the stems it
+    ran first (``gate_features``) that φ* does not need: what the service spends.
+    """
     energy = np.array([configuration_energy(c) for c in phi])
+    energy_run = np.array([configuration_energy(c, stems_ran=gate_features) for c in phi])
     preds = {
         "attention": gates["attention"],
         "deep": gates["deep"],
         "loss_based": t.losses,
     }
-    out = {"gamma": gamma, "lambda_e": lambda_e, "energy_note": "px2 J per frame: stems the chosen branches need + the branches"}
+    out = {
+        "gamma": gamma,
+        "lambda_e": lambda_e,
+        "energy_note": "px2 J per frame: stems the chosen branches need + the branches (mean_energy_run_j: + the gate's other stems)",
+        "gate_features": list(gate_features),
+    }
     for name, pred in preds.items():
         chosen = select(pred, energy, gamma, lambda_e)
         dets = []
@@ -607,6 +657,7 @@ def selection_metrics(gates: dict[str, np.ndarray], t: Targets, phi: list[list[i
             "map": evaluate.voc_map(dets, t.gt)["map"],
             "mean_loss": float(t.losses[np.arange(len(chosen)), chosen].mean()),
             "mean_energy_j": float(energy[chosen].mean()),
+            "mean_energy_run_j": float((energy if name == "loss_based" else energy_run)[chosen].mean()),
             "most_chosen": [phi[int(c)] for c in np.bincount(chosen, minlength=len(phi)).argsort()[::-1][:3]],
         }
     li = mf.configuration_index(mf.LATE_FUSION)
@@ -614,7 +665,7 @@ def selection_metrics(gates: dict[str, np.ndarray], t: Targets, phi: list[list[i
     return out
 
 
-def evaluate_split(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]]) -> dict:
+def evaluate_split(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]], gate_features: Sequence[str] = tuple(FEATURES)) -> dict:
     """Test-split metrics: mAP per branch and late fusion, per scene, gate correlation.
 
     ``gates``: each learned gate's predicted losses on ``t`` (:func:`gate_predictions`, or
@@ -646,7 +697,7 @@ def evaluate_split(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]
     for kind in ("deep", "attention"):
         metrics[f"gate_{kind}_spearman"] = spearman(gates[kind], t.losses)
     if len(t.losses):
-        metrics["ecofusion_selection"] = selection_metrics(gates, t, phi)
+        metrics["ecofusion_selection"] = selection_metrics(gates, t, phi, gate_features=gate_features)
     metrics["loss_late_fusion_mean"] = float(t.losses[:, li].mean()) if len(t.losses) else float("nan")
     metrics["loss_oracle_mean"] = float(t.losses.min(axis=1).mean()) if len(t.losses) else float("nan")
     return metrics
@@ -806,7 +857,7 @@ def run_pipeline(
         net = train_gates(net, gate_train, phi, profile, work)
     knowledge, knowledge_losses = knowledge_table(targets["val"], targets["train"])
     test = targets["test"] if len(targets["test"].dets) else targets["val"]
-    metrics = evaluate_split(gate_predictions(net, test), test, phi)
+    metrics = evaluate_split(gate_predictions(net, test), test, phi, gate_features=net.cfg.gate_features)
     metrics["split_frames"] = {k: len(v) for k, v in splits.items()}
     metrics["timing_s"] = {**times.as_dict(), "this_run_before_export": round(time.monotonic() - t0, 1)}
     metrics["det_steps"] = steps["det"]

@@ -75,12 +75,14 @@ def test_branch_zero_detections(tmp_path):
 def test_gate_export_matches(net, tmp_path):
     shapes = {k: CFG.feature_shape(k) for k in FEATURES}
     for kind in ("deep", "attention"):
-        spec = export_gate(net.gates[kind], shapes, 5, tmp_path / f"{kind}.onnx")
+        keys = CFG.gate_features
+        spec = export_gate(net.gates[kind], shapes, 5, tmp_path / f"{kind}.onnx", keys)
         assert spec["output"]["shape"] == [1, 5]
-        feats = [torch.randn(*shapes[k]) for k in FEATURES]
+        assert [t["name"] for t in spec["inputs"]] == list(keys)
+        feats = [torch.randn(*shapes[k]) for k in keys]
         with torch.no_grad():
             ref = net.gates[kind](feats).numpy()
-        (out,) = _session(tmp_path / f"{kind}.onnx").run(None, {k: f.numpy() for k, f in zip(FEATURES, feats)})
+        (out,) = _session(tmp_path / f"{kind}.onnx").run(None, {k: f.numpy() for k, f in zip(keys, feats)})
         assert out.shape == (1, 5)
         assert np.max(np.abs(out - ref)) < 1e-4
 

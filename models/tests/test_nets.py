@@ -95,7 +95,7 @@ def test_a_branch_learns_a_fixed_box():
 
 def test_gates_output_one_loss_per_configuration():
     net = EcoFusionNet(CFG, n_configs=127).eval()
-    feats = [torch.randn(*CFG.feature_shape(k)) for k in FEATURES]
+    feats = [torch.randn(*CFG.feature_shape(k)) for k in CFG.gate_features]
     for kind in ("deep", "attention"):
         assert tuple(net.gates[kind](feats).shape) == (1, 127)
     # attention differs from deep only by the attention layer

@@ -45,7 +45,7 @@ use ecofusion_service::fuse::wbf::{WbfParams, weighted_boxes_fusion};
 use ecofusion_service::gate::run_learned;
 use ecofusion_service::pack::ModelPack;
 use ecofusion_service::stems::{FeatureMap, run_image};
-use ecofusion_types::manifest::Manifest;
+use ecofusion_types::manifest::{FeatureInput, Manifest};
 use ecofusion_types::{Branch, BranchSet};
 use ort::session::RunOptions;
 use serde_json::Value;
@@ -372,7 +372,14 @@ fn run_pack(pack_dir: &Path) -> Run {
     let mut s = pack.open(rt).unwrap();
     let mut fm = FeatureMap::default();
     let mut features = BTreeMap::new();
-    for i in &manifest.gates.deep.inputs {
+    // Every stem run a branch or a gate reads (the gates may read fewer than all five).
+    let mut wanted: Vec<&FeatureInput> = Vec::new();
+    for i in manifest.branches.iter().flat_map(|b| &b.inputs).chain(&manifest.gates.deep.inputs) {
+        if !wanted.iter().any(|w| (w.stem, w.sensor) == (i.stem, i.sensor)) {
+            wanted.push(i);
+        }
+    }
+    for i in wanted {
         let key = i.tensor.name.as_str();
         let (_, bytes) = inputs.get(key).unwrap_or_else(|| panic!("parity_inputs.npz has no `{key}`"));
         let spec = manifest.stem(i.stem).unwrap();

@@ -265,6 +265,12 @@ pub struct Provenance {
     /// grows, the service never reads them, and `ecofusion eval` copies them
     /// into its report as they are.
     pub metrics: BTreeMap<String, serde_json::Value>,
+    /// When the learned gates were retrained on this pack's own stems and
+    /// branches after training (`python -m ecofusion_models.cli regate`): the
+    /// command, its commit, the feature keys the gates read and what it
+    /// measured. Free-form, as `metrics`; absent for a pack as training wrote it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub regate: Option<serde_json::Value>,
 }
 
 /// A structural inconsistency in a manifest.

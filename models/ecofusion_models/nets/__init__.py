@@ -38,7 +38,7 @@ BRANCHES: tuple[str, ...] = (
 #: Stem kinds (``ecofusion_types::manifest::StemKind``).
 STEMS: tuple[str, ...] = ("camera", "radar", "lidar_bev", "lidar_forward")
 
-#: Feature key -> (stem kind, sensor). Gate inputs are all five, in this order.
+#: Feature key -> (stem kind, sensor), in a fixed order (gate inputs follow it).
 FEATURES: dict[str, tuple[str, str]] = {
     "camera_left": ("camera", "camera_left"),
     "camera_right": ("camera", "camera_right"),
@@ -66,6 +66,13 @@ BRANCH_SENSORS: dict[str, tuple[str, ...]] = {
     b: tuple(dict.fromkeys(FEATURES[k][1] for k in BRANCH_INPUTS[b])) for b in BRANCHES
 }
 
+#: The feature keys the learned gates read by default: one camera, the radar and the lidar
+#: BEV. The left camera is the right one's stereo twin and the lidar forward image holds
+#: the same points as the BEV, so neither tells the gate a context the other does not,
+#: and a gate that reads three stems costs three stem runs before it decides, not five
+#: (``models/README.md``, "Gate inputs"). Packs from before the choice read all five.
+GATE_FEATURES: tuple[str, ...] = ("camera_right", "radar", "lidar_bev")
+
 CAMERA_NATIVE_HW = _pp.NATIVE_SHAPE["camera"][:2]
 BEV_NATIVE_HW = _pp.NATIVE_SHAPE["radar"][:2]
 
@@ -92,6 +99,9 @@ class NetConfig:
     fpn_channels: int = 32
     gate_grid: int = 24
     gate_hidden: int = 64
+    #: The feature keys the learned gates read, in graph-input order (a subset of
+    #: :data:`FEATURES`, in its order).
+    gate_features: tuple[str, ...] = GATE_FEATURES
     camera_mean: tuple[float, ...] = _pp.MEAN["camera"]
     camera_std: tuple[float, ...] = _pp.STD["camera"]
     radar_mean: tuple[float, ...] = _pp.MEAN["radar"]
@@ -114,7 +124,14 @@ class NetConfig:
         d = dict(d)
         # checkpoints from before the field existed read the camera stem's level too
         d.setdefault("camera_first_level", 0)
+        # ... and their gates read every stem
+        d.setdefault("gate_features", list(FEATURES))
         return NetConfig(**{k: tup(v) for k, v in d.items()})
+
+    def __post_init__(self) -> None:
+        keys = tuple(self.gate_features)
+        if not keys or any(k not in FEATURES for k in keys) or list(keys) != [k for k in FEATURES if k in keys]:
+            raise ValueError(f"gate_features {keys}: a non-empty subset of {tuple(FEATURES)}, in that order")
 
     def stem_geometry(self, kind: str) -> StemGeometry:
         """The geometry of stem ``kind``."""
@@ -164,7 +181,7 @@ class EcoFusionNet(nn.Module):
                 for b in BRANCHES
             }
         )
-        n_in = len(FEATURES)
+        n_in = len(cfg.gate_features)
         self.gates = nn.ModuleDict(
             {
                 "deep": DeepGate(n_in, cfg.width, n_configs, cfg.gate_grid, cfg.gate_hidden),
@@ -187,6 +204,7 @@ __all__ = [
     "BRANCH_INPUTS",
     "BRANCH_SENSORS",
     "FEATURES",
+    "GATE_FEATURES",
     "NUM_CLASSES",
     "STEMS",
     "AttentionGate",

@@ -1,0 +1,202 @@
+"""Retrains a pack's learned gates on the pack's own ONNX stems and branches.
+
+``python -m ecofusion_models.cli regate --profile full --pack models/pack --data target/data/full``
+runs the pack's stems and all seven branches in ONNX Runtime on every radar frame of the
+calibration sequences (``meta.json`` set ``validation``: frames the detectors never saw)
+and of the test sequences, computes every configuration's true fusion loss per frame
+(stage 3 of training, :mod:`ecofusion_models.train`, from the exported graphs instead of a
+checkpoint), trains the deep and attention gates on the calibration frames exactly as
+training's stage 4 does (same profile, sensor dropout, epochs), scores them on the test
+frames, and writes the new ``gate_deep.onnx`` and ``gate_attention.onnx`` into the pack
+with their ``manifest.json`` entries and ``parity.json`` reference.
+
+It is how a change to the gates alone (their inputs, :data:`ecofusion_models.nets.GATE_FEATURES`)
+reaches a pack without retraining its detectors, which no checkpoint may be left to rebuild.
+Stems, branches, the knowledge table and ``provenance.metrics`` (what training measured)
+stay; what regating measured goes into ``provenance.regate``. Targets are cached in the work
+folder, keyed by the pack's stem and branch files and the data, so a rerun resumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from . import dataplan
+from . import dataset as ds
+from . import manifest as mf
+from . import parity
+from . import radiate
+from . import targets as tg
+from .export import export_gate
+from .nets import FEATURES, EcoFusionNet, NetConfig, resample
+from .profiles import Profile
+from .rescore import PackRunner, RescoreError, test_sequences
+from .train import Progress, Targets, TrainError, _atomic_save, _jsonable, evaluate_split, gate_predictions, train_gates
+
+log = logging.getLogger(__name__)
+
+
+class RegateError(RuntimeError):
+    """A pack, data folder or work folder that cannot be regated (the message names the path)."""
+
+
+def pack_key(pack: Path, manifest: dict, seqs: Sequence[Path]) -> str:
+    """SHA-256 over the pack's stem and branch files and the sequence folders' names and
+    ``meta.json``: what the cached targets depend on."""
+    h = hashlib.sha256()
+    for f in [s["file"] for s in manifest["stems"]] + [b["file"] for b in manifest["branches"]]:
+        h.update(f.encode())
+        h.update((pack / f).read_bytes())
+    for s in seqs:
+        h.update(s.name.encode())
+        h.update((s / "meta.json").read_bytes())
+    return h.hexdigest()
+
+
+@torch.no_grad()
+def pack_targets(runner: PackRunner, seqs: Sequence[Path], grid: int, what: str, max_frames: int = 0) -> Targets:
+    """Stage 3 from the pack's ONNX graphs: every stem's resampled features (all five, as
+    training caches them), every configuration's true loss, the branches' detections."""
+    phi = runner.configurations
+    gate_in, losses, dets, scenes, gts = [], [], [], [], []
+    frames = []
+    for d in seqs:
+        seq = radiate.Sequence(d)
+        fs = list(seq.frames("radar"))
+        frames += [(seq, f.index) for f in (fs[:max_frames] if max_frames else fs)]
+    prog = Progress(f"regate targets[{what}]", len(frames))
+    for i, (seq, index) in enumerate(frames):
+        s = ds.load_sample(seq, index)
+        cam = s.targets["camera_right"]
+        gt = (cam.boxes.astype(np.float64).reshape(-1, 4), cam.labels.astype(np.int64), cam.difficult.astype(bool))
+        feats = runner.features(s.images)
+        d_frame, _ = runner.run(s.images, feats)
+        gate_in.append(resample([torch.from_numpy(feats[k]) for k in FEATURES], grid)[0])
+        losses.append(tg.configuration_losses(d_frame, gt[0], gt[1], gt[2], phi))
+        dets.append(d_frame)
+        scenes.append(s.scene)
+        gts.append(gt)
+        prog.update(i + 1)
+    prog.update(len(frames), "done", force=True)
+    if not frames:
+        raise RegateError(f"{what}: no radar frames in {[str(s) for s in seqs]}")
+    return Targets(torch.stack(gate_in), np.stack(losses), dets, scenes, gts)
+
+
+def cached_targets(runner: PackRunner, pack: Path, seqs: Sequence[Path], grid: int, what: str, work: Path, max_frames: int = 0) -> Targets:
+    """:func:`pack_targets`, loaded from ``work`` when the pack's stems and branches and the
+    sequences are the ones it was computed from."""
+    key = pack_key(pack, runner.manifest, seqs) + f":{grid}:{max_frames}"
+    path = work / f"targets_{what}.pt"
+    if path.is_file():
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        if ck.get("key") == key:
+            log.info("regate: %s targets loaded from %s", what, path)
+            return ck["targets"]
+        log.info("regate: %s was computed from another pack or data, recomputing", path)
+    t = pack_targets(runner, seqs, grid, what, max_frames)
+    work.mkdir(parents=True, exist_ok=True)
+    _atomic_save({"key": key, "targets": t}, path)
+    return t
+
+
+def feature_shapes(manifest: dict) -> dict[str, tuple[int, ...]]:
+    """``[1, C, H, W]`` of every feature key, as the pack's stems give them."""
+    by_kind = {s["kind"]: tuple(int(d) for d in s["output"]["shape"]) for s in manifest["stems"]}
+    missing = sorted({v[0] for v in FEATURES.values()} - by_kind.keys())
+    if missing:
+        raise RegateError(f"manifest.json: no stem {missing}")
+    return {k: by_kind[v[0]] for k, v in FEATURES.items()}
+
+
+def net_config(profile: Profile, manifest: dict, gate_features: Sequence[str] | None) -> NetConfig:
+    """The profile's network configuration with the gates' inputs and the pack's feature
+    width (the gates resample every feature map to their own grid, so only the width must
+    match the pack's stems)."""
+    widths = {s[1] for s in feature_shapes(manifest).values()}
+    if len(widths) != 1:
+        raise RegateError(f"manifest.json: stems of different widths {sorted(widths)}")
+    return dataclasses.replace(profile.net, width=widths.pop(), gate_features=tuple(gate_features) if gate_features else profile.net.gate_features)
+
+
+def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict) -> dict:
+    """Exports both gates of ``net`` into ``pack``, updates their manifest entries and
+    ``provenance.regate``, and rewrites ``parity.json``'s gate reference (the new PyTorch
+    gates on the pack's ONNX stem features of the parity fixture) and its export-parity
+    and pipeline sections. Returns the manifest."""
+    cfg = net.cfg
+    m = mf.load(pack / "manifest.json")
+    shapes = feature_shapes(m)
+    for kind in ("deep", "attention"):
+        spec = export_gate(net.gates[kind], shapes, n_configs, pack / mf.gate_file(kind), cfg.gate_features)
+        m["gates"][kind] = {
+            "file": mf.gate_file(kind),
+            "inputs": [mf._feature_input(t["name"], t) for t in spec["inputs"]],
+            "output": spec["output"],
+        }
+    m["provenance"]["regate"] = provenance
+    mf.write(m, pack / "manifest.json")
+    if not (pack / "parity.json").is_file():
+        log.warning("regate: %s has no parity.json (a hand-made fixture): no parity reference written", pack)
+        return m
+    ref = json.loads((pack / "parity.json").read_text())
+    inputs = parity.load_inputs(pack)
+    feats = parity.onnx_outputs(pack, m, inputs)["feats"]
+    with torch.no_grad():
+        ref["gates"] = {
+            kind: net.gates[kind].eval()([torch.from_numpy(feats[k]) for k in cfg.gate_features]).numpy().reshape(-1).tolist()
+            for kind in ("deep", "attention")
+        }
+    (pack / "parity.json").write_text(json.dumps(ref, indent=1) + "\n")
+    _, problems = parity.regenerate(pack)
+    if problems:
+        raise RegateError(f"{pack}: export parity of the new gates: {problems[:3]}")
+    return m
+
+
+def regate(
+    pack: Path,
+    data: Path,
+    work: Path,
+    profile: Profile,
+    gate_features: Sequence[str] | None = None,
+    threads: int | None = None,
+    provenance: dict | None = None,
+) -> dict:
+    """Retrains and writes ``pack``'s learned gates (see the module docstring); returns
+    the test metrics of the new gates."""
+    t0 = time.monotonic()
+    try:
+        runner = PackRunner(pack, threads)
+        val_seqs = test_sequences(data, dataplan.CALIB_SET)
+        test_seqs = test_sequences(data, "test")
+    except RescoreError as e:
+        raise RegateError(f"{e} (simulate them: `python -m ecofusion_models.cli simulate --profile {profile.name} --data {data} --purposes calib test`)") from e
+    log.info("regate: %d calibration and %d test sequences", len(val_seqs), len(test_seqs))
+    cfg = net_config(profile, runner.manifest, gate_features)
+    phi = runner.configurations
+    val = cached_targets(runner, pack, val_seqs, cfg.gate_grid, "val", work)
+    test = cached_targets(runner, pack, test_seqs, cfg.gate_grid, "test", work)
+    torch.manual_seed(profile.seed)
+    net = EcoFusionNet(cfg, n_configs=len(phi))
+    ck = work / "gates.pt"
+    ck.unlink(missing_ok=True)  # the gates always retrain: they are the point of the command
+    try:
+        net = train_gates(net, val, phi, profile, work)
+    except TrainError as e:
+        raise RegateError(str(e)) from e
+    metrics = evaluate_split(gate_predictions(net, test), test, phi, gate_features=cfg.gate_features)
+    metrics["regate_seconds"] = round(time.monotonic() - t0, 1)
+    metrics["frames"] = {"val": len(val.dets), "test": len(test.dets)}
+    prov = {**(provenance or {}), "gate_features": list(cfg.gate_features), "profile": profile.name, "metrics": _jsonable(metrics)}
+    write_gates(pack, net, len(phi), _jsonable(prov))
+    return _jsonable(metrics)

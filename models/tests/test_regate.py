@@ -1,0 +1,138 @@
+"""The gates' input choice (nets.GATE_FEATURES) and regate.py: new gates for an exported pack."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+
+from ecofusion_models import manifest as mf
+from ecofusion_models import regate
+from ecofusion_models import train as T
+from ecofusion_models.export import export_gate
+from ecofusion_models.nets import FEATURES, GATE_FEATURES, EcoFusionNet, NetConfig
+from ecofusion_models.profiles import PROFILES
+
+REPO = Path(__file__).resolve().parents[2]
+TINY_PACK = REPO / "service" / "tests" / "fixtures" / "tiny-pack"
+SMALL = dict(width=4, camera_hw=(94, 168), bev_hw=(101, 101), bev_crop=None)
+
+
+def test_gate_features_are_an_ordered_subset_of_the_features():
+    assert list(GATE_FEATURES) == [k for k in FEATURES if k in GATE_FEATURES]
+    with pytest.raises(ValueError, match="in that order"):
+        NetConfig(gate_features=("radar", "camera_right"))
+    with pytest.raises(ValueError, match="subset"):
+        NetConfig(gate_features=("sonar",))
+    with pytest.raises(ValueError, match="non-empty"):
+        NetConfig(gate_features=())
+
+
+def test_checkpoints_from_before_the_choice_read_every_stem():
+    d = NetConfig().to_dict()
+    del d["gate_features"]
+    assert NetConfig.from_dict(d).gate_features == tuple(FEATURES)
+    assert NetConfig.from_dict(NetConfig(gate_features=("radar",)).to_dict()).gate_features == ("radar",)
+
+
+def test_gate_input_takes_the_gates_channels_from_every_stems():
+    w = 2
+    x = torch.arange(5 * w, dtype=torch.float32)[None, :, None, None].expand(3, -1, 4, 4).clone()
+    t = T.Targets(x, np.zeros((3, 1), np.float32), [{}] * 3, ["fog"] * 3)
+    cfg = NetConfig(width=w, gate_features=("camera_right", "lidar_bev"))
+    got = T.gate_input(t, cfg)
+    assert got.shape == (3, 2 * w, 4, 4)
+    assert got[0, :, 0, 0].tolist() == [2.0, 3.0, 6.0, 7.0]  # camera_right is key 1, lidar_bev key 3
+    with pytest.raises(T.TrainError, match="expected 20"):
+        T.gate_input(t, NetConfig(width=4))
+
+
+def test_sensor_dropout_zeroes_only_the_dropped_sensors_features():
+    keys = ("camera_right", "radar", "lidar_bev")
+    phi = mf.all_configurations()
+    masks = T.sensor_masks(phi)
+    x = torch.ones(64, 3 * 2, 2, 2)
+    valid = torch.ones(64, len(phi), dtype=torch.bool)
+    g = torch.Generator().manual_seed(0)
+    out, v = T.sensor_dropout(x, valid, 2, masks, 1.0, g, keys)
+    ch = T.feature_channels(2, keys)
+    assert bool((out[:, ch["camera_right"]] == 1).all()), "a camera is never dropped"
+    radar_off = (out[:, ch["radar"]] == 0).flatten(1).all(1)
+    lidar_off = (out[:, ch["lidar_bev"]] == 0).flatten(1).all(1)
+    assert bool((radar_off | lidar_off).all()) and bool(radar_off.any()) and bool(lidar_off.any())
+    # a configuration needing a dropped sensor is left out of the loss
+    assert bool((v[radar_off][:, masks["radar"]] == 0).all())
+    assert bool(v[~radar_off & lidar_off][:, ~masks["lidar"] & ~masks["radar"]].all())
+
+
+def test_energy_counts_the_gates_stems_once():
+    p2 = mf.px2_energy()
+    e = T.configuration_energy([0], stems_ran=GATE_FEATURES)
+    want = p2["stems"]["camera"]["energy_j"] + p2["stems"]["radar"]["energy_j"] + p2["stems"]["lidar_bev"]["energy_j"] + p2["branches"]["radar"]["energy_j"]
+    assert e == pytest.approx(want)
+    # radar_lidar needs two of the gate's stems: they are not counted twice
+    rl = [6]
+    assert T.configuration_energy(rl, stems_ran=GATE_FEATURES) == pytest.approx(
+        p2["stems"]["camera"]["energy_j"] + p2["stems"]["radar"]["energy_j"] + p2["stems"]["lidar_bev"]["energy_j"] + p2["branches"]["radar_lidar"]["energy_j"]
+    )
+    assert T.configuration_energy(rl) < T.configuration_energy(rl, stems_ran=GATE_FEATURES)
+
+
+def test_an_exported_gate_names_its_inputs_by_feature_key(tmp_path):
+    keys = ("camera_right", "radar", "lidar_bev")
+    cfg = NetConfig(**SMALL, gate_features=keys)
+    net = EcoFusionNet(cfg, n_configs=5).eval()
+    shapes = {k: cfg.feature_shape(k) for k in FEATURES}
+    spec = export_gate(net.gates["attention"], shapes, 5, tmp_path / "g.onnx", keys)
+    assert [t["name"] for t in spec["inputs"]] == list(keys)
+    sess = ort.InferenceSession(str(tmp_path / "g.onnx"), providers=["CPUExecutionProvider"])
+    assert [i.name for i in sess.get_inputs()] == list(keys)
+    feats = {k: np.random.default_rng(1).standard_normal(shapes[k]).astype(np.float32) for k in keys}
+    got = sess.run(None, feats)[0]
+    with torch.no_grad():
+        want = net.gates["attention"]([torch.from_numpy(feats[k]) for k in keys]).numpy()
+    assert np.abs(got - want).max() < 1e-4
+
+
+def test_regate_without_calibration_sequences_says_how_to_make_them(tmp_path):
+    if not TINY_PACK.is_dir():
+        pytest.skip("service/tests/fixtures/tiny-pack not in this checkout")
+    with pytest.raises(regate.RegateError, match="--purposes calib test"):
+        regate.regate(TINY_PACK, tmp_path, tmp_path / "work", PROFILES["smoke"])
+
+
+def test_regate_writes_gates_that_read_the_chosen_stems(tmp_path, simulator):
+    if not TINY_PACK.is_dir():
+        pytest.skip("service/tests/fixtures/tiny-pack not in this checkout")
+    data = tmp_path / "data"
+    for name, scene, seed, set_ in (("fog_1_0", "fog", 11, "validation"), ("city_2_0", "city", 12, "validation"), ("fog_3_0", "fog", 13, "test")):
+        r = subprocess.run(
+            [*simulator, "generate", "--scene", scene, "--seconds", "1", "--seed", str(seed), "--out", str(data / name), "--set", set_, "--threads", "2"],
+            capture_output=True,
+            text=True,
+        )
+        assert r.returncode == 0, r.stderr
+    pack = tmp_path / "pack"
+    shutil.copytree(TINY_PACK, pack)
+    before = json.loads((pack / "manifest.json").read_text())
+    work = tmp_path / "work"
+    m = regate.regate(pack, data, work, PROFILES["smoke"], ("radar", "lidar_bev"), provenance={"command": "test"})
+    assert m["frames"]["val"] > 0 and m["frames"]["test"] > 0
+    assert m["ecofusion_selection"]["gate_features"] == ["radar", "lidar_bev"]
+    after = json.loads((pack / "manifest.json").read_text())
+    for kind in ("deep", "attention"):
+        assert [i["tensor"]["name"] for i in after["gates"][kind]["inputs"]] == ["radar", "lidar_bev"]
+        assert [(i["stem"], i["sensor"]) for i in after["gates"][kind]["inputs"]] == [("radar", "radar"), ("lidar_bev", "lidar")]
+    assert after["provenance"]["regate"]["command"] == "test" and after["provenance"]["regate"]["gate_features"] == ["radar", "lidar_bev"]
+    assert after["stems"] == before["stems"] and after["branches"] == before["branches"] and after["gates"]["knowledge"] == before["gates"]["knowledge"]
+    mf.validate(after)
+    # the cached targets are reused by a second run on the same pack and data
+    stamp = (work / "targets_val.pt").stat().st_mtime_ns
+    regate.regate(pack, data, work, PROFILES["smoke"], ("radar", "lidar_bev"))
+    assert (work / "targets_val.pt").stat().st_mtime_ns == stamp
