@@ -62,6 +62,9 @@ class Profile:
     #: Standardise the gates' input per channel (statistics of the training frames) and
     #: start the output layer's bias at the mean training loss of each configuration.
     gate_standardise: bool = False
+    #: Frames each side, within a sequence, whose true losses are averaged into a frame's
+    #: gate target (:func:`ecofusion_models.train.smoothed_losses`; 0: none).
+    gate_target_smoothing: int = 0
     #: Probability that a gate training sample has some radar/lidar features zeroed.
     sensor_dropout: float = 0.5
     #: Checkpoint interval, seconds.

@@ -33,14 +33,14 @@ import torch
 from . import dataplan
 from . import dataset as ds
 from . import manifest as mf
-from . import parity
+from . import parallel, parity
 from . import radiate
 from . import targets as tg
 from .export import export_gate
 from .nets import FEATURES, EcoFusionNet, NetConfig, resample
 from .profiles import Profile
 from .rescore import PackRunner, RescoreError, test_sequences
-from .train import Progress, Targets, TrainError, _atomic_save, _jsonable, evaluate_split, gate_predictions, train_gates
+from .train import Progress, Targets, TrainError, _atomic_save, _jsonable, evaluate_split, gate_predictions, per_scene_markdown, train_gates
 
 log = logging.getLogger(__name__)
 
@@ -62,37 +62,57 @@ def pack_key(pack: Path, manifest: dict, seqs: Sequence[Path]) -> str:
     return h.hexdigest()
 
 
+def _frames(seqs: Sequence[Path], max_frames: int = 0) -> list[tuple[Path, int]]:
+    """(sequence folder, radar frame index) of every frame to score, in order."""
+    out = []
+    for d in seqs:
+        fs = list(radiate.Sequence(d).frames("radar"))
+        out += [(d, f.index) for f in (fs[:max_frames] if max_frames else fs)]
+    return out
+
+
 @torch.no_grad()
-def pack_targets(runner: PackRunner, seqs: Sequence[Path], grid: int, what: str, max_frames: int = 0) -> Targets:
-    """Stage 3 from the pack's ONNX graphs: every stem's resampled features (all five, as
-    training caches them), every configuration's true loss, the branches' detections."""
+def _targets_chunk(pack: Path, threads: int | None, frames: list[tuple[Path, int]], grid: int, what: str) -> tuple:
+    """Stage 3 on some frames from the pack's ONNX graphs (its own sessions: a forked worker
+    opens them itself). Gate inputs come back as NumPy."""
+    runner = PackRunner(pack, threads)
     phi = runner.configurations
     gate_in, losses, dets, scenes, gts = [], [], [], [], []
-    frames = []
-    for d in seqs:
-        seq = radiate.Sequence(d)
-        fs = list(seq.frames("radar"))
-        frames += [(seq, f.index) for f in (fs[:max_frames] if max_frames else fs)]
+    seqs: dict[Path, radiate.Sequence] = {}
     prog = Progress(f"regate targets[{what}]", len(frames))
-    for i, (seq, index) in enumerate(frames):
+    for i, (d, index) in enumerate(frames):
+        seq = seqs.setdefault(d, radiate.Sequence(d))
         s = ds.load_sample(seq, index)
         cam = s.targets["camera_right"]
         gt = (cam.boxes.astype(np.float64).reshape(-1, 4), cam.labels.astype(np.int64), cam.difficult.astype(bool))
         feats = runner.features(s.images)
         d_frame, _ = runner.run(s.images, feats)
-        gate_in.append(resample([torch.from_numpy(feats[k]) for k in FEATURES], grid)[0])
+        gate_in.append(resample([torch.from_numpy(feats[k]) for k in FEATURES], grid)[0].numpy())
         losses.append(tg.configuration_losses(d_frame, gt[0], gt[1], gt[2], phi))
         dets.append(d_frame)
         scenes.append(s.scene)
         gts.append(gt)
         prog.update(i + 1)
     prog.update(len(frames), "done", force=True)
+    return gate_in, losses, dets, scenes, gts
+
+
+def pack_targets(pack: Path, seqs: Sequence[Path], grid: int, what: str, max_frames: int = 0, workers: int = 1, threads: int | None = None) -> Targets:
+    """Stage 3 from the pack's ONNX graphs, on ``workers`` forked processes: every stem's
+    resampled features (all five, as training caches them), every configuration's true
+    loss, the branches' detections."""
+    frames = _frames(seqs, max_frames)
     if not frames:
         raise RegateError(f"{what}: no radar frames in {[str(s) for s in seqs]}")
-    return Targets(torch.stack(gate_in), np.stack(losses), dets, scenes, gts)
+    per_worker = threads if threads else (1 if workers > 1 else None)
+    parts = parallel.map_chunks(lambda chunk: _targets_chunk(pack, per_worker, chunk, grid, what), frames, workers)
+    gate_in, losses, dets, scenes, gts = ([x for p in parts for x in p[j]] for j in range(5))
+    return Targets(torch.from_numpy(np.stack(gate_in)), np.stack(losses), dets, scenes, gts, [d.name for d, _ in frames])
 
 
-def cached_targets(runner: PackRunner, pack: Path, seqs: Sequence[Path], grid: int, what: str, work: Path, max_frames: int = 0) -> Targets:
+def cached_targets(
+    runner: PackRunner, pack: Path, seqs: Sequence[Path], grid: int, what: str, work: Path, max_frames: int = 0, workers: int = 1, threads: int | None = None
+) -> Targets:
     """:func:`pack_targets`, loaded from ``work`` when the pack's stems and branches and the
     sequences are the ones it was computed from."""
     key = pack_key(pack, runner.manifest, seqs) + f":{grid}:{max_frames}"
@@ -101,9 +121,14 @@ def cached_targets(runner: PackRunner, pack: Path, seqs: Sequence[Path], grid: i
         ck = torch.load(path, map_location="cpu", weights_only=False)
         if ck.get("key") == key:
             log.info("regate: %s targets loaded from %s", what, path)
-            return ck["targets"]
+            t = ck["targets"]
+            if not getattr(t, "sequences", None):  # cached before targets named their sequences
+                t.sequences = [d.name for d, _ in _frames(seqs, max_frames)]
+            if len(t.sequences) != len(t.losses):
+                raise RegateError(f"{path}: {len(t.losses)} frames, the sequences hold {len(t.sequences)}: delete it to recompute")
+            return t
         log.info("regate: %s was computed from another pack or data, recomputing", path)
-    t = pack_targets(runner, seqs, grid, what, max_frames)
+    t = pack_targets(pack, seqs, grid, what, max_frames, workers, threads)
     work.mkdir(parents=True, exist_ok=True)
     _atomic_save({"key": key, "targets": t}, path)
     return t
@@ -184,8 +209,9 @@ def regate(
     log.info("regate: %d calibration and %d test sequences", len(val_seqs), len(test_seqs))
     cfg = net_config(profile, runner.manifest, gate_features)
     phi = runner.configurations
-    val = cached_targets(runner, pack, val_seqs, cfg.gate_grid, "val", work)
-    test = cached_targets(runner, pack, test_seqs, cfg.gate_grid, "test", work)
+    workers = profile.target_workers
+    val = cached_targets(runner, pack, val_seqs, cfg.gate_grid, "val", work, workers=workers, threads=threads)
+    test = cached_targets(runner, pack, test_seqs, cfg.gate_grid, "test", work, workers=workers, threads=threads)
     torch.manual_seed(profile.seed)
     net = EcoFusionNet(cfg, n_configs=len(phi))
     ck = work / "gates.pt"
@@ -199,4 +225,10 @@ def regate(
     metrics["frames"] = {"val": len(val.dets), "test": len(test.dets)}
     prov = {**(provenance or {}), "gate_features": list(cfg.gate_features), "profile": profile.name, "metrics": _jsonable(metrics)}
     write_gates(pack, net, len(phi), _jsonable(prov))
+    note = (
+        f"\nThe learned gates were retrained on the pack's own ONNX stems and branches (`{prov.get('command', 'regate')}`): "
+        f"{len(val.dets)} calibration frames, scored here on {len(test.dets)} test frames from the ONNX graphs. "
+        "The branches' figures are the pack's, unchanged.\n"
+    )
+    (pack / "SCENES.md").write_text(per_scene_markdown(metrics) + note)
     return _jsonable(metrics)

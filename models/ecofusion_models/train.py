@@ -407,13 +407,46 @@ class Targets:
     dets: list[dict[str, Detections]]
     scenes: list[str]
     gt: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
+    #: Each frame's sequence; a sequence's frames are consecutive, in time order.
+    sequences: list[str] = field(default_factory=list)
+
+
+def smoothed_losses(t: Targets, k: int) -> np.ndarray:
+    """``t.losses`` with each frame's row the mean over the frames at most ``k`` places
+    before and after it in the same sequence (fewer at a sequence's ends).
+
+    A frame's true loss is one draw of what its configuration would score in that context
+    (which objects a branch happens to find); the gate can only predict the expected value
+    from the stem features, and the decision needs no more. Averaging neighbouring frames
+    (radar frames come at 4 Hz, so ``k`` 2 spans 1.25 s) takes some of that noise out of
+    the target without mixing contexts. ``k`` 0 returns the losses as they are.
+
+    >>> t = Targets(torch.zeros(0), np.array([[0.0], [3.0], [6.0], [9.0]]), [{}] * 4, ["fog"] * 4, sequences=["a", "a", "a", "b"])
+    >>> smoothed_losses(t, 1)[:, 0].tolist()
+    [1.5, 3.0, 4.5, 9.0]
+    """
+    if k <= 0 or len(t.losses) == 0:
+        return t.losses
+    seqs = getattr(t, "sequences", None) or []
+    if len(seqs) != len(t.losses):
+        raise TrainError(f"gate target smoothing needs each frame's sequence ({len(seqs)} for {len(t.losses)} frames): compute the targets again")
+    out = np.empty_like(t.losses)
+    start = 0
+    for end in range(1, len(seqs) + 1):
+        if end == len(seqs) or seqs[end] != seqs[start]:
+            c = np.cumsum(np.vstack([np.zeros((1, t.losses.shape[1]), t.losses.dtype), t.losses[start:end]]), axis=0)
+            for i in range(start, end):
+                lo, hi = max(start, i - k), min(end, i + k + 1)
+                out[i] = (c[hi - start] - c[lo - start]) / (hi - lo)
+            start = end
+    return out
 
 
 @torch.no_grad()
 def _targets_chunk(net: EcoFusionNet, frames: list[Frame], phi: list[list[int]], what: str) -> tuple:
     """Stage 3 on some frames: gate inputs as NumPy (they travel back from a worker), the rest as is."""
     net.eval()
-    gate_in, losses, dets, scenes, gts = [], [], [], [], []
+    gate_in, losses, dets, scenes, gts, seqs = [], [], [], [], [], []
     prog = Progress(f"targets[{what}]", len(frames))
     for i, f in enumerate(frames):
         feats = net.features(batch_inputs([f]))
@@ -424,9 +457,10 @@ def _targets_chunk(net: EcoFusionNet, frames: list[Frame], phi: list[list[int]],
         dets.append(d)
         scenes.append(f.scene)
         gts.append(gt)
+        seqs.append(f.sequence)
         prog.update(i + 1)
     prog.update(len(frames), "done", force=True)
-    return gate_in, losses, dets, scenes, gts
+    return gate_in, losses, dets, scenes, gts, seqs
 
 
 @torch.no_grad()
@@ -435,13 +469,14 @@ def compute_targets(net: EcoFusionNet, frames: list[Frame], phi: list[list[int]]
     if not frames:
         return Targets(torch.zeros(0), np.zeros((0, len(phi)), np.float32), [], [], [])
     parts = parallel.map_chunks(lambda chunk: _targets_chunk(net, chunk, phi, what), frames, workers)
-    gate_in, losses, dets, scenes, gts = ([x for p in parts for x in p[j]] for j in range(5))
+    gate_in, losses, dets, scenes, gts, seqs = ([x for p in parts for x in p[j]] for j in range(6))
     return Targets(
         gate_in=torch.from_numpy(np.stack(gate_in)),
         losses=np.stack(losses),
         dets=dets,
         scenes=scenes,
         gt=gts,
+        sequences=seqs,
     )
 
 
@@ -514,7 +549,7 @@ def train_gates(net: EcoFusionNet, train_t: Targets, phi: list[list[int]], profi
         raise TrainError("gates: no training targets")
     masks = sensor_masks(phi)
     x_all = gate_input(train_t, net.cfg)
-    y_all = torch.from_numpy(train_t.losses).float()
+    y_all = torch.from_numpy(smoothed_losses(train_t, profile.gate_target_smoothing)).float()
     n = x_all.shape[0]
     for kind in ("deep", "attention"):
         gate = net.gates[kind]
@@ -740,14 +775,17 @@ def per_scene_markdown(metrics: dict) -> str:
             "",
             f"EcoFusion selection on the same frames (gamma {sel['gamma']}, lambda_E {sel['lambda_e']}; {sel['energy_note']}):",
             "",
-            "| gate | mAP | mean fusion loss | mean energy (J) |",
-            "|---|---|---|---|",
+            "| gate | mAP | mean fusion loss | mean energy (J) | with the gate's stems (J) |",
+            "|---|---|---|---|---|",
         ]
         for g in ("attention", "deep", "loss_based"):
             r = sel[g]
-            lines.append(f"| {g} | {_f(r['map'])} | {_f(r['mean_loss'])} | {_f(r['mean_energy_j'])} |")
+            lines.append(f"| {g} | {_f(r['map'])} | {_f(r['mean_loss'])} | {_f(r['mean_energy_j'])} | {_f(r.get('mean_energy_run_j'))} |")
         lf = sel["late_fusion"]
-        lines.append(f"| late fusion (no gate) | {_f(metrics['map_late_fusion'])} | {_f(lf['mean_loss'])} | {_f(lf['mean_energy_j'])} |")
+        lines.append(f"| late fusion (no gate) | {_f(metrics['map_late_fusion'])} | {_f(lf['mean_loss'])} | {_f(lf['mean_energy_j'])} | {_f(lf['mean_energy_j'])} |")
+        if sel.get("gate_features"):
+            lines.append("")
+            lines.append(f"The learned gates read the stems of {', '.join(f'`{k}`' for k in sel['gate_features'])}, which run before the gate decides.")
     return "\n".join(lines) + "\n"
 
 

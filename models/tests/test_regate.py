@@ -132,7 +132,20 @@ def test_regate_writes_gates_that_read_the_chosen_stems(tmp_path, simulator):
     assert after["provenance"]["regate"]["command"] == "test" and after["provenance"]["regate"]["gate_features"] == ["radar", "lidar_bev"]
     assert after["stems"] == before["stems"] and after["branches"] == before["branches"] and after["gates"]["knowledge"] == before["gates"]["knowledge"]
     mf.validate(after)
+    assert "retrained on the pack's own ONNX stems" in (pack / "SCENES.md").read_text()
+    assert "`radar`, `lidar_bev`" in (pack / "SCENES.md").read_text()
     # the cached targets are reused by a second run on the same pack and data
     stamp = (work / "targets_val.pt").stat().st_mtime_ns
     regate.regate(pack, data, work, PROFILES["smoke"], ("radar", "lidar_bev"))
     assert (work / "targets_val.pt").stat().st_mtime_ns == stamp
+
+
+def test_target_smoothing_stays_inside_a_sequence_and_needs_the_sequences():
+    losses = np.array([[1.0, 0.0], [3.0, 0.0], [5.0, 3.0], [100.0, 7.0], [200.0, 9.0]], np.float32)
+    t = T.Targets(torch.zeros(0), losses, [{}] * 5, ["city"] * 5, sequences=["a", "a", "a", "b", "b"])
+    got = T.smoothed_losses(t, 2)
+    assert got[:3, 0].tolist() == pytest.approx([3.0, 3.0, 3.0]) and got[3:, 0].tolist() == pytest.approx([150.0, 150.0])
+    assert got[:, 1].tolist() == pytest.approx([1.0, 1.0, 1.0, 8.0, 8.0])
+    assert T.smoothed_losses(t, 0) is losses
+    with pytest.raises(T.TrainError, match="each frame's sequence"):
+        T.smoothed_losses(T.Targets(torch.zeros(0), losses, [{}] * 5, ["city"] * 5), 1)
