@@ -130,7 +130,13 @@ PROFILES: dict[str, Profile] = {
         target_frames=None,
         target_workers=2,
         data_workers=2,
-        gate_epochs=60,
+        # 20 epochs on targets smoothed over +-4 radar frames (+-1 s) of the same sequence:
+        # in 4-fold cross-validation over the calibration sequences (models/README.md,
+        # "Gate inputs and targets") the attention gate's mAP rose 0.688 to 0.696 and its
+        # within-frame Spearman 0.53 to 0.61 against 60 epochs on the raw targets, which
+        # it fitted to a training loss of 0.03 (it learned each frame's draw)
+        gate_epochs=20,
+        gate_target_smoothing=4,
         gate_weight_decay=0.05,
         gate_standardise=True,
     ),
