@@ -242,10 +242,14 @@ fn tables_have_the_papers_rows_and_stable_keys() {
     );
     // Attention gate stems 2 x 0.217 + 3 x 0.226 J, plus one camera branch 0.728 J, of late's 3.798 J.
     assert!((bar.attention_floor_energy_ratio - (1.112 + 0.728) / 3.798).abs() < 1e-9);
+    // The fixture's gates read all five stem runs, and the report names them.
+    assert_eq!(bar.attention_gate_stems.len(), 5, "{:?}", bar.attention_gate_stems);
+    assert!(bar.attention_gate_stems.contains(&"Camera on camera_left".to_string()), "{:?}", bar.attention_gate_stems);
     assert_eq!(
         keys(&serde_json::to_value(&bar).unwrap()),
         [
             "attention_floor_energy_ratio",
+            "attention_gate_stems",
             "early_map",
             "ecofusion_map",
             "energy_met",

@@ -184,7 +184,7 @@ def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict)
     (pack / "parity.json").write_text(json.dumps(ref, indent=1) + "\n")
     _, problems = parity.regenerate(pack)
     if problems:
-        raise RegateError(f"{pack}: export parity of the new gates: {problems[:3]}")
+        raise RegateError(f"{pack}: the new gates are written, but their export parity fails (parity.json records it): {problems[:3]}")
     return m
 
 
