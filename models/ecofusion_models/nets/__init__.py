@@ -70,7 +70,7 @@ BRANCH_SENSORS: dict[str, tuple[str, ...]] = {
 #: BEV. The left camera is the right one's stereo twin and the lidar forward image holds
 #: the same points as the BEV, so neither tells the gate a context the other does not,
 #: and a gate that reads three stems costs three stem runs before it decides, not five
-#: (``models/README.md``, "Gate inputs"). Packs from before the choice read all five.
+#: (``models/README.md``, "Gate inputs and targets"). Packs from before the choice read all five.
 GATE_FEATURES: tuple[str, ...] = ("camera_right", "radar", "lidar_bev")
 
 CAMERA_NATIVE_HW = _pp.NATIVE_SHAPE["camera"][:2]
