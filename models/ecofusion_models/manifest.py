@@ -116,6 +116,12 @@ def _feature_input(key: str, tensor: dict) -> dict:
     return {"stem": stem, "sensor": sensor, "tensor": tensor}
 
 
+def gate_entry(kind: str, spec: dict) -> dict:
+    """``gates.<kind>`` of a manifest from :func:`ecofusion_models.export.export_gate`'s spec
+    (each input is named by its feature key)."""
+    return {"file": gate_file(kind), "inputs": [_feature_input(t["name"], t) for t in spec["inputs"]], "output": spec["output"]}
+
+
 def build_manifest(
     *,
     name: str,
@@ -154,14 +160,7 @@ def build_manifest(
                 "frame_size": [1152, 1152] if frame == "bev" else [672, 376],
             }
         )
-    gates: dict[str, Any] = {}
-    for kind in ("deep", "attention"):
-        spec = gate_specs[kind]
-        gates[kind] = {
-            "file": gate_file(kind),
-            "inputs": [_feature_input(t["name"], t) for t in spec["inputs"]],
-            "output": spec["output"],
-        }
+    gates: dict[str, Any] = {kind: gate_entry(kind, gate_specs[kind]) for kind in ("deep", "attention")}
     gates["knowledge"] = dict(knowledge)
     gates["knowledge_losses"] = {k: [float(v) for v in row] for k, row in knowledge_losses.items()}
     energy = {"px2": px2_energy(), **(extra_energy or {})}

@@ -39,7 +39,7 @@ from . import targets as tg
 from .export import export_gate
 from .nets import FEATURES, EcoFusionNet, NetConfig, resample
 from .profiles import Profile
-from .rescore import PackRunner, RescoreError, test_sequences
+from .rescore import PackRunner, RescoreError, camera_truth, radar_frames, test_sequences
 from .train import Progress, Targets, TrainError, _atomic_save, _jsonable, evaluate_split, gate_predictions, per_scene_markdown, train_gates
 
 log = logging.getLogger(__name__)
@@ -62,15 +62,6 @@ def pack_key(pack: Path, manifest: dict, seqs: Sequence[Path]) -> str:
     return h.hexdigest()
 
 
-def _frames(seqs: Sequence[Path], max_frames: int = 0) -> list[tuple[Path, int]]:
-    """(sequence folder, radar frame index) of every frame to score, in order."""
-    out = []
-    for d in seqs:
-        fs = list(radiate.Sequence(d).frames("radar"))
-        out += [(d, f.index) for f in (fs[:max_frames] if max_frames else fs)]
-    return out
-
-
 @torch.no_grad()
 def _targets_chunk(pack: Path, threads: int | None, frames: list[tuple[Path, int]], grid: int, what: str) -> tuple:
     """Stage 3 on some frames from the pack's ONNX graphs (its own sessions: a forked worker
@@ -81,10 +72,11 @@ def _targets_chunk(pack: Path, threads: int | None, frames: list[tuple[Path, int
     seqs: dict[Path, radiate.Sequence] = {}
     prog = Progress(f"regate targets[{what}]", len(frames))
     for i, (d, index) in enumerate(frames):
-        seq = seqs.setdefault(d, radiate.Sequence(d))
+        if d not in seqs:  # one reader per sequence, not per frame
+            seqs[d] = radiate.Sequence(d)
+        seq = seqs[d]
         s = ds.load_sample(seq, index)
-        cam = s.targets["camera_right"]
-        gt = (cam.boxes.astype(np.float64).reshape(-1, 4), cam.labels.astype(np.int64), cam.difficult.astype(bool))
+        gt = camera_truth(s)
         feats = runner.features(s.images)
         d_frame, _ = runner.run(s.images, feats)
         gate_in.append(resample([torch.from_numpy(feats[k]) for k in FEATURES], grid)[0].numpy())
@@ -101,7 +93,7 @@ def pack_targets(pack: Path, seqs: Sequence[Path], grid: int, what: str, max_fra
     """Stage 3 from the pack's ONNX graphs, on ``workers`` forked processes: every stem's
     resampled features (all five, as training caches them), every configuration's true
     loss, the branches' detections."""
-    frames = _frames(seqs, max_frames)
+    frames = radar_frames(seqs, max_frames)
     if not frames:
         raise RegateError(f"{what}: no radar frames in {[str(s) for s in seqs]}")
     per_worker = threads if threads else (1 if workers > 1 else None)
@@ -123,7 +115,7 @@ def cached_targets(
             log.info("regate: %s targets loaded from %s", what, path)
             t = ck["targets"]
             if not getattr(t, "sequences", None):  # cached before targets named their sequences
-                t.sequences = [d.name for d, _ in _frames(seqs, max_frames)]
+                t.sequences = [d.name for d, _ in radar_frames(seqs, max_frames)]
             if len(t.sequences) != len(t.losses):
                 raise RegateError(f"{path}: {len(t.losses)} frames, the sequences hold {len(t.sequences)}: delete it to recompute")
             return t
@@ -163,11 +155,7 @@ def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict)
     shapes = feature_shapes(m)
     for kind in ("deep", "attention"):
         spec = export_gate(net.gates[kind], shapes, n_configs, pack / mf.gate_file(kind), cfg.gate_features)
-        m["gates"][kind] = {
-            "file": mf.gate_file(kind),
-            "inputs": [mf._feature_input(t["name"], t) for t in spec["inputs"]],
-            "output": spec["output"],
-        }
+        m["gates"][kind] = mf.gate_entry(kind, spec)
     m["provenance"]["regate"] = provenance
     mf.write(m, pack / "manifest.json")
     if not (pack / "parity.json").is_file():

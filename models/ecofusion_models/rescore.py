@@ -18,6 +18,7 @@ import json
 import logging
 import time
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import onnxruntime as ort
@@ -96,6 +97,23 @@ def test_sequences(data: Path, split: str = "test") -> list[Path]:
     return out
 
 
+def radar_frames(seqs: Sequence[Path], max_frames: int = 0) -> list[tuple[Path, int]]:
+    """(sequence folder, radar frame index) of every frame to score, in order (``max_frames``:
+    only the first N radar frames of each sequence, 0 all)."""
+    out = []
+    for d in seqs:
+        fs = list(radiate.Sequence(d).frames("radar"))
+        out += [(d, f.index) for f in (fs[:max_frames] if max_frames else fs)]
+    return out
+
+
+def camera_truth(sample: ds.Sample) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A loaded sample's right-camera ground truth as the losses and mAP take it: boxes,
+    labels, difficult flags."""
+    cam = sample.targets["camera_right"]
+    return cam.boxes.astype(np.float64).reshape(-1, 4), cam.labels.astype(np.int64), cam.difficult.astype(bool)
+
+
 def rescore(pack: Path, data: Path, split: str = "test", threads: int | None = None, max_frames: int = 0) -> dict:
     """Metrics of ``pack`` on ``split`` (the training pipeline's test metrics), plus what was scored."""
     runner = PackRunner(pack, threads)
@@ -106,15 +124,12 @@ def rescore(pack: Path, data: Path, split: str = "test", threads: int | None = N
     t0 = time.monotonic()
     for d in test_sequences(data, split):
         seq = radiate.Sequence(d)
-        frames = list(seq.frames("radar"))
-        if max_frames:
-            frames = frames[:max_frames]
-        for f in frames:
-            s = ds.load_sample(seq, f.index)
-            boxes, source, _ = groundtruth.sequence_camera_truth(seq, f.index)
+        frames = radar_frames([d], max_frames)
+        for _, index in frames:
+            s = ds.load_sample(seq, index)
+            boxes, source, _ = groundtruth.sequence_camera_truth(seq, index)
             sources.add(source)
-            cam = s.targets["camera_right"]
-            gt = (cam.boxes.astype(np.float64).reshape(-1, 4), cam.labels.astype(np.int64), cam.difficult.astype(bool))
+            gt = camera_truth(s)
             d_frame, g_frame = runner.run(s.images)
             dets.append(d_frame)
             losses.append(tg.configuration_losses(d_frame, gt[0], gt[1], gt[2], phi))

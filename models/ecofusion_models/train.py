@@ -432,13 +432,13 @@ def smoothed_losses(t: Targets, k: int) -> np.ndarray:
         raise TrainError(f"gate target smoothing needs each frame's sequence ({len(seqs)} for {len(t.losses)} frames): compute the targets again")
     out = np.empty_like(t.losses)
     start = 0
-    for end in range(1, len(seqs) + 1):
-        if end == len(seqs) or seqs[end] != seqs[start]:
-            c = np.cumsum(np.vstack([np.zeros((1, t.losses.shape[1]), t.losses.dtype), t.losses[start:end]]), axis=0)
-            for i in range(start, end):
-                lo, hi = max(start, i - k), min(end, i + k + 1)
-                out[i] = (c[hi - start] - c[lo - start]) / (hi - lo)
-            start = end
+    for i in range(len(seqs)):
+        if seqs[i] != seqs[start]:
+            start = i
+        end = i + 1
+        while end < len(seqs) and end <= i + k and seqs[end] == seqs[i]:
+            end += 1
+        out[i] = t.losses[max(start, i - k) : end].mean(axis=0)
     return out
 
 
