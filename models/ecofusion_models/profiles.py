@@ -82,7 +82,8 @@ PROFILES: dict[str, Profile] = {
     "smoke": Profile(
         name="smoke",
         data=DataPlan(train=1, calib=1, test=1, seconds=1.0, seed=7, keep_raw=("train", "calib", "test")),
-        net=NetConfig(width=8, head_channels=8, representation=64),
+        # the reference pack's camera backbone, so CI trains, exports and serves it
+        net=NetConfig(width=8, head_channels=8, representation=64, camera_backbone="efficientnet_lite0"),
         det_budget_s=35.0,
         det_min_steps=8,
         camera_budget_s=10.0,
@@ -106,6 +107,11 @@ PROFILES: dict[str, Profile] = {
         # pack's 768), 4 for score calibration, gate targets and the knowledge table,
         # 3 held out; 12 s each
         data=DataPlan(train=20, calib=4, test=3, seconds=12.0, seed=1),
+        # the camera stem and the single-camera branches start from EfficientNet-Lite0's
+        # ImageNet weights: trained for the same 20 minutes on one core, camera_right alone
+        # scored held-out mAP 0.284 so and 0.155 in the ResNet layout from scratch
+        # (models/README.md, "A pretrained camera backbone")
+        net=NetConfig(camera_backbone="efficientnet_lite0"),
         # 40 minutes: the whole run (data, detectors, calibration, targets, gates, export)
         # then fits a 150-minute budget with room for a loaded machine; the previous
         # pack's 60 minutes made 840 steps with the costlier stride-2 camera heads

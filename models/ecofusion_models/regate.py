@@ -37,7 +37,7 @@ from . import parallel, parity
 from . import radiate
 from . import targets as tg
 from .export import export_gate
-from .nets import FEATURES, EcoFusionNet, NetConfig, resample
+from .nets import FEATURES, LITE0_STEM_CHANNELS, EcoFusionNet, NetConfig, resample
 from .profiles import Profile
 from .rescore import PackRunner, RescoreError, camera_truth, radar_frames, test_sequences
 from .train import Progress, Targets, TrainError, _atomic_save, _jsonable, evaluate_split, gate_predictions, per_scene_markdown, train_gates
@@ -137,12 +137,27 @@ def feature_shapes(manifest: dict) -> dict[str, tuple[int, ...]]:
 
 def net_config(profile: Profile, manifest: dict, gate_features: Sequence[str] | None) -> NetConfig:
     """The profile's network configuration with the gates' inputs and the pack's feature
-    width (the gates resample every feature map to their own grid, so only the width must
-    match the pack's stems)."""
-    widths = {s[1] for s in feature_shapes(manifest).values()}
+    channels (the gates resample every feature map to their own grid, so only the channels
+    must match the pack's stems): ``width`` from the non-camera stems, which share it, and
+    a Lite0 camera backbone where the camera stem gives Lite0's 16 channels instead."""
+    shapes = feature_shapes(manifest)
+    widths = {shapes[k][1] for k, (kind, _) in FEATURES.items() if kind != "camera"}
     if len(widths) != 1:
-        raise RegateError(f"manifest.json: stems of different widths {sorted(widths)}")
-    return dataclasses.replace(profile.net, width=widths.pop(), gate_features=tuple(gate_features) if gate_features else profile.net.gate_features)
+        raise RegateError(f"manifest.json: radar and lidar stems of different widths {sorted(widths)}")
+    width = widths.pop()
+    camera = shapes["camera_right"][1]
+    if camera == width:
+        backbone = "resnet"
+    elif camera == LITE0_STEM_CHANNELS:
+        backbone = "efficientnet_lite0"
+    else:
+        raise RegateError(f"manifest.json: a {camera}-channel camera stem is neither ResNet's width {width} nor Lite0's {LITE0_STEM_CHANNELS}")
+    return dataclasses.replace(
+        profile.net,
+        width=width,
+        camera_backbone=backbone,
+        gate_features=tuple(gate_features) if gate_features else profile.net.gate_features,
+    )
 
 
 def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict) -> dict:
@@ -201,7 +216,7 @@ def regate(
     val = cached_targets(runner, pack, val_seqs, cfg.gate_grid, "val", work, workers=workers, threads=threads)
     test = cached_targets(runner, pack, test_seqs, cfg.gate_grid, "test", work, workers=workers, threads=threads)
     torch.manual_seed(profile.seed)
-    net = EcoFusionNet(cfg, n_configs=len(phi))
+    net = EcoFusionNet(cfg, n_configs=len(phi), pretrained=False)  # only its gates train
     ck = work / "gates.pt"
     ck.unlink(missing_ok=True)  # the gates always retrain: they are the point of the command
     try:

@@ -121,10 +121,29 @@ _LATE_BUFFERS = (".in_mean", ".in_std", ".score_calibration")
 
 def load_state(net: torch.nn.Module, state: dict, what: str) -> None:
     """``net.load_state_dict(state)``, tolerating only missing :data:`_LATE_BUFFERS`."""
-    missing, unexpected = net.load_state_dict(state, strict=False)
+    try:
+        missing, unexpected = net.load_state_dict(state, strict=False)
+    except RuntimeError as e:  # tensors of other shapes: another network configuration
+        first = str(e).strip().splitlines()[1].strip() if len(str(e).strip().splitlines()) > 1 else str(e)
+        raise TrainError(f"{what}: does not fit this network ({first} ...)") from None
     bad = [k for k in missing if not k.endswith(_LATE_BUFFERS)]
     if bad or unexpected:
         raise TrainError(f"{what}: does not fit this network (missing {bad}, unexpected {list(unexpected)})")
+
+
+def check_net_config(state: dict, cfg: NetConfig, path: Path) -> None:
+    """Refuses to resume from a checkpoint written for another network configuration
+    (another profile, or a profile since changed), naming the fields that differ and the fix."""
+    if "net_cfg" not in state:
+        return
+    theirs = NetConfig.from_dict(state["net_cfg"]).to_dict()
+    ours = cfg.to_dict()
+    diff = [f"{k} {theirs.get(k)!r} -> {ours.get(k)!r}" for k in ours if theirs.get(k) != ours.get(k)]
+    if diff:
+        raise TrainError(
+            f"{path} was written for another network ({'; '.join(diff)}): remove the work folder's checkpoints "
+            "or pass another --work to train this one from the start"
+        )
 
 
 def load_net(path: str | Path) -> EcoFusionNet:
@@ -132,7 +151,7 @@ def load_net(path: str | Path) -> EcoFusionNet:
     ck = torch.load(path, map_location="cpu", weights_only=False)
     if "net_cfg" not in ck or "model" not in ck:
         raise TrainError(f"{path}: not an EcoFusion checkpoint (no net_cfg/model)")
-    net = EcoFusionNet(NetConfig.from_dict(ck["net_cfg"]), n_configs=ck.get("n_configs", 127))
+    net = EcoFusionNet(NetConfig.from_dict(ck["net_cfg"]), n_configs=ck.get("n_configs", 127), pretrained=False)
     load_state(net, ck["model"], str(path))
     return net.eval()
 
@@ -237,6 +256,7 @@ def train_stage(net: EcoFusionNet, frames: list[Frame], profile: Profile, stage:
     state = None
     if ck_path.is_file():
         state = torch.load(ck_path, map_location="cpu", weights_only=False)
+        check_net_config(state, net.cfg, ck_path)
         load_state(net, state["model"], str(ck_path))
         if state.get("done"):
             log.info("%s: %s is complete (%d steps), skipping", stage.name, ck_path, state["step"])
@@ -488,9 +508,21 @@ def sensor_masks(phi: list[list[int]]) -> dict[str, torch.Tensor]:
     return {s: torch.tensor([s in mf.configuration_sensors(c) for c in phi]) for s in ("radar", "lidar")}
 
 
-def feature_channels(width: int, keys: Sequence[str] = tuple(FEATURES)) -> dict[str, slice]:
-    """Channel range of each feature key in a concatenated gate input of ``keys``."""
-    return {k: slice(i * width, (i + 1) * width) for i, k in enumerate(keys)}
+def feature_channels(width: int | NetConfig, keys: Sequence[str] = tuple(FEATURES)) -> dict[str, slice]:
+    """Channel range of each feature key in a concatenated gate input of ``keys``: every
+    feature ``width`` channels, or each its own (:meth:`NetConfig.feature_channels`) for a config.
+
+    >>> feature_channels(4, ("radar", "lidar_bev"))
+    {'radar': slice(0, 4, None), 'lidar_bev': slice(4, 8, None)}
+    >>> feature_channels(NetConfig(width=4, camera_backbone="efficientnet_lite0"), ("camera_right", "radar"))
+    {'camera_right': slice(0, 16, None), 'radar': slice(16, 20, None)}
+    """
+    out, at = {}, 0
+    for k in keys:
+        c = width.feature_channels(k) if isinstance(width, NetConfig) else width
+        out[k] = slice(at, at + c)
+        at += c
+    return out
 
 
 def gate_input(t: Targets, cfg: NetConfig) -> torch.Tensor:
@@ -502,24 +534,25 @@ def gate_input(t: Targets, cfg: NetConfig) -> torch.Tensor:
     """
     if len(t.gate_in) == 0:
         return t.gate_in
-    want = len(FEATURES) * cfg.width
+    ch = feature_channels(cfg)
+    want = ch[list(FEATURES)[-1]].stop
     if t.gate_in.shape[1] != want:
-        raise TrainError(f"targets: gate input has {t.gate_in.shape[1]} channels, expected {want} (every stem at width {cfg.width})")
-    ch = feature_channels(cfg.width)
+        raise TrainError(f"targets: gate input has {t.gate_in.shape[1]} channels, expected {want} (every stem's features, {cfg.camera_backbone} cameras)")
     return torch.cat([t.gate_in[:, ch[k]] for k in cfg.gate_features], dim=1)
 
 
 def sensor_dropout(
     x: torch.Tensor,
     valid: torch.Tensor,
-    width: int,
+    width: int | NetConfig,
     masks: dict[str, torch.Tensor],
     p: float,
     rng: torch.Generator,
     features: Sequence[str] = tuple(FEATURES),
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Zeroes radar and/or lidar features of random samples (``x`` holds the keys
-    ``features``, in order); returns inputs and the loss mask."""
+    ``features``, in order, each ``width`` channels or as a config says); returns inputs
+    and the loss mask."""
     x = x.clone()
     valid = valid.clone()
     ch = feature_channels(width, features)
@@ -569,7 +602,7 @@ def train_gates(net: EcoFusionNet, train_t: Targets, phi: list[list[int]], profi
             for s in range(0, n, profile.gate_batch):
                 idx = perm[s : s + profile.gate_batch]
                 x, valid = sensor_dropout(
-                    x_all[idx], torch.ones(len(idx), len(phi), dtype=torch.bool), net.cfg.width, masks, profile.sensor_dropout, g, net.cfg.gate_features
+                    x_all[idx], torch.ones(len(idx), len(phi), dtype=torch.bool), net.cfg, masks, profile.sensor_dropout, g, net.cfg.gate_features
                 )
                 pred = gate.trunk(x)
                 err = torch.nn.functional.smooth_l1_loss(pred, y_all[idx], reduction="none", beta=0.5)

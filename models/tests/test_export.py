@@ -90,3 +90,30 @@ def test_gate_export_matches(net, tmp_path):
 def test_stem_example_is_native_uint8(net):
     x = stem_example(net.stems["radar"])
     assert x.dtype == torch.uint8 and tuple(x.shape) == (1, 1152, 1152, 1)
+
+
+def test_lite0_camera_stem_and_branch_export_match_torch(tmp_path):
+    cfg = NetConfig(width=8, camera_hw=(94, 168), bev_hw=(101, 101), head_channels=8, representation=32, camera_backbone="efficientnet_lite0")
+    torch.manual_seed(4)
+    net = EcoFusionNet(cfg, n_configs=5).eval()
+    spec = export_stem(net.stems["camera"], tmp_path / "camera.onnx")
+    assert spec["output"]["shape"] == list(cfg.feature_shape("camera_right"))
+    x = torch.randint(0, 256, tuple(spec["input"]["shape"]), dtype=torch.uint8, generator=torch.Generator().manual_seed(1))
+    from ecofusion_models.nets import NativeStem
+
+    with torch.no_grad():
+        ref = NativeStem(net.stems["camera"])(x).numpy()
+    (out,) = _session(tmp_path / "camera.onnx").run(None, {"image": x.numpy()})
+    assert np.max(np.abs(out - ref)) < 1e-4
+    shapes = {k: cfg.feature_shape(k) for k in FEATURES}
+    for name in ("camera_right", "camera_lidar"):
+        export_branch(net.branches[name], name, shapes, tmp_path / f"{name}.onnx")
+        feats = [torch.from_numpy(out)] if name == "camera_right" else [torch.from_numpy(out), torch.rand(*shapes["lidar_forward"]) * 3]
+        with torch.no_grad():
+            boxes, scores, labels = net.branches[name](feats)
+        got = _session(tmp_path / f"{name}.onnx").run(None, {k: f.numpy() for k, f in zip(BRANCH_INPUTS[name], feats)})
+        np.testing.assert_array_equal(got[2], labels.numpy())
+        np.testing.assert_allclose(got[1], scores.numpy(), atol=1e-4)
+        np.testing.assert_allclose(got[0], boxes.numpy(), atol=1e-2)
+    spec = export_gate(net.gates["attention"], shapes, 5, tmp_path / "attention.onnx", cfg.gate_features)
+    assert [i["shape"][1] for i in spec["inputs"]] == [16, 8, 8]

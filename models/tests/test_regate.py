@@ -53,6 +53,31 @@ def test_gate_input_takes_the_gates_channels_from_every_stems():
         T.gate_input(t, NetConfig(width=4))
 
 
+def test_gate_input_with_lite0_cameras_takes_their_16_channels():
+    w = 2
+    # camera_left, camera_right 16 each, then radar, lidar_bev, lidar_forward 2 each
+    x = torch.arange(32 + 3 * w, dtype=torch.float32)[None, :, None, None].expand(2, -1, 1, 1).clone()
+    t = T.Targets(x, np.zeros((2, 1), np.float32), [{}] * 2, ["fog"] * 2)
+    cfg = NetConfig(width=w, gate_features=("camera_right", "radar"), camera_backbone="efficientnet_lite0")
+    got = T.gate_input(t, cfg)
+    assert got[0, :, 0, 0].tolist() == list(range(16, 34))
+    with pytest.raises(T.TrainError, match="expected 38"):
+        T.gate_input(T.Targets(x[:, :10], t.losses, t.dets, t.scenes), cfg)
+
+
+def test_regate_reads_the_camera_backbone_from_the_stems_channels():
+    def manifest(camera: int, bev: int) -> dict:
+        shape = lambda c: {"output": {"shape": [1, c, 8, 8]}}
+        return {"stems": [{"kind": "camera", **shape(camera)}, {"kind": "radar", **shape(bev)}, {"kind": "lidar_bev", **shape(bev)}, {"kind": "lidar_forward", **shape(bev)}]}
+
+    prof = PROFILES["full"]
+    assert regate.net_config(prof, manifest(12, 12), None).camera_backbone == "resnet"
+    cfg = regate.net_config(prof, manifest(16, 12), None)
+    assert (cfg.camera_backbone, cfg.width) == ("efficientnet_lite0", 12)
+    with pytest.raises(regate.RegateError, match="neither"):
+        regate.net_config(prof, manifest(20, 12), None)
+
+
 def test_sensor_dropout_zeroes_only_the_dropped_sensors_features():
     keys = ("camera_right", "radar", "lidar_bev")
     phi = mf.all_configurations()

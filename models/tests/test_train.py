@@ -118,3 +118,22 @@ def test_the_camera_stage_trains_only_the_camera_frame_branches_and_invalidates_
     stale.write_bytes(b"new")
     train.train_stage(net, _frames(3), profile, stage, tmp_path, invalidate=["targets.pt"])
     assert stale.exists()
+
+
+def test_a_checkpoint_of_another_network_is_refused_with_the_fields_that_differ(tmp_path):
+    import dataclasses
+
+    import pytest
+
+    from ecofusion_models.profiles import PROFILES
+
+    old = EcoFusionNet(CFG, n_configs=3, pretrained=False)
+    torch.save({"model": old.state_dict(), "net_cfg": CFG.to_dict(), "step": 1, "total": 2, "spent_s": 1.0, "workers": 1}, tmp_path / "det.pt")
+    new_cfg = dataclasses.replace(CFG, camera_backbone="efficientnet_lite0")
+    profile = dataclasses.replace(PROFILES["smoke"], net=new_cfg, det_workers=1)
+    stage = train.detector_stages(profile)[0]
+    with pytest.raises(train.TrainError, match="camera_backbone 'resnet' -> 'efficientnet_lite0'.*another --work"):
+        train.train_stage(EcoFusionNet(new_cfg, n_configs=3, pretrained=False), _frames(1), profile, stage, tmp_path)
+    # a state of other shapes without a config says it does not fit, not a torch traceback
+    with pytest.raises(train.TrainError, match="does not fit this network"):
+        train.load_state(EcoFusionNet(new_cfg, n_configs=3, pretrained=False), old.state_dict(), "det.pt")

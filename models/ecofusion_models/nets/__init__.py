@@ -21,7 +21,8 @@ from torch import nn
 
 from .branches import NUM_CLASSES, BoxHead, BranchGeometry, DetBranch, ExportBranch
 from .gates import AttentionGate, DeepGate, ExportGate, resample
-from .stems import NativeStem, Stem, StemGeometry, resize_normalise
+from .lite0 import LAYER_CHANNELS as LITE0_LAYER_CHANNELS, STEM_CHANNELS as LITE0_STEM_CHANNELS, Lite0WeightsError
+from .stems import CameraLite0Stem, NativeStem, Stem, StemGeometry, resize_normalise
 from .. import preprocess as _pp
 
 #: The seven branches in manifest index order (``ecofusion_types::Branch``).
@@ -73,6 +74,10 @@ BRANCH_SENSORS: dict[str, tuple[str, ...]] = {
 #: (``models/README.md``, "Gate inputs and targets"). Packs from before the choice read all five.
 GATE_FEATURES: tuple[str, ...] = ("camera_right", "radar", "lidar_bev")
 
+#: Camera backbones (:attr:`NetConfig.camera_backbone`): the ResNet-18 layout from scratch, or
+#: EfficientNet-Lite0 from its ImageNet weights (:mod:`ecofusion_models.nets.lite0`).
+CAMERA_BACKBONES: tuple[str, ...] = ("resnet", "efficientnet_lite0")
+
 CAMERA_NATIVE_HW = _pp.NATIVE_SHAPE["camera"][:2]
 BEV_NATIVE_HW = _pp.NATIVE_SHAPE["radar"][:2]
 
@@ -94,6 +99,11 @@ class NetConfig:
     bev_anchors: tuple[tuple[int, ...], ...] = ((6, 12), (16, 24), (32, 48), (64, 128))
     #: The first pyramid level camera-frame branches read: 0 the stem's features, 1 ``layer2``.
     camera_first_level: int = 1
+    #: The camera stem's and the single-camera branches' backbone (:data:`CAMERA_BACKBONES`):
+    #: ``resnet`` (ResNet-18 at ``width``, from scratch) or ``efficientnet_lite0`` (16, 24,
+    #: 40, 112 channels at stride 2 to 16, from ImageNet weights). The BEV, lidar and
+    #: early-fusion branches are ResNet-18 either way (:meth:`branch_backbone`).
+    camera_backbone: str = "resnet"
     head_channels: int = 16
     representation: int = 128
     fpn_channels: int = 32
@@ -124,14 +134,17 @@ class NetConfig:
         d = dict(d)
         # checkpoints from before the field existed read the camera stem's level too
         d.setdefault("camera_first_level", 0)
-        # ... and their gates read every stem
+        # ... and their gates read every stem, and their cameras are ResNet
         d.setdefault("gate_features", list(FEATURES))
+        d.setdefault("camera_backbone", "resnet")
         return NetConfig(**{k: tup(v) for k, v in d.items()})
 
     def __post_init__(self) -> None:
         keys = tuple(self.gate_features)
         if not keys or any(k not in FEATURES for k in keys) or list(keys) != [k for k in FEATURES if k in keys]:
             raise ValueError(f"gate_features {keys}: a non-empty subset of {tuple(FEATURES)}, in that order")
+        if self.camera_backbone not in CAMERA_BACKBONES:
+            raise ValueError(f"camera_backbone {self.camera_backbone!r}: one of {CAMERA_BACKBONES}")
 
     def stem_geometry(self, kind: str) -> StemGeometry:
         """The geometry of stem ``kind``."""
@@ -156,19 +169,63 @@ class NetConfig:
             name, n, self.camera_hw, CAMERA_NATIVE_HW, self.camera_anchors, stem_stride=2, first_level=self.camera_first_level
         )
 
+    def lite0_cameras(self) -> bool:
+        """Whether the camera stem and the camera-frame branches are EfficientNet-Lite0's."""
+        return self.camera_backbone == "efficientnet_lite0"
+
+    def feature_channels(self, key: str) -> int:
+        """Channels of feature ``key``: ``width``, or Lite0's 16 for the camera stem's.
+
+        >>> NetConfig(width=12, camera_backbone="efficientnet_lite0").feature_channels("camera_left")
+        16
+        >>> NetConfig(width=12, camera_backbone="efficientnet_lite0").feature_channels("lidar_forward")
+        12
+        """
+        if FEATURES[key][0] == "camera" and self.lite0_cameras():
+            return LITE0_STEM_CHANNELS
+        return self.width
+
     def feature_shape(self, key: str) -> tuple[int, int, int, int]:
         """``[1, C, H, W]`` of feature ``key``."""
         h, w = self.stem_geometry(FEATURES[key][0]).feature_hw()
-        return (1, self.width, h, w)
+        return (1, self.feature_channels(key), h, w)
+
+    def branch_backbone(self, name: str) -> str:
+        """The backbone of branch ``name``: the camera backbone for a single camera's branch,
+        ResNet-18 for the rest (BEV, and the early-fusion branches, whose 3x3 fusion conv
+        reduces the Lite0 camera features with the other stem's to ``width``).
+
+        Lite0's ``layer2 .. layer4`` hold 0.31 M more weights than ResNet's at width 12 per
+        branch; in all four camera-frame branches they would take the pack past its
+        24 MiB at float32, and the bars the cameras must reach are the single cameras'.
+
+        >>> cfg = NetConfig(camera_backbone="efficientnet_lite0")
+        >>> [cfg.branch_backbone(b) for b in ("camera_left", "camera_both", "camera_lidar", "radar")]
+        ['efficientnet_lite0', 'resnet', 'resnet', 'resnet']
+        """
+        single_camera = BRANCH_INPUTS[name] in (("camera_left",), ("camera_right",))
+        return self.camera_backbone if single_camera else "resnet"
 
 
 class EcoFusionNet(nn.Module):
-    """All stems, all seven branches and both gates."""
+    """All stems, all seven branches and both gates.
 
-    def __init__(self, cfg: NetConfig, n_configs: int = 127) -> None:
+    ``pretrained`` starts a Lite0 camera backbone (:attr:`NetConfig.camera_backbone`) from
+    its ImageNet weights; a network whose weights a checkpoint then replaces needs no
+    starting point (``False``). The ResNet parts always start from torchvision's
+    initialisation.
+    """
+
+    def __init__(self, cfg: NetConfig, n_configs: int = 127, pretrained: bool = True) -> None:
         super().__init__()
         self.cfg = cfg
-        self.stems = nn.ModuleDict({k: Stem(cfg.stem_geometry(k), cfg.width) for k in STEMS})
+
+        def stem(kind: str) -> nn.Module:
+            if kind == "camera" and cfg.lite0_cameras():
+                return CameraLite0Stem(cfg.stem_geometry(kind), pretrained=pretrained)
+            return Stem(cfg.stem_geometry(kind), cfg.width)
+
+        self.stems = nn.ModuleDict({k: stem(k) for k in STEMS})
         self.branches = nn.ModuleDict(
             {
                 b: DetBranch(
@@ -177,15 +234,19 @@ class EcoFusionNet(nn.Module):
                     head_channels=cfg.head_channels,
                     representation=cfg.representation,
                     fpn_channels=cfg.fpn_channels,
+                    in_channels=tuple(cfg.feature_channels(k) for k in BRANCH_INPUTS[b]),
+                    backbone=cfg.branch_backbone(b),
+                    pretrained=pretrained,
                 )
                 for b in BRANCHES
             }
         )
         n_in = len(cfg.gate_features)
+        chans = tuple(cfg.feature_channels(k) for k in cfg.gate_features)
         self.gates = nn.ModuleDict(
             {
-                "deep": DeepGate(n_in, cfg.width, n_configs, cfg.gate_grid, cfg.gate_hidden),
-                "attention": AttentionGate(n_in, cfg.width, n_configs, cfg.gate_grid, cfg.gate_hidden),
+                "deep": DeepGate(n_in, cfg.width, n_configs, cfg.gate_grid, cfg.gate_hidden, channels=chans),
+                "attention": AttentionGate(n_in, cfg.width, n_configs, cfg.gate_grid, cfg.gate_hidden, channels=chans),
             }
         )
 
@@ -203,8 +264,10 @@ __all__ = [
     "BRANCH_FRAME",
     "BRANCH_INPUTS",
     "BRANCH_SENSORS",
+    "CAMERA_BACKBONES",
     "FEATURES",
     "GATE_FEATURES",
+    "LITE0_STEM_CHANNELS",
     "NUM_CLASSES",
     "STEMS",
     "AttentionGate",
@@ -215,6 +278,7 @@ __all__ = [
     "EcoFusionNet",
     "ExportBranch",
     "ExportGate",
+    "Lite0WeightsError",
     "NativeStem",
     "NetConfig",
     "Stem",

@@ -32,6 +32,7 @@ from torchvision.ops import FeaturePyramidNetwork, MultiScaleRoIAlign
 
 from ..calibration import EPS as SCORE_EPS
 from .blocks import init_weights, make_layer
+from .lite0 import LAYER_CHANNELS as LITE0_LAYER_CHANNELS, STEM_CHANNELS as LITE0_STEM_CHANNELS, lite0_layers
 
 #: Number of detector classes including background (RADIATE's eight, labels 1..=8).
 NUM_CLASSES = 9
@@ -166,7 +167,8 @@ class BoxHead(nn.Module):
 
 
 class DetBranch(nn.Module):
-    """One EcoFusion branch: ResNet-18 ``layer2 .. layer4``, a feature pyramid, Faster R-CNN heads.
+    """One EcoFusion branch: ResNet-18 ``layer2 .. layer4`` (or EfficientNet-Lite0's, ``backbone``),
+    a feature pyramid, Faster R-CNN heads.
 
     The pyramid (``torchvision.ops.FeaturePyramidNetwork``) runs over ``geometry.levels()``
     of the stem's features and ``layer2 .. layer4``, starting at ``geometry.first_level``:
@@ -174,6 +176,12 @@ class DetBranch(nn.Module):
     the deeper levels for large ones; camera branches start at ``layer2`` (8 native px
     per cell), because a stride-2 level's saturated objectness fills the RPN's proposal
     budget and starves the near objects (``models/README.md``).
+
+    ``in_channels`` are the input features' channels (default ``width`` each); an
+    early-fusion branch reduces their concatenation to the backbone's stem width with a
+    3x3 conv. ``backbone`` ``efficientnet_lite0`` puts Lite0's blocks 1-10 in
+    ``layer2 .. layer4`` (from ImageNet weights when ``pretrained``,
+    :mod:`ecofusion_models.nets.lite0`) on 16-channel input.
     """
 
     def __init__(
@@ -185,14 +193,25 @@ class DetBranch(nn.Module):
         fpn_channels: int = 32,
         detections_per_img: int = 50,
         score_thresh: float = 0.05,
+        in_channels: tuple[int, ...] | None = None,
+        backbone: str = "resnet",
+        pretrained: bool = True,
     ) -> None:
         super().__init__()
         self.geometry = geometry
+        if backbone not in ("resnet", "efficientnet_lite0"):
+            raise ValueError(f"branch {geometry.name}: backbone {backbone!r}, expected resnet or efficientnet_lite0")
+        base = LITE0_STEM_CHANNELS if backbone == "efficientnet_lite0" else width
+        ins = tuple(in_channels) if in_channels is not None else (width,) * geometry.n_inputs
+        if len(ins) != geometry.n_inputs:
+            raise ValueError(f"branch {geometry.name}: {len(ins)} input channel counts for {geometry.n_inputs} inputs")
+        if geometry.n_inputs == 1 and ins[0] != base:
+            raise ValueError(f"branch {geometry.name}: a {ins[0]}-channel input for a backbone that takes {base}")
         self.fuse: nn.Module | None = None
         if geometry.n_inputs > 1:
             self.fuse = nn.Sequential(
-                nn.Conv2d(width * geometry.n_inputs, width, 3, padding=1, bias=False),
-                nn.BatchNorm2d(width),
+                nn.Conv2d(sum(ins), base, 3, padding=1, bias=False),
+                nn.BatchNorm2d(base),
                 nn.ReLU(inplace=True),
             )
         n_levels = geometry.levels()
@@ -201,12 +220,24 @@ class DetBranch(nn.Module):
             raise ValueError(
                 f"branch {geometry.name}: {n_levels} pyramid levels from level {first}, expected 1 to 4 levels ending by level 3"
             )
-        self.layer2 = make_layer(width, 2 * width, stride=2)
-        self.layer3 = make_layer(2 * width, 4 * width, stride=2)
-        self.layer4 = make_layer(4 * width, 8 * width, stride=2)
-        init_weights(self)
-        chans = [width, 2 * width, 4 * width, 8 * width][first : first + n_levels]
-        self.fpn = FeaturePyramidNetwork(chans, fpn_channels)
+        if backbone == "efficientnet_lite0":
+            if self.fuse is not None:
+                init_weights(self.fuse)
+            self.layer2, self.layer3, self.layer4 = lite0_layers(pretrained)
+            chans = [base, *LITE0_LAYER_CHANNELS][first : first + n_levels]
+        else:
+            self.layer2 = make_layer(width, 2 * width, stride=2)
+            self.layer3 = make_layer(2 * width, 4 * width, stride=2)
+            self.layer4 = make_layer(4 * width, 8 * width, stride=2)
+            init_weights(self)
+            chans = [width, 2 * width, 4 * width, 8 * width][first : first + n_levels]
+        # Lite0's levels keep ImageNet's batch-norm statistics (frozen) and come out at
+        # their own scale (a feature std of 10 to 40 on camera frames, where the ResNet
+        # levels' train-mode batch norm gives about 1); an unnormalised pyramid over them
+        # let the first steps at the detector learning rate kill the RoI head's ReLUs
+        # (every RoI then scored alike). Batch norm in the pyramid's convs brings them to
+        # the scale the heads are initialised for.
+        self.fpn = FeaturePyramidNetwork(chans, fpn_channels, norm_layer=nn.BatchNorm2d if backbone == "efficientnet_lite0" else None)
         self._names = [str(i) for i in range(n_levels)]
         anchors = GridAnchorGenerator(sizes=tuple(tuple(a) for a in geometry.anchor_sizes), aspect_ratios=(tuple(geometry.aspect_ratios),) * n_levels)
         self.rpn = RegionProposalNetwork(

@@ -53,10 +53,15 @@ class SelfAttention(nn.Module):
 class DeepGate(nn.Module):
     """Three conv layers and one linear layer: features -> ``[N, |Φ|]`` predicted losses."""
 
-    def __init__(self, n_inputs: int, width: int, n_configs: int, grid: int = 24, hidden: int = 64) -> None:
+    def __init__(
+        self, n_inputs: int, width: int, n_configs: int, grid: int = 24, hidden: int = 64, channels: tuple[int, ...] | None = None
+    ) -> None:
         super().__init__()
         self.grid = grid
-        c = n_inputs * width
+        # ``channels``: each input's own channel count, where the stems differ in width
+        if channels is not None and len(channels) != n_inputs:
+            raise ValueError(f"gate: {len(channels)} channel counts for {n_inputs} inputs")
+        c = sum(channels) if channels is not None else n_inputs * width
         self.convs = nn.Sequential(
             nn.Conv2d(c, hidden, 3, stride=2, padding=1),
             nn.ReLU(inplace=True),
@@ -74,7 +79,7 @@ class DeepGate(nn.Module):
         self.register_buffer("in_std", torch.ones(c))
 
     def trunk(self, x: torch.Tensor) -> torch.Tensor:
-        """Resampled, concatenated features (``[N, n_inputs*width, grid, grid]``) -> losses."""
+        """Resampled, concatenated features (``[N, sum of the inputs' channels, grid, grid]``) -> losses."""
         x = (x - self.in_mean[None, :, None, None]) / self.in_std[None, :, None, None]
         return self.fc(self.attention(self.convs(x)).flatten(1))
 
@@ -85,8 +90,10 @@ class DeepGate(nn.Module):
 class AttentionGate(DeepGate):
     """:class:`DeepGate` with a self-attention layer after the third conv layer."""
 
-    def __init__(self, n_inputs: int, width: int, n_configs: int, grid: int = 24, hidden: int = 64) -> None:
-        super().__init__(n_inputs, width, n_configs, grid, hidden)
+    def __init__(
+        self, n_inputs: int, width: int, n_configs: int, grid: int = 24, hidden: int = 64, channels: tuple[int, ...] | None = None
+    ) -> None:
+        super().__init__(n_inputs, width, n_configs, grid, hidden, channels)
         self.attention = SelfAttention(hidden // 2)
 
 

@@ -30,6 +30,7 @@ from torch import nn
 
 from ..preprocess import filter_and_crop
 from .blocks import BasicBlock, init_weights, make_layer
+from .lite0 import STEM_CHANNELS as LITE0_STEM_CHANNELS, Lite0Stem
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,29 @@ class Stem(nn.Module):
         return self.layer1(self.maxpool(self.relu(self.bn1(self.conv1(x)))))
 
 
+class CameraLite0Stem(nn.Module):
+    """The camera stem of a Lite0 camera backbone (:class:`ecofusion_models.nets.lite0.Lite0Stem`):
+    the same contract as :class:`Stem` (normalised input at model resolution, features at
+    stride 2), with 16 channels.
+
+    >>> geo = StemGeometry("camera", 3, (64, 128), (32, 64), (88.0, 90.0, 90.0), (60.0, 60.0, 60.0), pool=False)
+    >>> tuple(NativeStem(CameraLite0Stem(geo, pretrained=False).eval())(torch.zeros(1, 64, 128, 3, dtype=torch.uint8)).shape)
+    (1, 16, 16, 32)
+    """
+
+    def __init__(self, geometry: StemGeometry, pretrained: bool = True) -> None:
+        super().__init__()
+        if geometry.pool or geometry.channels != 3:
+            raise ValueError(f"{geometry.kind} stem: a Lite0 stem takes a 3-channel image without a max-pool")
+        self.geometry = geometry
+        self.width = LITE0_STEM_CHANNELS
+        self.body = Lite0Stem(geometry.mean, geometry.std, pretrained=pretrained)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalised float NCHW at model resolution -> features ``[N, 16, H/2, W/2]``."""
+        return self.body(x)
+
+
 class NativeStem(nn.Module):
     """The exported form: ``uint8`` NHWC native frame -> stem features."""
 
@@ -123,4 +147,4 @@ class NativeStem(nn.Module):
         return self.stem(resize_normalise(x, self.stem.geometry))
 
 
-__all__ = ["BasicBlock", "NativeStem", "Stem", "StemGeometry", "resize_normalise"]
+__all__ = ["BasicBlock", "CameraLite0Stem", "NativeStem", "Stem", "StemGeometry", "resize_normalise"]
