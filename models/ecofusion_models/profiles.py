@@ -43,6 +43,12 @@ class Profile:
     #: Fit each branch's score map on the validation frames (:mod:`ecofusion_models.calibration`).
     score_calibration: bool = False
     lr: float = 0.02
+    #: Peak learning rate, in any detector stage, of the parts that start from pretrained
+    #: weights (a Lite0 camera stem and branches, :attr:`NetConfig.camera_backbone`): the
+    #: rate they were measured at. At the detector stage's 0.02 the smoke run's first steps
+    #: killed a Lite0 branch's RoI head (every RoI then scores alike), and a batch-normed
+    #: pyramid, which kept it alive, scored 0.190 against 0.284 (models/README.md).
+    pretrained_lr: float = 0.01
     weight_decay: float = 1e-4
     warmup_steps: int = 50
     #: Frames per split the gate targets are computed on (``None``: all).

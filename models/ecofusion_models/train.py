@@ -273,6 +273,35 @@ def train_stage(net: EcoFusionNet, frames: list[Frame], profile: Profile, stage:
     return net.eval()
 
 
+def pretrained_prefixes(cfg: NetConfig) -> tuple[str, ...]:
+    """Parameter-name prefixes of the parts that start from pretrained weights
+    (:attr:`Profile.pretrained_lr` caps their learning rate).
+
+    >>> pretrained_prefixes(NetConfig(camera_backbone="efficientnet_lite0"))
+    ('stems.camera.', 'branches.camera_left.', 'branches.camera_right.')
+    >>> pretrained_prefixes(NetConfig())
+    ()
+    """
+    if not cfg.lite0_cameras():
+        return ()
+    return ("stems.camera.",) + tuple(f"branches.{b}." for b in BRANCHES if cfg.branch_backbone(b) == "efficientnet_lite0")
+
+
+def param_groups(net: EcoFusionNet, stage: BranchStage, profile: Profile) -> list[dict]:
+    """The stage's trained parameters as optimiser groups, each with the ``lr_scale`` its
+    learning rate follows the schedule by: 1 for the parts trained from scratch, and for
+    the pretrained ones (:func:`pretrained_prefixes`) what keeps them at
+    ``profile.pretrained_lr`` at most."""
+    prefixes = tuple(f"branches.{b}." for b in stage.branches) + (("stems.",) if stage.train_stems else ())
+    named = [(n, p) for n, p in net.named_parameters() if n.startswith(prefixes)]
+    pre = pretrained_prefixes(net.cfg)
+    groups = [
+        {"params": [p for n, p in named if not n.startswith(pre)], "lr_scale": 1.0},
+        {"params": [p for n, p in named if pre and n.startswith(pre)], "lr_scale": min(1.0, profile.pretrained_lr / stage.lr)},
+    ]
+    return [g for g in groups if g["params"]]
+
+
 #: Detector steps left out of the rate measurement, then the steps it is measured over.
 _RATE_WARMUP_STEPS, _RATE_STEPS = 5, 20
 
@@ -294,9 +323,9 @@ def schedule_steps(step: int, rate: float, elapsed_s: float, stage: BranchStage)
 
 def _stage_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], profile: Profile, stage: BranchStage, work: Path, state: dict | None) -> None:
     ck_path = work / stage.checkpoint
-    prefixes = tuple(f"branches.{b}." for b in stage.branches) + (("stems.",) if stage.train_stems else ())
-    params = [p for n, p in net.named_parameters() if n.startswith(prefixes)]
-    opt = torch.optim.SGD(params, lr=stage.lr, momentum=0.9, weight_decay=profile.weight_decay)
+    groups = param_groups(net, stage, profile)
+    params = [p for g in groups for p in g["params"]]
+    opt = torch.optim.SGD(groups, lr=stage.lr, momentum=0.9, weight_decay=profile.weight_decay)
     step, total, spent = 0, None, 0.0
     if state is not None:
         opt.load_state_dict(state["opt"])
@@ -342,7 +371,7 @@ def _stage_loop(group: parallel.Group, net: EcoFusionNet, frames: list[Frame], p
         else:
             lr = 0.5 * stage.lr * (1 + math.cos(math.pi * min(1.0, (step - stage.warmup_steps) / max(1, horizon - stage.warmup_steps))))
         for g in opt.param_groups:
-            g["lr"] = lr
+            g["lr"] = lr * g.get("lr_scale", 1.0)
         batch = [frames[rng.randrange(len(frames))] for _ in range(profile.batch)]
         inputs = {k: v for k, v in batch_inputs(batch).items() if k in keys}
         with (contextlib.nullcontext() if stage.train_stems else torch.no_grad()):

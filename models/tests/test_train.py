@@ -137,3 +137,23 @@ def test_a_checkpoint_of_another_network_is_refused_with_the_fields_that_differ(
     # a state of other shapes without a config says it does not fit, not a torch traceback
     with pytest.raises(train.TrainError, match="does not fit this network"):
         train.load_state(EcoFusionNet(new_cfg, n_configs=3, pretrained=False), old.state_dict(), "det.pt")
+
+
+def test_pretrained_parts_train_at_the_pretrained_rate_at_most():
+    import dataclasses
+
+    from ecofusion_models.profiles import PROFILES
+
+    cfg = dataclasses.replace(CFG, camera_backbone="efficientnet_lite0")
+    net = EcoFusionNet(cfg, n_configs=3, pretrained=False)
+    profile = PROFILES["full"]
+    det, camera = train.detector_stages(profile)
+    groups = train.param_groups(net, det, profile)
+    assert [g["lr_scale"] for g in groups] == [1.0, profile.pretrained_lr / profile.lr]
+    names = {id(p): n for n, p in net.named_parameters()}
+    slow = {names[id(p)].split(".")[1] for p in groups[1]["params"]}
+    assert slow == {"camera", "camera_left", "camera_right"}
+    assert sum(len(g["params"]) for g in groups) == len(list(net.stems.parameters())) + len(list(net.branches.parameters()))
+    # the camera stage (frozen stems, camera_lr 0.01) keeps the rate; ResNet cameras: one group
+    assert [g["lr_scale"] for g in train.param_groups(net, camera, profile)] == [1.0, 1.0]
+    assert len(train.param_groups(EcoFusionNet(CFG, n_configs=3, pretrained=False), det, profile)) == 1

@@ -231,13 +231,7 @@ class DetBranch(nn.Module):
             self.layer4 = make_layer(4 * width, 8 * width, stride=2)
             init_weights(self)
             chans = [width, 2 * width, 4 * width, 8 * width][first : first + n_levels]
-        # Lite0's levels keep ImageNet's batch-norm statistics (frozen) and come out at
-        # their own scale (a feature std of 10 to 40 on camera frames, where the ResNet
-        # levels' train-mode batch norm gives about 1); an unnormalised pyramid over them
-        # let the first steps at the detector learning rate kill the RoI head's ReLUs
-        # (every RoI then scored alike). Batch norm in the pyramid's convs brings them to
-        # the scale the heads are initialised for.
-        self.fpn = FeaturePyramidNetwork(chans, fpn_channels, norm_layer=nn.BatchNorm2d if backbone == "efficientnet_lite0" else None)
+        self.fpn = FeaturePyramidNetwork(chans, fpn_channels)
         self._names = [str(i) for i in range(n_levels)]
         anchors = GridAnchorGenerator(sizes=tuple(tuple(a) for a in geometry.anchor_sizes), aspect_ratios=(tuple(geometry.aspect_ratios),) * n_levels)
         self.rpn = RegionProposalNetwork(
