@@ -115,7 +115,7 @@ PROFILES: dict[str, Profile] = {
         data=DataPlan(train=20, calib=4, test=3, seconds=12.0, seed=1),
         # the camera stem and the single-camera branches start from EfficientNet-Lite0's
         # ImageNet weights: trained for the same 20 minutes on one core, camera_right alone
-        # scored held-out mAP 0.284 so and 0.155 in the ResNet layout from scratch
+        # scored held-out mAP 0.284 so, 0.155 in the ResNet layout from scratch
         # (models/README.md, "A pretrained camera backbone")
         net=NetConfig(camera_backbone="efficientnet_lite0"),
         # 40 minutes: the whole run (data, detectors, calibration, targets, gates, export)

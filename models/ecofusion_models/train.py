@@ -124,8 +124,8 @@ def load_state(net: torch.nn.Module, state: dict, what: str) -> None:
     try:
         missing, unexpected = net.load_state_dict(state, strict=False)
     except RuntimeError as e:  # tensors of other shapes: another network configuration
-        first = str(e).strip().splitlines()[1].strip() if len(str(e).strip().splitlines()) > 1 else str(e)
-        raise TrainError(f"{what}: does not fit this network ({first} ...)") from None
+        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+        raise TrainError(f"{what}: does not fit this network ({lines[-1] if lines else e})") from None
     bad = [k for k in missing if not k.endswith(_LATE_BUFFERS)]
     if bad or unexpected:
         raise TrainError(f"{what}: does not fit this network (missing {bad}, unexpected {list(unexpected)})")
