@@ -21,7 +21,12 @@
 //! (`docs/eval/report.md`), so its knowledge table maps no scene to a camera
 //! configuration. Measured on it (18 Dec 2026): camera-only share motorway 0.00
 //! (100 frames), fog 0.00 (101 frames); the test stops at "the motorway never
-//! chose a camera-only configuration". The packs before it failed the same
+//! chose a camera-only configuration". A full run with EfficientNet-Lite0
+//! cameras (23 Dec 2026, not committed: `models/README.md`, "A pretrained
+//! camera backbone") put a camera first by mAP on the motorway (0.64 against
+//! radar's 0.57), but its knowledge table still maps the motorway to
+//! `radar_lidar`, lowest by fusion loss: motorway 0.00 (100 frames), fog
+//! 0.00 (101). The packs before it failed the same
 //! way: the previous one (world model 1, cameras 0.35 / 0.36) measured motorway
 //! 0.00 (100 frames), fog 0.00 (98); the one before it (cameras 0.17 / 0.13)
 //! measured motorway 0.00 (88 frames), fog 0.00 (100); the one before that was not
