@@ -682,9 +682,12 @@ def knowledge_table(t: Targets, fallback: Targets | None = None) -> tuple[dict[s
 
 
 def _config_dets(t: Targets, config: list[int]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Each frame's fused output of ``config``. A one-branch configuration goes through weighted
+    boxes fusion too, as the service and ``ecofusion eval`` fuse it and as the gate targets
+    score it: fusion merges a branch's overlapping boxes of one class, which moves its mAP."""
     out = []
     for d in t.dets:
-        f = tg.fuse(d, config) if len(config) > 1 else d[BRANCHES[config[0]]]
+        f = tg.fuse(d, config)
         out.append((f.boxes, f.scores, f.labels))
     return out
 
@@ -748,7 +751,7 @@ def selection_metrics(
         chosen = select(pred, energy, gamma, lambda_e)
         dets = []
         for d, c in zip(t.dets, chosen):
-            f = tg.fuse(d, phi[c]) if len(phi[c]) > 1 else d[BRANCHES[phi[c][0]]]
+            f = tg.fuse(d, phi[c])  # one branch too, as the service fuses it
             dets.append((f.boxes, f.scores, f.labels))
         out[name] = {
             "map": evaluate.voc_map(dets, t.gt)["map"],

@@ -157,3 +157,29 @@ def test_pretrained_parts_train_at_the_pretrained_rate_at_most():
     # the camera stage (frozen stems, camera_lr 0.01) keeps the rate; ResNet cameras: one group
     assert [g["lr_scale"] for g in train.param_groups(net, camera, profile)] == [1.0, 1.0]
     assert len(train.param_groups(EcoFusionNet(CFG, n_configs=3, pretrained=False), det, profile)) == 1
+
+
+def test_a_one_branch_configuration_is_scored_fused_as_the_service_fuses_it():
+    """``ecofusion eval`` and the service pass every configuration through weighted boxes
+    fusion, one branch included; Python's figures must score the same boxes (they once took a
+    lone branch's raw output and sat about 0.02 mAP under the service's)."""
+    from ecofusion_models.fusion import Detections
+    from ecofusion_models.nets import BRANCHES
+
+    phi = mf.all_configurations()
+    assert phi[0] == [0], "the radar branch alone is configuration 0"
+    empty = Detections.empty()
+    # two overlapping radar boxes of one class: fusion merges them into one
+    radar = Detections(np.array([[100.0, 100.0, 200.0, 200.0], [104.0, 102.0, 204.0, 198.0]]), np.array([0.9, 0.6]), np.array([1, 1]))
+    dets = {b: (radar if b == "radar" else empty) for b in BRANCHES}
+    gt = (np.array([[100.0, 100.0, 200.0, 200.0], [104.0, 102.0, 204.0, 198.0]]), np.array([1, 1]), np.zeros(2, dtype=bool))
+    t = train.Targets(torch.zeros(0), np.zeros((1, len(phi)), np.float32), [dets], ["city"], [gt], ["s"])
+    boxes, scores, _ = train._config_dets(t, [0])[0]
+    assert len(boxes) == 1, "a lone branch's overlapping boxes were not fused"
+    np.testing.assert_allclose(scores, [0.75])
+    # the selection scores what it chose the same way: one fused box finds one of two objects
+    pred = np.full((1, len(phi)), 9.0, np.float32)
+    pred[0, 0] = 0.0
+    sel = train.selection_metrics({"attention": pred, "deep": pred}, t, phi)
+    assert sel["attention"]["most_chosen"][0] == [0]
+    assert np.isclose(sel["attention"]["map"], 0.5)
