@@ -8,7 +8,8 @@ and of the test sequences, computes every configuration's true fusion loss per f
 checkpoint), trains the deep and attention gates on the calibration frames exactly as
 training's stage 4 does (same profile, sensor dropout, epochs), scores them on the test
 frames, and writes the new ``gate_deep.onnx`` and ``gate_attention.onnx`` into the pack
-with their ``manifest.json`` entries and ``parity.json`` reference.
+with their ``manifest.json`` entries and ``parity.json`` reference, once they pass export
+parity in a staged copy of the pack (a failing check leaves the pack as it was).
 
 It is how a change to the gates alone (their inputs, :data:`ecofusion_models.nets.GATE_FEATURES`)
 reaches a pack without retraining its detectors, which no checkpoint may be left to rebuild.
@@ -23,6 +24,8 @@ import dataclasses
 import hashlib
 import json
 import logging
+import os
+import shutil
 import time
 from pathlib import Path
 from typing import Sequence
@@ -160,34 +163,56 @@ def net_config(profile: Profile, manifest: dict, gate_features: Sequence[str] | 
     )
 
 
-def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict) -> dict:
+#: What regating rewrites in a pack, in the order the staged files replace the pack's:
+#: the gate graphs first and the manifest that names them last.
+REGATED_FILES = (mf.gate_file("deep"), mf.gate_file("attention"), "parity.json", "SCENES.md", "manifest.json")
+
+
+def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict, scenes_md: str | None = None) -> dict:
     """Exports both gates of ``net`` into ``pack``, updates their manifest entries and
-    ``provenance.regate``, and rewrites ``parity.json``'s gate reference (the new PyTorch
+    ``provenance.regate``, rewrites ``parity.json``'s gate reference (the new PyTorch
     gates on the pack's ONNX stem features of the parity fixture) and its export-parity
-    and pipeline sections. Returns the manifest."""
+    and pipeline sections, and writes ``scenes_md`` as ``SCENES.md``. Returns the manifest.
+
+    Everything is written into a copy of the pack beside it first (``.<name>.regate``) and
+    checked there: only when the new gates pass export parity do the changed files
+    (:data:`REGATED_FILES`) replace the pack's, each by an atomic rename. A failing check
+    leaves the pack as it was and the staged copy for inspection.
+    """
+    pack = Path(pack)
+    stage = pack.parent / f".{pack.name}.regate"
+    if stage.exists():
+        shutil.rmtree(stage)
+    shutil.copytree(pack, stage)
     cfg = net.cfg
-    m = mf.load(pack / "manifest.json")
+    m = mf.load(stage / "manifest.json")
     shapes = feature_shapes(m)
     for kind in ("deep", "attention"):
-        spec = export_gate(net.gates[kind], shapes, n_configs, pack / mf.gate_file(kind), cfg.gate_features)
+        spec = export_gate(net.gates[kind], shapes, n_configs, stage / mf.gate_file(kind), cfg.gate_features)
         m["gates"][kind] = mf.gate_entry(kind, spec)
     m["provenance"]["regate"] = provenance
-    mf.write(m, pack / "manifest.json")
-    if not (pack / "parity.json").is_file():
+    mf.write(m, stage / "manifest.json")
+    if scenes_md is not None:
+        (stage / "SCENES.md").write_text(scenes_md)
+    if (stage / "parity.json").is_file():
+        ref = json.loads((stage / "parity.json").read_text())
+        inputs = parity.load_inputs(stage)
+        feats = parity.onnx_outputs(stage, m, inputs)["feats"]
+        with torch.no_grad():
+            ref["gates"] = {
+                kind: net.gates[kind].eval()([torch.from_numpy(feats[k]) for k in cfg.gate_features]).numpy().reshape(-1).tolist()
+                for kind in ("deep", "attention")
+            }
+        (stage / "parity.json").write_text(json.dumps(ref, indent=1) + "\n")
+        _, problems = parity.regenerate(stage)
+        if problems:
+            raise RegateError(f"{pack}: the new gates fail export parity ({problems[:3]}); the pack is unchanged, the regated copy is in {stage}")
+    else:
         log.warning("regate: %s has no parity.json (a hand-made fixture): no parity reference written", pack)
-        return m
-    ref = json.loads((pack / "parity.json").read_text())
-    inputs = parity.load_inputs(pack)
-    feats = parity.onnx_outputs(pack, m, inputs)["feats"]
-    with torch.no_grad():
-        ref["gates"] = {
-            kind: net.gates[kind].eval()([torch.from_numpy(feats[k]) for k in cfg.gate_features]).numpy().reshape(-1).tolist()
-            for kind in ("deep", "attention")
-        }
-    (pack / "parity.json").write_text(json.dumps(ref, indent=1) + "\n")
-    _, problems = parity.regenerate(pack)
-    if problems:
-        raise RegateError(f"{pack}: the new gates are written, but their export parity fails (parity.json records it): {problems[:3]}")
+    for f in REGATED_FILES:
+        if (stage / f).is_file():
+            os.replace(stage / f, pack / f)
+    shutil.rmtree(stage)
     return m
 
 
@@ -227,11 +252,10 @@ def regate(
     metrics["regate_seconds"] = round(time.monotonic() - t0, 1)
     metrics["frames"] = {"val": len(val.dets), "test": len(test.dets)}
     prov = {**(provenance or {}), "gate_features": list(cfg.gate_features), "profile": profile.name, "metrics": _jsonable(metrics)}
-    write_gates(pack, net, len(phi), _jsonable(prov))
     note = (
         f"\nThe learned gates were retrained on the pack's own ONNX stems and branches (`{prov.get('command', 'regate')}`): "
         f"{len(val.dets)} calibration frames, scored here on {len(test.dets)} test frames from the ONNX graphs. "
         "The branches' figures are the pack's, unchanged.\n"
     )
-    (pack / "SCENES.md").write_text(per_scene_markdown(metrics) + note)
+    write_gates(pack, net, len(phi), _jsonable(prov), per_scene_markdown(metrics) + note)
     return _jsonable(metrics)

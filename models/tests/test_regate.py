@@ -165,6 +165,51 @@ def test_regate_writes_gates_that_read_the_chosen_stems(tmp_path, simulator):
     assert (work / "targets_val.pt").stat().st_mtime_ns == stamp
 
 
+PACK = REPO / "models" / "pack"
+
+
+def _regate_inputs(tmp_path):
+    """A copy of the committed pack (it has a parity fixture) and fresh gates for it."""
+    if not (PACK / "parity.json").is_file():
+        pytest.skip("models/pack has no parity.json in this checkout")
+    pack = tmp_path / "pack"
+    shutil.copytree(PACK, pack)
+    m = mf.load(pack / "manifest.json")
+    cfg = regate.net_config(PROFILES["full"], m, None)
+    torch.manual_seed(1)
+    net = EcoFusionNet(cfg, n_configs=len(m["configurations"]), pretrained=False)
+    return pack, net, len(m["configurations"])
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+def test_gates_that_fail_export_parity_leave_the_pack_as_it_was(tmp_path, monkeypatch):
+    pack, net, n = _regate_inputs(tmp_path)
+    before = _files(pack)
+    monkeypatch.setattr(regate.parity, "regenerate", lambda p: ({}, ["gate attention: max abs diff 1e-1"]))
+    with pytest.raises(regate.RegateError, match="the pack is unchanged") as e:
+        regate.write_gates(pack, net, n, {"command": "test"}, "new table\n")
+    assert _files(pack) == before
+    stage = tmp_path / ".pack.regate"
+    assert str(stage) in str(e.value) and (stage / "SCENES.md").read_text() == "new table\n"
+
+
+def test_gates_that_pass_export_parity_replace_the_packs_and_nothing_else(tmp_path):
+    pack, net, n = _regate_inputs(tmp_path)
+    before = _files(pack)
+    regate.write_gates(pack, net, n, {"command": "test"}, "new table\n")
+    after = _files(pack)
+    changed = {f for f in before if after[f] != before[f]}
+    assert changed == set(regate.REGATED_FILES) and after.keys() == before.keys()
+    assert not (tmp_path / ".pack.regate").exists()
+    m = mf.load(pack / "manifest.json")
+    assert m["provenance"]["regate"] == {"command": "test"} and (pack / "SCENES.md").read_text() == "new table\n"
+    ref = json.loads((pack / "parity.json").read_text())
+    assert ref["export_parity"]["holds"] and not ref["export_parity"]["mismatches"], ref["export_parity"]["mismatches"][:3]
+
+
 def test_target_smoothing_stays_inside_a_sequence_and_needs_the_sequences():
     losses = np.array([[1.0, 0.0], [3.0, 0.0], [5.0, 3.0], [100.0, 7.0], [200.0, 9.0]], np.float32)
     t = T.Targets(torch.zeros(0), losses, [{}] * 5, ["city"] * 5, sequences=["a", "a", "a", "b", "b"])
