@@ -166,6 +166,8 @@ def net_config(profile: Profile, manifest: dict, gate_features: Sequence[str] | 
 #: What regating rewrites in a pack, in the order the staged files replace the pack's:
 #: the gate graphs first and the manifest that names them last.
 REGATED_FILES = (mf.gate_file("deep"), mf.gate_file("attention"), "parity.json", "SCENES.md", "manifest.json")
+#: ``cli rescore``'s figures, which describe the gates they were made with: regating removes them.
+RESCORE_FILE = "rescore.json"
 
 
 def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict, scenes_md: str | None = None) -> dict:
@@ -176,8 +178,9 @@ def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict,
 
     Everything is written into a copy of the pack beside it first (``.<name>.regate``) and
     checked there: only when the new gates pass export parity do the changed files
-    (:data:`REGATED_FILES`) replace the pack's, each by an atomic rename. A failing check
-    leaves the pack as it was and the staged copy for inspection.
+    (:data:`REGATED_FILES`) replace the pack's, each by an atomic rename, and the pack's
+    ``rescore.json``, which scored the previous gates, is removed. A failing check leaves
+    the pack as it was and the staged copy for inspection.
     """
     pack = Path(pack)
     stage = pack.parent / f".{pack.name}.regate"
@@ -212,6 +215,10 @@ def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict,
     for f in REGATED_FILES:
         if (stage / f).is_file():
             os.replace(stage / f, pack / f)
+    stale = pack / RESCORE_FILE
+    if stale.is_file():  # the old gates' figures: `cli rescore` writes it again for the new ones
+        stale.unlink()
+        log.info("regate: removed %s (it scored the previous gates; `cli rescore` writes it for these)", stale)
     shutil.rmtree(stage)
     return m
 

@@ -198,11 +198,14 @@ def test_gates_that_fail_export_parity_leave_the_pack_as_it_was(tmp_path, monkey
 
 def test_gates_that_pass_export_parity_replace_the_packs_and_nothing_else(tmp_path):
     pack, net, n = _regate_inputs(tmp_path)
+    (pack / regate.RESCORE_FILE).write_text("{}\n")
     before = _files(pack)
     regate.write_gates(pack, net, n, {"command": "test"}, "new table\n")
     after = _files(pack)
-    changed = {f for f in before if after[f] != before[f]}
-    assert changed == set(regate.REGATED_FILES) and after.keys() == before.keys()
+    changed = {f for f in after if after[f] != before[f]}
+    assert changed == set(regate.REGATED_FILES)
+    # rescore.json scored the old gates: gone, and nothing else is
+    assert after.keys() == before.keys() - {regate.RESCORE_FILE}
     assert not (tmp_path / ".pack.regate").exists()
     m = mf.load(pack / "manifest.json")
     assert m["provenance"]["regate"] == {"command": "test"} and (pack / "SCENES.md").read_text() == "new table\n"
