@@ -6,10 +6,12 @@ right-camera ground truth every stage uses (:mod:`ecofusion_models.groundtruth`)
 - **perfect BEV**: the radar frame's annotations themselves, taken as BEV detections
   (axis-aligned box, right class, score 1) and projected as the service projects a BEV
   branch (:func:`ecofusion_models.fusion.branch_to_camera`);
-- **perfect camera**: the simulator's own boxes of the synchronised right-camera frame
-  (every object it renders, with its class, score 1): what a camera detector that finds
-  everything the camera shows would output. Simulated sequences only (real RADIATE has no
-  rendered boxes).
+- **perfect camera**: the simulator's boxes of the synchronised right-camera frame (every
+  object it renders, with its class, score 1). These are the pseudo-3D projections of each
+  object's annotation at the camera's capture instant, the ground truth's own boxes, so
+  this ceiling measures the radar-to-camera synchronisation, not whether an image can
+  reach the boxes (a camera detector that boxes each object's visible pixels scores less:
+  ``docs/ground-truth.md``). Simulated sequences only (real RADIATE has no rendered boxes).
 
 A ceiling well under 1 would mean the evaluation, not the detector, caps a branch (as the
 camera-frame ground truth once capped the BEV branches: ``docs/ground-truth.md``).

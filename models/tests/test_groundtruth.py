@@ -4,8 +4,9 @@ The shared vectors pin the rules; on simulated sequences of every scene kind
 the annotations themselves, taken as a perfect BEV detector (axis-aligned box,
 right class, score 1, projected as the service projects BEV branches), must
 score at least 0.95 mAP, and so must the simulator's rendered right-camera boxes taken as
-a perfect camera detector (:mod:`ecofusion_models.ceiling`): no BEV or camera branch is
-capped by the evaluation. A sequence
+a perfect camera detector (:mod:`ecofusion_models.ceiling`): the annotations' projections
+at the camera's instant, so the synchronisation does not cap a branch. (Whether an image can
+reach those boxes is another matter: ``docs/ground-truth.md``.) A sequence
 without the simulator's sensor truth (real RADIATE) gets the projections alone.
 """
 
@@ -69,8 +70,8 @@ def scenes(tmp_path_factory, simulator) -> Path:
 
 
 def test_perfect_detectors_score_at_least_095_in_every_scene(scenes):
-    """The annotations as BEV detections, and the simulator's rendered camera boxes as camera
-    detections: neither a BEV nor a camera branch is capped by the evaluation."""
+    """The annotations as BEV detections, and their projections at the camera's instant as
+    camera detections: the synchronisation between radar and camera frames caps neither."""
     got = ceiling.ceilings(sorted(scenes.iterdir()))
     assert sorted(got) == sorted((*SCENES, "all"))
     for scene, c in got.items():
