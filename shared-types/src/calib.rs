@@ -236,8 +236,8 @@ pub fn invert_rigid(m: &Mat4) -> Mat4 {
             out[i][j] = m[j][i];
         }
     }
-    for i in 0..3 {
-        out[i][3] = -(0..3).map(|j| out[i][j] * m[j][3]).sum::<f64>();
+    for row in out.iter_mut().take(3) {
+        row[3] = -(0..3).map(|j| row[j] * m[j][3]).sum::<f64>();
     }
     out[3][3] = 1.0;
     out

@@ -105,8 +105,8 @@ unsafe impl<T: Pod> Zeroable for CounterSlots<T> {}
 // SAFETY: as above.
 unsafe impl<T: Pod> Pod for CounterSlots<T> {}
 
-const _: () = assert!(core::mem::size_of::<DriverCounters>() % 8 == 0);
-const _: () = assert!(core::mem::size_of::<ServiceCounters>() % 8 == 0);
+const _: () = assert!(core::mem::size_of::<DriverCounters>().is_multiple_of(8));
+const _: () = assert!(core::mem::size_of::<ServiceCounters>().is_multiple_of(8));
 
 impl<T: Pod> CounterSlots<T> {
     /// Writes `v` into the slot not holding the last snapshot, then makes it current.

@@ -70,7 +70,7 @@ impl Pipeline for Probe {
                 seen.failures.push(format!("{s}: {e}"));
                 continue;
             }
-            if start % 64 != 0 {
+            if !start.is_multiple_of(64) {
                 seen.failures.push(format!("{s}: payload at {start:#x} not 64-byte aligned"));
             }
             let idx = v.header.source_index;

@@ -294,9 +294,12 @@ pub fn bench_check(ws: &Workspace, a: &BenchCheckArgs) -> Result<()> {
         .filter(|r| !r.passes(l))
         .map(|r| format!("{}: end-to-end p99 {:.1} ms > {:.0} ms", r.label, r.p99(), l.p99_ms))
         .collect();
+    // Negated so that a NaN measurement fails the check.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     if !(cpu <= l.idle_cpu) {
         failed.push(format!("idle CPU {:.2} % of a core > {:.0} %", cpu * 100.0, l.idle_cpu * 100.0));
     }
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     if !(growth <= l.rss_growth) {
         failed.push(format!("RSS growth {:+.2} % > {:.0} %", growth * 100.0, l.rss_growth * 100.0));
     }

@@ -377,6 +377,25 @@ pub fn publish_context(cfg: &ContextConfig, stop: &AtomicBool) -> Result<u64, Re
     Ok(n)
 }
 
+static MUTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn toggle_mute(_: libc::c_int) {
+    // Async-signal-safe: one atomic operation.
+    MUTED.fetch_xor(true, Ordering::Relaxed);
+}
+
+/// Installs a SIGUSR1 handler that toggles a process-wide mute flag, and
+/// returns the flag (for [`replay_sensor_muted`]): how `cargo xtask soak`
+/// silences a live driver.
+pub fn mute_on_sigusr1() -> &'static AtomicBool {
+    // SAFETY: the handler only flips an atomic (async-signal-safe); SIGUSR1
+    // is not used otherwise in this process.
+    unsafe {
+        libc::signal(libc::SIGUSR1, toggle_mute as extern "C" fn(libc::c_int) as libc::sighandler_t);
+    }
+    &MUTED
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -405,23 +424,4 @@ mod tests {
         assert_eq!(o, vec![0]);
         assert_eq!(span, 100_000_000);
     }
-}
-
-static MUTED: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn toggle_mute(_: libc::c_int) {
-    // Async-signal-safe: one atomic operation.
-    MUTED.fetch_xor(true, Ordering::Relaxed);
-}
-
-/// Installs a SIGUSR1 handler that toggles a process-wide mute flag, and
-/// returns the flag (for [`replay_sensor_muted`]): how `cargo xtask soak`
-/// silences a live driver.
-pub fn mute_on_sigusr1() -> &'static AtomicBool {
-    // SAFETY: the handler only flips an atomic (async-signal-safe); SIGUSR1
-    // is not used otherwise in this process.
-    unsafe {
-        libc::signal(libc::SIGUSR1, toggle_mute as extern "C" fn(libc::c_int) as libc::sighandler_t);
-    }
-    &MUTED
 }

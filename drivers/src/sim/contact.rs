@@ -182,15 +182,14 @@ fn compose(out: &Path, tiles: &[Tiles]) -> Result<(), SimError> {
     let scale = BEV as f64 / (2.0 * half_m / RADAR_M_PER_PX); // tile px per radar px
     for (r, t) in tiles.iter().enumerate() {
         let oy = HEADER + r * ROW;
-        for c in 0..2 {
-            let ox = cols[c];
+        for (c, &ox) in cols.iter().enumerate().take(2) {
             for y in 0..CAM_H {
                 for x in 0..CAM_W {
                     let mut s = [0u32; 3];
                     for (dy, dx) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
                         let i = ((2 * y + dy) * 672 + 2 * x + dx) * 3;
-                        for k in 0..3 {
-                            s[k] += t.cams[c][i + k] as u32;
+                        for (k, sk) in s.iter_mut().enumerate() {
+                            *sk += t.cams[c][i + k] as u32;
                         }
                     }
                     put(&mut sheet, ox + x, oy + y, s.map(|v| (v / 4) as u8));

@@ -44,10 +44,13 @@ struct Sample {
 /// its footprint stays dark.
 const SKIN_DEPTH_M: f64 = 0.6;
 
+/// A face of a footprint: its two corners.
+type Edge = ([f64; 2], [f64; 2]);
+
 /// The faces of a footprint (corners `c`, counter-clockwise) that face the
 /// sensor at the origin, as corner pairs: the first `n` of the array, on the
 /// stack (this runs for every part of every frame).
-fn facing_edges(c: &[[f64; 2]; 4]) -> ([([f64; 2], [f64; 2]); 4], usize) {
+fn facing_edges(c: &[[f64; 2]; 4]) -> ([Edge; 4], usize) {
     let mut out = [([0.0; 2], [0.0; 2]); 4];
     let mut n = 0;
     for i in 0..4 {

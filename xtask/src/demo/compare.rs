@@ -638,7 +638,7 @@ pub fn compare(demo: &DemoFigures<'_>, per_scene: &[SceneRow]) -> Result<Compari
         }
     };
     let all = eval_of("overall");
-    let scenes: Vec<SceneKind> = demo.total.per_scene().into_iter().map(|(s, _)| s).collect();
+    let scenes: Vec<SceneKind> = demo.total.per_scene().into_keys().collect();
     let all_strata = strata(&scenes);
     rows.push(map_row("mAP@0.5, all".into(), None, all));
     rows.push(energy_row("energy / late fusion, all".into(), &all_strata));

@@ -1037,6 +1037,8 @@ fn finish(
     for (k, v) in &s.recoveries {
         let mut ms: Vec<f64> = v.iter().map(|(m, _)| *m).collect();
         let bound = v.iter().map(|(_, b)| *b).fold(0.0, f64::max);
+        // Negated so that a NaN recovery time counts as broken.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
         let broken = v.iter().filter(|(m, b)| !(m <= b)).count();
         let worst = ms.iter().cloned().fold(0.0, f64::max);
         let median = percentile_median(&mut ms);
