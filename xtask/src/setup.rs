@@ -151,6 +151,35 @@ pub fn free_bytes(path: &Path) -> Result<u64> {
     Ok(st.f_bavail as u64 * st.f_frsize as u64)
 }
 
+/// Bytes the files under `path` take, counted by their lengths without
+/// following symbolic links; 0 when `path` does not exist. Entries that vanish
+/// or cannot be read while it walks are left out: it sizes a build folder
+/// that a concurrent build may be changing.
+///
+/// ```
+/// let d = std::env::temp_dir().join(format!("xtask-doc-tree-{}", std::process::id()));
+/// std::fs::create_dir_all(d.join("sub")).unwrap();
+/// std::fs::write(d.join("sub/a"), [0u8; 3]).unwrap();
+/// assert_eq!(xtask::setup::tree_bytes(&d), 3);
+/// assert_eq!(xtask::setup::tree_bytes(&d.join("absent")), 0);
+/// std::fs::remove_dir_all(&d).unwrap();
+/// ```
+pub fn tree_bytes(path: &Path) -> u64 {
+    let mut total = 0u64;
+    let mut stack = vec![path.to_owned()];
+    while let Some(p) = stack.pop() {
+        let Ok(meta) = fs::symlink_metadata(&p) else { continue };
+        if meta.is_dir() {
+            if let Ok(rd) = fs::read_dir(&p) {
+                stack.extend(rd.filter_map(|e| e.ok()).map(|e| e.path()));
+            }
+        } else if meta.is_file() {
+            total = total.saturating_add(meta.len());
+        }
+    }
+    total
+}
+
 /// Refuses a step before it starts when `path`'s filesystem has under
 /// `need` bytes free, so a full disk is named as such instead of failing
 /// deep inside an installer.
@@ -278,6 +307,20 @@ mod tests {
         let msg = e.to_string();
         assert!(matches!(e, Error::DiskSpace { .. }), "{msg}");
         assert!(msg.contains("setup python") && msg.contains("GiB are free") && msg.contains("free space"), "{msg}");
+    }
+
+    #[test]
+    fn tree_bytes_counts_files_once_and_does_not_follow_links() {
+        let d = temp("tree");
+        fs::create_dir_all(d.join("a/b")).unwrap();
+        fs::write(d.join("a/x"), [0u8; 10]).unwrap();
+        fs::write(d.join("a/b/y"), [0u8; 32]).unwrap();
+        // a link back to the top would loop, and one to a file would count it twice
+        std::os::unix::fs::symlink(&d, d.join("a/b/up")).unwrap();
+        std::os::unix::fs::symlink(d.join("a/x"), d.join("x-again")).unwrap();
+        assert_eq!(tree_bytes(&d), 42);
+        assert_eq!(tree_bytes(&d.join("a/x")), 10, "a file is its own tree");
+        fs::remove_dir_all(&d).unwrap();
     }
 
     #[test]

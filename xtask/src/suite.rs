@@ -169,8 +169,37 @@ pub fn test(ws: &Workspace, args: &TestArgs) -> Result<()> {
     }
 }
 
-/// `cargo test --workspace` with `ORT_DYLIB_PATH` set to the cached library.
+/// What a clean `cargo test --workspace` writes into `target/debug`, with
+/// room to spare: 2.1 GiB for its 43 test executables on the project's 2-core
+/// machine under the workspace's dev profile (line tables only, dependencies
+/// without debuginfo; with full debuginfo it was 8.5 GiB).
+pub const RUST_TESTS_NEED_BYTES: u64 = 3 << 30;
+
+/// The free disk `rust tests` still needs given what `target/debug` already
+/// holds: a warm build needs little, a clean one all of
+/// [`RUST_TESTS_NEED_BYTES`].
+///
+/// ```
+/// use xtask::suite::{rust_tests_need, RUST_TESTS_NEED_BYTES};
+/// assert_eq!(rust_tests_need(0), RUST_TESTS_NEED_BYTES);
+/// assert_eq!(rust_tests_need(u64::MAX), 0);
+/// ```
+pub fn rust_tests_need(built_bytes: u64) -> u64 {
+    RUST_TESTS_NEED_BYTES.saturating_sub(built_bytes)
+}
+
+/// `cargo test --workspace` with `ORT_DYLIB_PATH` set to the cached library,
+/// once the target folder's filesystem has room for the build: on a full disk
+/// the linker dies with SIGBUS deep in the build, which names nothing.
 fn rust_tests(ws: &Workspace) -> Result<Option<String>> {
+    let built = setup::tree_bytes(&ws.target().join("debug"));
+    setup::ensure_free(
+        "rust tests",
+        ws.target(),
+        rust_tests_need(built),
+        "a clean build of the workspace's tests writes there; free space on that filesystem \
+         (old clones, `target/`, `models/runs/`) and rerun",
+    )?;
     cmd::run(
         "rust tests",
         cmd::cargo().current_dir(ws.root()).env("ORT_DYLIB_PATH", ws.ort_lib()).args(["test", "--workspace"]),
