@@ -170,10 +170,11 @@ pub fn test(ws: &Workspace, args: &TestArgs) -> Result<()> {
 }
 
 /// What a clean `cargo test --workspace` writes into `target/debug`, with
-/// room to spare: 2.1 GiB for its 43 test executables on the project's 2-core
-/// machine under the workspace's dev profile (line tables only, dependencies
-/// without debuginfo; with full debuginfo it was 8.5 GiB).
-pub const RUST_TESTS_NEED_BYTES: u64 = 3 << 30;
+/// room to spare: 3.3 to 3.4 GiB on the project's 2-core machine under the
+/// workspace's dev profile (line tables only, dependencies without
+/// debuginfo), of which 2.1 GiB are its 43 test executables and the rest
+/// incremental state; with full debuginfo target/debug grew to 8.5 GiB.
+pub const RUST_TESTS_NEED_BYTES: u64 = 4 << 30;
 
 /// The free disk `rust tests` still needs given what `target/debug` already
 /// holds: a warm build needs little, a clean one all of
