@@ -172,8 +172,9 @@ pub fn test(ws: &Workspace, args: &TestArgs) -> Result<()> {
 /// What a clean `cargo test --workspace` writes into `target/debug`, with
 /// room to spare: 3.3 to 3.4 GiB on the project's 2-core machine under the
 /// workspace's dev profile (line tables only, dependencies without
-/// debuginfo), of which 2.1 GiB are its 43 test executables and the rest
-/// incremental state; with full debuginfo target/debug grew to 8.5 GiB.
+/// debuginfo), 2.0 GiB of it built code in `deps/` and 1.3 GiB incremental
+/// state (building the 43 test executables alone, `--no-run`, left 2.1 GiB);
+/// with full debuginfo target/debug grew to 8.5 GiB.
 pub const RUST_TESTS_NEED_BYTES: u64 = 4 << 30;
 
 /// The free disk `rust tests` still needs given what `target/debug` already
