@@ -83,10 +83,14 @@ pub enum SimError {
 /// returns from a vehicle's radar-facing skin only (`docs/simulator.md`,
 /// "Checked against physics").
 ///
+/// Version 3: the radar's antenna pattern acts on its dB image, so a return
+/// spreads in azimuth with its strength, the CTS350-X's 1.8° half-power
+/// beamwidth read at 0.5 dB a grey level (`sim::radar::beam_level`).
+///
 /// ```
-/// assert!(ecofusion_drivers::sim::MODEL_VERSION >= 2);
+/// assert!(ecofusion_drivers::sim::MODEL_VERSION >= 3);
 /// ```
-pub const MODEL_VERSION: u32 = 2;
+pub const MODEL_VERSION: u32 = 3;
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
     move |source| SimError::Io { path: path.to_owned(), source }

@@ -126,6 +126,54 @@ fn range_gain(r: f64) -> f32 {
     (25.0 / r.max(1.0)).powf(0.5).clamp(0.45, 1.6) as f32
 }
 
+/// Grey levels per dB: the CTS350-X's 8-bit FFT data is a fixed-point dB
+/// value with one fractional bit (0.5 dB a level, Navtech's IASDK `FFT_8bit`),
+/// which is what RADIATE's images hold.
+pub const GREY_PER_DB: f64 = 2.0;
+/// The CTS350-X's horizontal beamwidth (half power, Navtech's datasheet): 1.8°.
+pub const BEAMWIDTH_DEG: f64 = 1.8;
+/// Range spread of a return, bins (one σ).
+const RANGE_SIGMA_BINS: f64 = 0.9;
+
+/// First null of the main lobe, in half-power beamwidths off the bearing: 1.13
+/// for a uniformly lit aperture (first null at λ/D, half-power width
+/// 0.886·λ/D), a little more for the tapered apertures radar antennas use.
+const FIRST_NULL_BEAMWIDTHS: f64 = 1.2;
+
+/// Grey level a return of peak level `amp` leaves `offset_bins` azimuth bins
+/// off its bearing. The image is in dB, so the antenna pattern subtracts: a
+/// Gaussian main lobe with the half-power width [`BEAMWIDTH_DEG`] falls
+/// 12.04·(θ/θ₃)² dB (3 dB at θ₃/2), out to its first null at
+/// [`FIRST_NULL_BEAMWIDTHS`]·θ₃ (17 dB down); side lobes are left out, their
+/// level not being in the public datasheet. A strong return therefore spreads
+/// over about ±2.2° of azimuth, a weak one less, as the arcs in RADIATE's
+/// frames do; until world model 3 the pattern multiplied the grey level,
+/// which kept a return within about ±0.8° whatever its strength.
+///
+/// ```
+/// use ecofusion_drivers::sim::radar::beam_level;
+/// // Half the beamwidth off the bearing: 3 dB (6 grey levels) down.
+/// assert!((beam_level(100.0, 1.0) - 94.0).abs() < 0.1);
+/// // Past the first null (2.4 bins): nothing.
+/// assert_eq!(beam_level(200.0, 2.5), 0.0);
+/// assert_eq!(beam_level(10.0, 2.0), 0.0);
+/// ```
+pub fn beam_level(amp: f32, offset_bins: f64) -> f32 {
+    let theta3_bins = BEAMWIDTH_DEG / (360.0 / AZIMUTHS as f64);
+    let x = offset_bins / theta3_bins;
+    if x.abs() > FIRST_NULL_BEAMWIDTHS {
+        return 0.0;
+    }
+    let drop_db = 10.0 * std::f64::consts::LOG10_E * 4.0 * std::f64::consts::LN_2 * x * x;
+    (amp as f64 - GREY_PER_DB * drop_db).max(0.0) as f32
+}
+
+/// Azimuth bins either side of its bearing a return can reach: the main
+/// lobe's first null.
+fn beam_reach_bins() -> i64 {
+    (FIRST_NULL_BEAMWIDTHS * BEAMWIDTH_DEG / (360.0 / AZIMUTHS as f64)).ceil() as i64 + 1
+}
+
 struct PolarToCart {
     /// Per cartesian pixel: azimuth (fractional bins) and range (fractional bins), or negative range outside.
     map: Vec<(f32, f32)>,
@@ -175,19 +223,17 @@ pub fn render_radar(world: &World, t: f64, parts: &[Part], fx: &RadarEffects, rn
             return;
         }
         let (a0, r0) = (fa.floor() as i64, fr.floor() as i64);
-        // Beam pattern: σ 0.55 azimuth bins (~1.8° beamwidth), 0.9 range bins.
-        for da in -2..=2i64 {
+        let reach = beam_reach_bins();
+        for da in -reach..=reach {
             for dr in -2..=2i64 {
                 let a = a0 + da;
                 let r = r0 + dr;
                 if r < 0 || r >= RANGE_BINS as i64 {
                     continue;
                 }
-                let ea = (a as f64 + 0.5 - fa) / 0.55;
-                let er = (r as f64 + 0.5 - fr) / 0.9;
-                let g = (-(ea * ea + er * er) / 2.0).exp() as f32;
+                let er = (r as f64 + 0.5 - fr) / RANGE_SIGMA_BINS;
+                let v = beam_level(amp * (-(er * er) / 2.0).exp() as f32, a as f64 + 0.5 - fa);
                 let q = a.rem_euclid(AZIMUTHS as i64) as usize * RANGE_BINS + r as usize;
-                let v = amp * g;
                 if v > polar[q] {
                     polar[q] = v;
                 }
