@@ -36,7 +36,7 @@
 //! // The simulator says the camera sees only 20 % of it: difficult.
 //! let seen = ObjectTruth {
 //!     id: 1, class_name: ObjectClass::Car, bev: BevBoxJson { position: car.position, rotation: 0.0 },
-//!     bbox: Some(gt[0].bbox), points: None, visible_fraction: 0.2, difficult: true,
+//!     bbox: Some(gt[0].bbox), visible_bbox: None, points: None, visible_fraction: 0.2, difficult: true,
 //! };
 //! assert!(camera_ground_truth(&[car], Some(&[seen]))[0].difficult);
 //! ```
@@ -244,6 +244,7 @@ mod tests {
                         class_name: s.class_name,
                         bev: BevBoxJson { position: [0.0; 4], rotation: 0.0 },
                         bbox: Some(s.bbox),
+                        visible_bbox: None,
                         points: None,
                         visible_fraction: s.visible_fraction,
                         difficult: false,

@@ -82,6 +82,12 @@ pub struct ObjectTruth {
     /// (`ecofusion_types::calib::bev_box_to_camera`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bbox: Option<[f32; 4]>,
+    /// Cameras only (simulator, world model 4 on): the axis-aligned extent
+    /// `[x1, y1, x2, y2]` of the pixels where this object is front-most, what
+    /// a detector that boxes what the camera shows would output. `bbox` is the
+    /// ground truth; this one measures how closely an image can reach it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub visible_bbox: Option<[f32; 4]>,
     /// Lidar only: points returned by the object.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub points: Option<u32>,

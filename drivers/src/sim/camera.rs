@@ -63,6 +63,29 @@ pub struct CameraFrame {
     pub pixels: Vec<(u32, u32)>,
 }
 
+/// Per actor: the extent `[x1, y1, x2, y2]` of the pixels of `frame` where it
+/// is front-most (pixel edges, so one pixel spans 1 x 1); all zeros for an
+/// actor with no such pixel.
+///
+/// ```
+/// # use ecofusion_drivers::sim::camera::{visible_extents, CameraFrame};
+/// let (w, h) = (672, 376);
+/// let mut ids = vec![0u32; w * h];
+/// ids[10 * w + 20] = 1;
+/// ids[12 * w + 25] = 1;
+/// let f = CameraFrame { rgb: vec![0; w * h * 3], ids, pixels: vec![(2, 2), (0, 0)] };
+/// assert_eq!(visible_extents(&f, 2), vec![[20.0, 10.0, 26.0, 13.0], [0.0; 4]]);
+/// ```
+pub fn visible_extents(frame: &CameraFrame, actors: usize) -> Vec<[f64; 4]> {
+    let mut ext = vec![[f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY]; actors];
+    for (p, &id) in frame.ids.iter().enumerate() {
+        let Some(e) = (id as usize).checked_sub(1).and_then(|i| ext.get_mut(i)) else { continue };
+        let (u, v) = ((p % W) as f64, (p / W) as f64);
+        *e = [e[0].min(u), e[1].min(v), e[2].max(u + 1.0), e[3].max(v + 1.0)];
+    }
+    ext.into_iter().map(|e| if e[0] <= e[2] { e } else { [0.0; 4] }).collect()
+}
+
 fn is_vehicle(c: ObjectClass) -> bool {
     matches!(c, ObjectClass::Car | ObjectClass::Van | ObjectClass::Truck | ObjectClass::Bus | ObjectClass::Motorbike)
 }

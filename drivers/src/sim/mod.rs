@@ -87,10 +87,17 @@ pub enum SimError {
 /// spreads in azimuth with its strength, the CTS350-X's 1.8° half-power
 /// beamwidth read at 0.5 dB a grey level (`sim::radar::beam_level`).
 ///
+/// Version 4: what the camera shows of an object fills its annotated box. A
+/// group of pedestrians is annotated with the footprint that bounds its
+/// members (it was a drawn 2.2 x 1.5 m box that placed them, about half of
+/// which the people covered); bicycles and motorbikes carry a handlebar as
+/// wide as their annotated width. Camera sensor truth records each object's
+/// visible pixel box (`visible_bbox`), the camera's own ceiling.
+///
 /// ```
-/// assert!(ecofusion_drivers::sim::MODEL_VERSION >= 3);
+/// assert!(ecofusion_drivers::sim::MODEL_VERSION >= 4);
 /// ```
-pub const MODEL_VERSION: u32 = 3;
+pub const MODEL_VERSION: u32 = 4;
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
     move |source| SimError::Io { path: path.to_owned(), source }
@@ -248,6 +255,7 @@ fn run_job(job: Job, cfg: &SimConfig, world: &World, rigs: &Rigs, dir: &Path) ->
             let f = camera::render_camera(rig, world, t, &parts, &cfg.degradation.camera, &mut rng);
             let path = dir.join(sensor.radiate_folder()).join(format!("{:06}.png", k + 1));
             write_png(&path, calib::CAMERA_WIDTH, calib::CAMERA_HEIGHT, 3, &f.rgb)?;
+            let extents = camera::visible_extents(&f, world.actors.len());
             let mut objects = Vec::new();
             for (i, a) in world.actors.iter().enumerate() {
                 let (visible, silhouette) = f.pixels[i];
@@ -270,6 +278,7 @@ fn run_job(job: Job, cfg: &SimConfig, world: &World, rigs: &Rigs, dir: &Path) ->
                     class_name: a.class,
                     bev: bev.into(),
                     bbox: Some(bbox),
+                    visible_bbox: Some(extents[i].map(|v| v as f32)),
                     points: None,
                     visible_fraction: frac,
                     difficult: radiate::camera_difficult(bbox, frac),
@@ -298,6 +307,7 @@ fn run_job(job: Job, cfg: &SimConfig, world: &World, rigs: &Rigs, dir: &Path) ->
                     class_name: a.class,
                     bev: bev_box(c, axis, size).into(),
                     bbox: None,
+                    visible_bbox: None,
                     points: Some(kept),
                     visible_fraction: frac,
                     difficult: radiate::lidar_difficult(kept, frac),
@@ -327,6 +337,7 @@ fn run_job(job: Job, cfg: &SimConfig, world: &World, rigs: &Rigs, dir: &Path) ->
                         class_name: a.class,
                         bev: bev.into(),
                         bbox: None,
+                        visible_bbox: None,
                         points: None,
                         visible_fraction: frac,
                         difficult: radiate::radar_difficult(pos, frac),

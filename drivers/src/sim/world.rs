@@ -394,8 +394,13 @@ fn actor_parts(class: ObjectClass, size: [f64; 2], color: [f32; 3], rng: &mut Rn
             let rider = CLOTHES[rng.below(CLOTHES.len())];
             let frame_top = if class == ObjectClass::Motorbike { 0.75 } else { 0.6 };
             let frame_w = if class == ObjectClass::Motorbike { hw * 0.6 } else { hw * 0.15 };
+            // The handlebar (with a motorbike's mirrors) spans the class width, as
+            // on a real bicycle or motorbike: the annotated footprint is what the
+            // camera sees from behind, not only the frame and the rider.
+            let bar_z = if class == ObjectClass::Motorbike { [0.66 * h, 0.72 * h] } else { [0.62 * h, 0.67 * h] };
             vec![
                 p([0.0, 0.0], [hl, frame_w], [0.0, frame_top], Surface::Metal, color),
+                p([hl * 0.55, 0.0], [0.04, hw], bar_z, Surface::Metal, [0.1, 0.1, 0.1]),
                 p([-hl * 0.15, 0.0], [0.2, hw * 0.7], [frame_top, h * 0.88], Surface::Person, rider),
                 p([-hl * 0.1, 0.0], [0.11, 0.11], [h * 0.88, h], Surface::Person, [0.15, 0.15, 0.15]),
             ]
@@ -413,6 +418,35 @@ fn actor_parts(class: ObjectClass, size: [f64; 2], color: [f32; 3], rng: &mut Rn
             parts
         }
     }
+}
+
+/// The footprint that bounds `parts` (length, width), with the parts moved so
+/// that it is centred on the actor's position.
+///
+/// ```
+/// # use ecofusion_drivers::sim::world::{tight_footprint, LocalPart, Surface};
+/// let part = |u: f64| LocalPart { offset: [u, 0.3], half: [0.1, 0.2], z: [0.0, 1.0], surface: Surface::Person, color: [0.5; 3] };
+/// let mut parts = vec![part(-0.5), part(1.5)];
+/// let size = tight_footprint(&mut parts);
+/// assert!((size[0] - 2.2).abs() < 1e-9 && (size[1] - 0.4).abs() < 1e-9);
+/// assert!((parts[0].offset[0] + 1.0).abs() < 1e-9 && parts[0].offset[1].abs() < 1e-9);
+/// ```
+pub fn tight_footprint(parts: &mut [LocalPart]) -> [f64; 2] {
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for q in parts.iter() {
+        for a in 0..2 {
+            lo[a] = lo[a].min(q.offset[a] - q.half[a]);
+            hi[a] = hi[a].max(q.offset[a] + q.half[a]);
+        }
+    }
+    if !(lo[0] <= hi[0] && lo[1] <= hi[1]) {
+        return [0.0, 0.0];
+    }
+    let mid = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0];
+    for q in parts.iter_mut() {
+        q.offset = [q.offset[0] - mid[0], q.offset[1] - mid[1]];
+    }
+    [hi[0] - lo[0], hi[1] - lo[1]]
 }
 
 fn class_color(class: ObjectClass, rng: &mut Rng64) -> [f32; 3] {
@@ -730,8 +764,11 @@ impl World {
                 if w.conflicts(&candidate, seconds) {
                     return false;
                 }
-                let parts = actor_parts(class, size, color, rng);
-                w.actors.push(Actor { id: next_id, parts, ..candidate });
+                let mut parts = actor_parts(class, size, color, rng);
+                // A group's annotation bounds its members, as an annotator boxes
+                // the people; the drawn footprint only placed them.
+                let size = if class == ObjectClass::GroupOfPedestrians { tight_footprint(&mut parts) } else { size };
+                w.actors.push(Actor { id: next_id, parts, size, ..candidate });
                 next_id += 1;
                 true
             };
