@@ -9,9 +9,16 @@ right-camera ground truth every stage uses (:mod:`ecofusion_models.groundtruth`)
 - **perfect camera**: the simulator's boxes of the synchronised right-camera frame (every
   object it renders, with its class, score 1). These are the pseudo-3D projections of each
   object's annotation at the camera's capture instant, the ground truth's own boxes, so
-  this ceiling measures the radar-to-camera synchronisation, not whether an image can
-  reach the boxes (a camera detector that boxes each object's visible pixels scores less:
-  ``docs/ground-truth.md``). Simulated sequences only (real RADIATE has no rendered boxes).
+  this ceiling measures only the radar-to-camera synchronisation.
+- **perfect camera pixels** (world model 4 on): the same objects boxed by the pixels where
+  each is front-most in the rendered image, score 1, or 0.5 for an object the camera's
+  truth marks difficult: what a camera detector that boxes exactly what the camera shows,
+  and is surest of what it sees well, would output. This is the camera's real ceiling; an object whose drawn
+  shape does not fill its annotated box lowers it (before world model 4, a group of
+  pedestrians' pixels overlapped its annotated box at a median IoU under 0.5). None where
+  the sequence's sensor truth has no pixel boxes.
+
+Simulated sequences only (real RADIATE has no rendered boxes).
 
 A ceiling well under 1 would mean the evaluation, not the detector, caps a branch (as the
 camera-frame ground truth once capped the BEV branches: ``docs/ground-truth.md``).
@@ -35,7 +42,7 @@ from . import dataset as ds
 from . import fusion, geometry, radiate
 from .evaluate import voc_map
 
-__all__ = ["perfect_bev", "perfect_camera", "ceilings", "main"]
+__all__ = ["perfect_bev", "perfect_camera", "perfect_camera_pixels", "ceilings", "main"]
 
 Dets = tuple[np.ndarray, np.ndarray, np.ndarray]
 
@@ -59,26 +66,51 @@ def perfect_camera(seq: radiate.Sequence, radar_index: int) -> Dets | None:
     return boxes, np.ones(len(rendered)), np.array([b.label for b in rendered], np.int64)
 
 
+def perfect_camera_pixels(seq: radiate.Sequence, radar_index: int) -> Dets | None:
+    """The rendered objects of the synchronised right-camera frame boxed by their visible pixels.
+
+    None without pixel boxes (real RADIATE, or sensor truth older than world model 4).
+    """
+    right = seq.sync(radar_index).get("camera_right")
+    rendered = None if right is None else seq.camera_boxes("camera_right", right.index)
+    if rendered is None or any(b.visible_bbox is None for b in rendered):
+        return None
+    boxes = np.array([b.visible_bbox for b in rendered], np.float64).reshape(-1, 4)
+    # Sure of what it sees well, unsure of the rest: a sliver of a far or hidden object
+    # (difficult, so its box is not counted) ranks after every counted one.
+    scores = np.array([0.5 if b.difficult else 1.0 for b in rendered])
+    return boxes, scores, np.array([b.label for b in rendered], np.int64)
+
+
 def ceilings(seq_dirs: list[Path], max_frames: int = 0) -> dict:
-    """Per scene kind (and ``all``): ``{"perfect_bev", "perfect_camera", "frames", "counted_boxes"}``."""
+    """Per scene kind (and ``all``): ``{"perfect_bev", "perfect_camera", "perfect_camera_pixels",
+    "perfect_camera_pixels_ap", "frames", "counted_boxes"}``; the two pixel entries are None
+    unless every frame has pixel boxes, and the ``_ap`` one holds the AP per class name."""
+    empty = (np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64))
     per: dict[str, dict[str, list]] = {}
     for d in seq_dirs:
         seq = radiate.Sequence(d)
-        acc = per.setdefault(seq.meta.scene, {"bev": [], "cam": [], "gt": []})
+        acc = per.setdefault(seq.meta.scene, {"bev": [], "cam": [], "pix": [], "gt": []})
         frames = seq.frames("radar")
         for f in frames[:max_frames] if max_frames else frames:
             t = ds.camera_target(seq, f.index)
             acc["gt"].append((t.boxes, t.labels, t.difficult))
             acc["bev"].append(perfect_bev(seq, f.index))
             cam = perfect_camera(seq, f.index)
-            acc["cam"].append(cam if cam is not None else (np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64)))
-    per["all"] = {k: [x for a in per.values() for x in a[k]] for k in ("bev", "cam", "gt")}
+            acc["cam"].append(cam if cam is not None else empty)
+            acc["pix"].append(perfect_camera_pixels(seq, f.index))
+    per["all"] = {k: [x for a in per.values() for x in a[k]] for k in ("bev", "cam", "pix", "gt")}
     out = {}
     for scene, a in per.items():
         bev = voc_map(a["bev"], a["gt"])
+        pix = None if any(p is None for p in a["pix"]) else voc_map(a["pix"], a["gt"])
         out[scene] = {
             "perfect_bev": bev["map"],
             "perfect_camera": voc_map(a["cam"], a["gt"])["map"],
+            "perfect_camera_pixels": None if pix is None else pix["map"],
+            "perfect_camera_pixels_ap": None
+            if pix is None
+            else {geometry.CLASS_NAMES[c - 1]: ap for c, ap in pix["ap"].items() if pix["n_gt"].get(c, 0) > 0},
             "frames": len(a["gt"]),
             "counted_boxes": int(sum(bev["n_gt"].values())),
         }

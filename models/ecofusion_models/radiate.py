@@ -363,6 +363,8 @@ class CameraBox:
     class_name: str
     bbox: tuple[float, float, float, float]
     difficult: bool
+    #: The extent of the pixels where the object is front-most (world model 4 on), else None.
+    visible_bbox: Optional[tuple[float, float, float, float]] = None
 
     @property
     def label(self) -> int:
@@ -544,7 +546,13 @@ class Sequence:
                 truth[(sensor, idx)] = objs
                 if sensor in ("camera_left", "camera_right"):
                     self._camera_boxes[(sensor, idx)] = [
-                        CameraBox(int(o["id"]), o["class_name"], tuple(float(v) for v in o["bbox"]), bool(o["difficult"]))
+                        CameraBox(
+                            int(o["id"]),
+                            o["class_name"],
+                            tuple(float(v) for v in o["bbox"]),
+                            bool(o["difficult"]),
+                            None if o.get("visible_bbox") is None else tuple(float(v) for v in o["visible_bbox"]),
+                        )
                         for o in objs
                         if o.get("bbox") is not None
                     ]

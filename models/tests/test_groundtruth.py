@@ -4,9 +4,9 @@ The shared vectors pin the rules; on simulated sequences of every scene kind
 the annotations themselves, taken as a perfect BEV detector (axis-aligned box,
 right class, score 1, projected as the service projects BEV branches), must
 score at least 0.95 mAP, and so must the simulator's rendered right-camera boxes taken as
-a perfect camera detector (:mod:`ecofusion_models.ceiling`): the annotations' projections
-at the camera's instant, so the synchronisation does not cap a branch. (Whether an image can
-reach those boxes is another matter: ``docs/ground-truth.md``.) A sequence
+a perfect camera detector (:mod:`ecofusion_models.ceiling`), and a camera detector that
+boxes each object's visible pixels must score at least 0.85: no BEV or camera branch is
+capped by the evaluation. A sequence
 without the simulator's sensor truth (real RADIATE) gets the projections alone.
 """
 
@@ -70,14 +70,26 @@ def scenes(tmp_path_factory, simulator) -> Path:
 
 
 def test_perfect_detectors_score_at_least_095_in_every_scene(scenes):
-    """The annotations as BEV detections, and their projections at the camera's instant as
-    camera detections: the synchronisation between radar and camera frames caps neither."""
+    """The annotations as BEV detections, and the simulator's rendered camera boxes as camera
+    detections: neither a BEV nor a camera branch is capped by the evaluation."""
     got = ceiling.ceilings(sorted(scenes.iterdir()))
     assert sorted(got) == sorted((*SCENES, "all"))
     for scene, c in got.items():
         assert c["counted_boxes"] > 0, f"{scene}: no counted ground truth"
         assert c["perfect_bev"] >= 0.95, f"{scene}: a perfect BEV detector scores {c['perfect_bev']:.3f} ({got})"
         assert c["perfect_camera"] >= 0.95, f"{scene}: a perfect camera detector scores {c['perfect_camera']:.3f} ({got})"
+
+
+def test_a_camera_that_boxes_what_it_shows_reaches_the_ground_truth(scenes):
+    """The camera's real ceiling: every rendered object boxed by its visible pixels. Before
+    world model 4 a group of pedestrians' annotated footprint was twice as wide as its
+    members, and this detector scored groups at AP 0.12."""
+    got = ceiling.ceilings(sorted(scenes.iterdir()))
+    for scene, c in got.items():
+        assert c["perfect_camera_pixels"] is not None, f"{scene}: no visible pixel boxes in the camera's sensor truth"
+        assert c["perfect_camera_pixels"] >= 0.85, f"{scene}: a camera detector boxing its pixels scores {c['perfect_camera_pixels']:.3f}"
+    for name, ap in got["all"]["perfect_camera_pixels_ap"].items():
+        assert ap >= 0.8, f"{name}: a camera detector boxing its pixels scores AP {ap:.3f} ({got['all']['perfect_camera_pixels_ap']})"
 
 
 def test_the_ceiling_command_reports_every_scene_of_the_split(scenes, capsys):
