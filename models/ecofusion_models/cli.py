@@ -207,6 +207,29 @@ def _rel(p: Path) -> str:
     return str(p.relative_to(REPO)) if p.is_relative_to(REPO) else p.name
 
 
+def train_command(args: argparse.Namespace) -> str:
+    """The ``train`` command line that made a pack, with every option that changes what it
+    trains (a budget, the workers, calibration, threads), as the manifest's provenance records it.
+
+    A budget override changes the number of steps a stage runs, so a command without it
+    would not reproduce the pack.
+
+    >>> ns = argparse.Namespace(profile="full", data=REPO / "target/data/full", out=REPO / "models/pack", budget_s=None,
+    ...                         camera_budget_s=2900.0, det_workers=None, calibrate_scores=False, threads=2)
+    >>> train_command(ns)
+    'python -m ecofusion_models.cli train --profile full --data target/data/full --out models/pack --camera-budget-s 2900 --threads 2'
+    """
+    parts = ["python -m ecofusion_models.cli train", f"--profile {args.profile}", f"--data {_rel(args.data)}", f"--out {_rel(args.out)}"]
+    for flag, value in (("--budget-s", args.budget_s), ("--camera-budget-s", args.camera_budget_s), ("--det-workers", args.det_workers)):
+        if value is not None:
+            parts.append(f"{flag} {value:g}")
+    if args.calibrate_scores:
+        parts.append("--calibrate-scores")
+    if args.threads is not None:
+        parts.append(f"--threads {args.threads}")
+    return " ".join(parts)
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     profile = PROFILES[args.profile]
     if args.budget_s is not None:
@@ -245,7 +268,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     provenance = {
         "dataset": f"{_rel(args.data)}: {n_seqs} {source} ({', '.join(f'{k} {len(v)}' for k, v in names.items())}); "
         f"frames train {len(splits['train'])}, val {len(splits['val'])}, test {len(splits['test'])}",
-        "command": f"python -m ecofusion_models.cli train --profile {profile.name} --data {_rel(args.data)} --out {_rel(args.out)}",
+        "command": train_command(args),
         "commit": git_commit(),
     }
     run_pipeline(splits, profile, work, args.out, fixture=lambda: fixture_from(test_dirs[0]), provenance=provenance)
@@ -275,8 +298,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    """CLI entry point."""
+def build_parser() -> argparse.ArgumentParser:
+    """The CLI's argument parser, every subcommand with its options."""
     ap = argparse.ArgumentParser(prog="python -m ecofusion_models.cli", description="EcoFusion training pipeline")
     sub = ap.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train, evaluate and export a model pack")
@@ -310,7 +333,12 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--split", default="test", help="meta.json set to score (default test)")
     r.add_argument("--threads", type=int, help="ONNX Runtime intra-op threads (default: the machine's cores, at most 2)")
     r.add_argument("--max-frames", type=int, default=0, help="only the first N radar frames of each sequence (0: all)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry point."""
+    args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     from .regate import RegateError
     from .rescore import RescoreError

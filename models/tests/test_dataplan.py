@@ -96,7 +96,7 @@ def test_doctests():
 
     from ecofusion_models import bands
 
-    for mod in (dataplan, bands):
+    for mod in (dataplan, bands, cli):
         res = doctest.testmod(mod)
         assert res.attempted > 0 and res.failed == 0, mod.__name__
 
@@ -183,3 +183,14 @@ def test_a_simulator_without_a_model_version_is_a_clear_error():
         dataplan.simulator_model_version(["false"])
     with pytest.raises(DataPlanError, match="cannot run the simulator"):
         dataplan.simulator_model_version(["/nonexistent/ecofusion-sim"])
+
+
+def test_train_command_records_the_overrides_that_change_a_pack():
+    """A pack trained with a budget override records it: the plain command would train
+    another number of steps and not reproduce the pack."""
+    ns = cli.build_parser().parse_args(["train", "--profile", "full", "--data", str(cli.REPO / "target/data/full"), "--out", str(cli.REPO / "models/pack")])
+    assert cli.train_command(ns) == "python -m ecofusion_models.cli train --profile full --data target/data/full --out models/pack"
+    ns = cli.build_parser().parse_args(
+        ["train", "--profile", "full", "--data", str(cli.REPO / "d"), "--out", str(cli.REPO / "p"), "--budget-s", "60", "--camera-budget-s", "2900", "--det-workers", "1", "--calibrate-scores"]
+    )
+    assert cli.train_command(ns).endswith(" --budget-s 60 --camera-budget-s 2900 --det-workers 1 --calibrate-scores")
