@@ -42,7 +42,8 @@ fn a_fully_visible_object_fills_its_annotated_camera_box() {
                     }
                     let (c, axis, size) = world.actor_box(i, t);
                     let bev = bev_box(c, axis, size);
-                    let Some(b) = calib::bev_box_to_camera(bev.position, bev.rotation, a.class.height_m() as f64, Camera::Right)
+                    let Some(b) =
+                        calib::bev_box_to_camera(bev.position, bev.rotation, a.class.height_m() as f64, Camera::Right)
                     else {
                         continue;
                     };
@@ -58,7 +59,9 @@ fn a_fully_visible_object_fills_its_annotated_camera_box() {
     for class in ObjectClass::ALL {
         let name = format!("{class:?}");
         let seen: Vec<&String> = by_class.keys().collect();
-        let Some(v) = by_class.get(&name).cloned() else { panic!("no fully visible {name} in the sample (seen: {seen:?})") };
+        let Some(v) = by_class.get(&name).cloned() else {
+            panic!("no fully visible {name} in the sample (seen: {seen:?})")
+        };
         let mut v = v;
         assert!(v.len() >= 8, "{name}: only {} fully visible boxes", v.len());
         v.sort_by(f64::total_cmp);
