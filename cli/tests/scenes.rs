@@ -14,20 +14,23 @@
 //! with a message when absent. Builds the drivers' binaries on demand.
 //!
 //! Ignored by default: it is the acceptance check of issue 5 and the reference
-//! packs so far fail it. The current one (retrained from scratch on the
-//! simulator's world model 2, 18 Dec 2026) raised the camera branches to mAP
-//! 0.375 / 0.392 (0.48 / 0.53 on the motorway, against radar's 0.58), but
-//! radar stays the best single-sensor branch in every scene kind
-//! (`docs/eval/report.md`), so its knowledge table maps no scene to a camera
-//! configuration. Measured on it (18 Dec 2026): camera-only share motorway 0.00
-//! (100 frames), fog 0.00 (101 frames); the test stops at "the motorway never
-//! chose a camera-only configuration". A full run with EfficientNet-Lite0
+//! packs so far fail it. The current one (world model 4, 24 Dec 2026) has a
+//! camera branch best by mAP on the clear motorway (camera_left 0.852 against
+//! radar's 0.570, `docs/eval/report.md`), but its knowledge table maps the
+//! motorway to `radar_lidar`, lowest there by fusion loss (the cameras' many
+//! low-scored boxes and their true positives' scores weigh in the loss, not in
+//! mAP: `models/README.md`, "The committed pack"), and fog to `radar +
+//! camera_right`. Measured on it (24 Dec 2026, release build): camera-only
+//! share motorway 0.00 (101 frames), fog 0.00 (100 frames); the test stops at
+//! "the motorway never chose a camera-only configuration". The previous pack
+//! (world model 2, 18 Dec 2026) had radar best in every scene kind and failed
+//! the same way: motorway 0.00 (100 frames), fog 0.00 (101). A full run with EfficientNet-Lite0
 //! cameras (23 Dec 2026, not committed: `models/README.md`, "A pretrained
 //! camera backbone") put a camera first by mAP on the motorway (0.64 against
 //! radar's 0.57), but its knowledge table still maps the motorway to
 //! `radar_lidar`, lowest by fusion loss: motorway 0.00 (100 frames), fog
 //! 0.00 (101). The packs before it failed the same
-//! way: the previous one (world model 1, cameras 0.35 / 0.36) measured motorway
+//! way: the one before them (world model 1, cameras 0.35 / 0.36) measured motorway
 //! 0.00 (100 frames), fog 0.00 (98); the one before it (cameras 0.17 / 0.13)
 //! measured motorway 0.00 (88 frames), fog 0.00 (100); the one before that was not
 //! run (cameras at 0.04 to 0.06); the one before that mapped the motorway to
@@ -133,7 +136,7 @@ fn camera_only(branches: BranchSet) -> bool {
 }
 
 #[test]
-#[ignore = "radar is the reference pack's best single-sensor branch in every scene kind (motorway cameras 0.53 against radar 0.58, eval 18 Dec 2026), so no scene prefers a camera; see the module docs"]
+#[ignore = "the reference pack's knowledge table maps the motorway to radar_lidar, lowest there by fusion loss though a camera leads by mAP (0.852 against 0.570, eval 24 Dec 2026), so the motorway chooses no camera-only configuration; see the module docs"]
 fn fog_avoids_cameras_and_gating_follows_the_scene() {
     let Some(pack) = pack() else {
         eprintln!("scenes: SKIPPED: no reference pack (models/pack or $ECOFUSION_SCENE_PACK)");
