@@ -29,6 +29,9 @@ pub const TABLE2_LAMBDAS: [f64; 3] = [0.0, 0.01, 0.05];
 pub const TABLE3_LAMBDAS: [f64; 3] = [0.0, 0.01, 0.1];
 /// λ_E of Figure 4's sweep.
 pub const SWEEP_LAMBDAS: [f64; 12] = [0.0, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0];
+/// Radar frames each side over which [`Bar::expected_oracle_map`] averages a frame's
+/// true losses: ±4 at RADIATE's 4 Hz is ±1 s, short enough to stay in one context.
+pub const EXPECTED_LOSS_WINDOW: usize = 4;
 /// The gates of Table 3 and Figure 4.
 pub const GATES: [GateKind; 4] = [GateKind::Knowledge, GateKind::Deep, GateKind::Attention, GateKind::LossBased];
 /// Cycle deadline, ms (docs/design.md §5).
@@ -70,7 +73,7 @@ pub struct Point {
 }
 
 /// Whether the issue's bar is met.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Bar {
     /// EcoFusion attention λ_E 0.01 mAP.
     pub ecofusion_map: Option<f64>,
@@ -92,6 +95,16 @@ pub struct Bar {
     pub oracle_map: Option<f64>,
     /// The oracle's energy / late-fusion energy.
     pub oracle_energy_ratio: f64,
+    /// The loss-based gate at λ_E 0.01 on each frame's expected losses (true losses
+    /// averaged over ±[`EXPECTED_LOSS_WINDOW`] frames of its sequence,
+    /// [`tables::expected_losses`]): what a gate that knew each context's expected loss
+    /// perfectly reaches, the ceiling of a deployable gate. `null` in reports made
+    /// before it was measured.
+    #[serde(default)]
+    pub expected_oracle_map: Option<f64>,
+    /// Its energy / late-fusion energy.
+    #[serde(default)]
+    pub expected_oracle_energy_ratio: f64,
     /// The least the attention gate can spend / late-fusion energy: its
     /// input stems (run before it decides) plus the cheapest configuration.
     pub attention_floor_energy_ratio: f64,
@@ -448,6 +461,12 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
         .find(|r| r.gate.as_deref() == Some(GateKind::LossBased.name()) && r.lambda_e == Some(0.01))
         .map(|r| r.metrics.clone())
         .ok_or_else(|| EvalError::Data("no loss-based row at λ_E 0.01".into()))?;
+    let expected = tables::evaluate_expected_oracle(
+        setup,
+        &all,
+        EXPECTED_LOSS_WINDOW,
+        OptimizeParams { gamma, lambda_e: ecofusion_service::defaults::LAMBDA_E },
+    );
     let (early, late_r) = (&by_name("early fusion")?, &by_name("late fusion")?);
     let overall = t4.iter().find(|r| r.scene == "overall").map(|r| r.savings_pct).unwrap_or(0.0);
     let ge = |a: Option<f64>, b: Option<f64>| matches!((a, b), (Some(a), Some(b)) if a >= b);
@@ -464,6 +483,12 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
         oracle_map: oracle.map,
         oracle_energy_ratio: if late_r.energy_px2_j > 0.0 {
             oracle.energy_px2_j / late_r.energy_px2_j
+        } else {
+            f64::NAN
+        },
+        expected_oracle_map: expected.map,
+        expected_oracle_energy_ratio: if late_r.energy_px2_j > 0.0 {
+            expected.energy_px2_j / late_r.energy_px2_j
         } else {
             f64::NAN
         },
@@ -704,6 +729,46 @@ fn rows_md(s: &mut String, rows: &[Row]) {
     }
 }
 
+/// The closing note's first point: what the per-frame oracle and the expected-loss
+/// oracle reach, and so where the gap to the bar is.
+///
+/// ```
+/// # use ecofusion_eval::report::{gap_sentence, Bar};
+/// let mut b = Bar { early_map: Some(0.5), late_map: Some(0.75), oracle_map: Some(0.80), oracle_energy_ratio: 0.42,
+///                   expected_oracle_map: Some(0.74), expected_oracle_energy_ratio: 0.43, ..Bar::default() };
+/// assert!(gap_sentence(&b).contains("not in the learned gate"));
+/// b.expected_oracle_map = Some(0.76);
+/// assert!(gap_sentence(&b).contains("the learned gate's loss prediction"));
+/// b.oracle_map = Some(0.70);
+/// assert!(gap_sentence(&b).contains("in the detectors themselves"));
+/// ```
+pub fn gap_sentence(b: &Bar) -> String {
+    let meets = |map: Option<f64>, ratio: f64| ge_opt(map, b.early_map) && ge_opt(map, b.late_map) && ratio <= 0.45;
+    let oracle = format!(
+        "The loss-based gate (true losses, an oracle only evaluation can run) at λ_E 0.01 reaches mAP {} at {:.1}% of late fusion's energy",
+        f(b.oracle_map, 4),
+        100.0 * b.oracle_energy_ratio
+    );
+    let expected = format!(
+        "on each frame's expected losses (true losses averaged over ±{EXPECTED_LOSS_WINDOW} radar frames of its sequence: what a gate that knew each context's expected loss perfectly would choose) mAP {} at {:.1}%; neither counts the stems a learned gate runs before it decides",
+        f(b.expected_oracle_map, 4),
+        100.0 * b.expected_oracle_energy_ratio
+    );
+    if !meets(b.oracle_map, b.oracle_energy_ratio) {
+        format!(
+            "{oracle}; {expected}. Even a perfect gate misses the bar with these branches, so the gap is in the detectors themselves: longer training of the branches (more frames, more epochs) so that cheap configurations are accurate enough to be chosen."
+        )
+    } else if b.expected_oracle_map.is_some() && !meets(b.expected_oracle_map, b.expected_oracle_energy_ratio) {
+        format!(
+            "{oracle}, but it knows which objects each branch happened to find in each frame, which no gate sees; {expected}, short of the bar. So the gap is not in the learned gate: the fusion loss that the gates predict ranks the configurations of a context otherwise than the mAP the bar measures, and closing it needs branches whose loss agrees with their mAP, or gate targets that do."
+        )
+    } else {
+        format!(
+            "{oracle}; {expected}. A gate that predicts each context's loss meets the accuracy and energy bar with these branches, so the gap is the learned gate's loss prediction: more training data or frames per scene for the gates, or a gate trained longer."
+        )
+    }
+}
+
 fn ge_opt(a: Option<f64>, b: Option<f64>) -> bool {
     matches!((a, b), (Some(a), Some(b)) if a >= b)
 }
@@ -786,17 +851,7 @@ pub fn markdown(r: &Report) -> String {
         |name: &str| r.table2.iter().find(|x| x.name == name).map(|x| x.metrics.energy_px2_j).unwrap_or(f64::NAN);
     if !(b.map_met && b.energy_met && b.gating_met) {
         let _ = writeln!(s, "### Closing note: where the gap is\n");
-        let _ = writeln!(
-            s,
-            "- The loss-based gate (true losses, an oracle only evaluation can run) at λ_E 0.01 reaches mAP {} at {:.1}% of late fusion's energy. {}",
-            f(b.oracle_map, 4),
-            100.0 * b.oracle_energy_ratio,
-            if ge_opt(b.oracle_map, b.early_map) && ge_opt(b.oracle_map, b.late_map) && b.oracle_energy_ratio <= 0.45 {
-                "A perfect gate meets the accuracy and energy bar with these branches, so the gap is the learned gate's loss prediction: more training data or frames per scene for the gates, or a gate trained longer."
-            } else {
-                "Even a perfect gate misses the bar with these branches, so the gap is in the detectors themselves: longer training of the branches (more frames, more epochs) so that cheap configurations are accurate enough to be chosen."
-            }
-        );
+        let _ = writeln!(s, "- {}", gap_sentence(b));
         if !b.energy_met && b.attention_floor_energy_ratio > 0.45 {
             let _ = writeln!(
                 s,

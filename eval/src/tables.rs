@@ -148,12 +148,28 @@ fn latency_of(c: &CostModel, stems: &[StemRun], branches: BranchSet) -> f64 {
 
 /// Decides one cycle of `setting` on `frame` with `gated` sensors, as the service does.
 pub fn decide(setup: &EvalSetup, frame: &FrameRecord, setting: Setting, gated: SensorSet) -> CycleResult {
+    match setting {
+        Setting::Fixed(_) => decide_with(setup, frame, setting, None, gated),
+        Setting::Gate(g, _) => decide_with(setup, frame, setting, Some(&frame.losses(g, gated)), gated),
+    }
+}
+
+/// [`decide`] with the gate's predicted losses given (`losses`, by index in Φ) instead
+/// of read from the frame: how [`evaluate_expected_oracle`] decides on expected losses.
+/// `losses` is ignored for a fixed configuration.
+fn decide_with(
+    setup: &EvalSetup,
+    frame: &FrameRecord,
+    setting: Setting,
+    losses: Option<&[f32]>,
+    gated: SensorSet,
+) -> CycleResult {
     let n = setup.configurations.len();
     let available = frame.available.iter().filter(|s| !gated.contains(*s)).collect::<SensorSet>();
     let (chosen, wanted, mut stems, gate) = match setting {
         Setting::Fixed(c) => (Some(c), setup.configurations[c].sensors(), Vec::new(), None),
         Setting::Gate(g, params) => {
-            let losses = frame.losses(g, gated);
+            let losses = losses.unwrap_or(&[]);
             // A learned gate first runs every available stem (its inputs).
             let done: Vec<StemRun> = match g {
                 GateKind::Deep => setup.gate_stems[0].iter().copied().filter(|r| available.contains(r.1)).collect(),
@@ -167,7 +183,7 @@ pub fn decide(setup: &EvalSetup, frame: &FrameRecord, setting: Setting, gated: S
             let energy: Vec<f64> = setup.configurations.iter().map(|&c| setup.px2.energy_j(c)).collect();
             let spent = latency_of(&setup.px2, &done, BranchSet::EMPTY);
             let problem = Problem {
-                losses: &losses,
+                losses,
                 energy_j: &energy,
                 latency_ms: &latency,
                 configurations: &setup.configurations,
@@ -224,6 +240,67 @@ pub struct Metrics {
 /// Evaluates `setting` over `frames` (no clock gating).
 pub fn evaluate(setup: &EvalSetup, frames: &[&FrameRecord], setting: Setting) -> Metrics {
     let results: Vec<CycleResult> = frames.iter().map(|f| decide(setup, f, setting, SensorSet::EMPTY)).collect();
+    metrics(setup, frames, &results)
+}
+
+/// Each frame's *expected* loss of every configuration: its true loss averaged over
+/// the frames at most `k` places before and after it in the same sequence (by radar
+/// time; fewer at a sequence's ends). `k` 0 gives the true losses.
+///
+/// A frame's true loss is one draw of what a configuration scores in its context
+/// (which objects each branch happened to find). A gate sees the context, not the
+/// draw, so the loss-based gate on these losses is what a gate that predicted each
+/// context's expected loss perfectly would reach: the ceiling of any deployable gate,
+/// where the loss-based gate on the true losses (the per-frame oracle) is not.
+///
+/// ```
+/// # use ecofusion_eval::tables::{expected_losses, FrameRecord};
+/// # use ecofusion_types::{SceneKind, SensorSet};
+/// let frame = |seq: &str, t: u64, loss: f32| FrameRecord {
+///     sequence: seq.into(), scene: SceneKind::Fog, time_ns: t, available: SensorSet::EMPTY,
+///     ground_truth: vec![], knowledge: vec![], learned: Default::default(), fused: vec![vec![]],
+///     true_loss: vec![loss], empty_loss: 3.0,
+/// };
+/// let frames = [frame("a", 0, 0.0), frame("a", 1, 3.0), frame("a", 2, 6.0), frame("b", 0, 9.0)];
+/// let refs: Vec<&FrameRecord> = frames.iter().collect();
+/// assert_eq!(expected_losses(&refs, 1), vec![vec![1.5], vec![3.0], vec![4.5], vec![9.0]]);
+/// ```
+pub fn expected_losses(frames: &[&FrameRecord], k: usize) -> Vec<Vec<f32>> {
+    let mut by_seq: BTreeMap<&str, Vec<usize>> = BTreeMap::new();
+    for (i, f) in frames.iter().enumerate() {
+        by_seq.entry(f.sequence.as_str()).or_default().push(i);
+    }
+    let mut out: Vec<Vec<f32>> = frames.iter().map(|f| f.true_loss.clone()).collect();
+    for idx in by_seq.values_mut() {
+        idx.sort_by_key(|&i| frames[i].time_ns);
+        for (pos, &i) in idx.iter().enumerate() {
+            let window = &idx[pos.saturating_sub(k)..(pos + k + 1).min(idx.len())];
+            let n = frames[i].true_loss.len();
+            out[i] = (0..n)
+                .map(|c| {
+                    let vals: Vec<f64> =
+                        window.iter().filter_map(|&j| frames[j].true_loss.get(c).map(|&v| v as f64)).collect();
+                    (vals.iter().sum::<f64>() / vals.len().max(1) as f64) as f32
+                })
+                .collect();
+        }
+    }
+    out
+}
+
+/// The loss-based gate with `params` on each frame's expected losses over ±`k` frames
+/// ([`expected_losses`]): the best a gate that sees only the context can do with these
+/// branches. Scored on the true detections and losses, no clock gating.
+pub fn evaluate_expected_oracle(
+    setup: &EvalSetup,
+    frames: &[&FrameRecord],
+    k: usize,
+    params: OptimizeParams,
+) -> Metrics {
+    let expected = expected_losses(frames, k);
+    let setting = Setting::Gate(GateKind::LossBased, params);
+    let results: Vec<CycleResult> =
+        frames.iter().zip(&expected).map(|(f, l)| decide_with(setup, f, setting, Some(l), SensorSet::EMPTY)).collect();
     metrics(setup, frames, &results)
 }
 

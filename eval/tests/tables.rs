@@ -254,6 +254,8 @@ fn tables_have_the_papers_rows_and_stable_keys() {
             "ecofusion_map",
             "energy_met",
             "energy_ratio",
+            "expected_oracle_energy_ratio",
+            "expected_oracle_map",
             "gating_met",
             "gating_savings_pct",
             "late_map",
@@ -339,6 +341,37 @@ fn decisions_and_detections_are_the_services() {
 }
 
 /// The report committed under `docs/eval/`, typed and as raw JSON.
+/// The expected-loss oracle decides on each frame's losses averaged over its
+/// sequence's neighbours: with no neighbours it is the loss-based gate, and with them
+/// one frame's lucky draw no longer decides.
+#[test]
+fn the_expected_loss_oracle_decides_on_the_context_not_the_draw() {
+    let s = setup();
+    let cr = idx(&s, BranchSet::EMPTY.with(Branch::CameraRight));
+    let late = idx(&s, late_fusion());
+    let params = OptimizeParams { gamma: 0.5, lambda_e: 0.0 };
+    let mut frames: Vec<FrameRecord> = (0..2).map(|k| frame(&s, "a", SceneKind::City, k * 250_000_000, late)).collect();
+    // The second frame's draw: the right camera found nothing, late fusion did well.
+    frames[1].true_loss[cr] = 3.0;
+    frames[1].true_loss[late] = 0.2;
+    let all: Vec<&FrameRecord> = frames.iter().collect();
+
+    let lb = tables::evaluate(&s, &all, Setting::Gate(GateKind::LossBased, params));
+    assert_eq!(tables::evaluate_expected_oracle(&s, &all, 0, params), lb);
+    assert_eq!(lb.chosen.get("camera_right"), Some(&1), "{:?}", lb.chosen);
+
+    // Over ±1 frame: camera_right (0.1 + 3.0) / 2 = 1.55, late fusion (0.5 + 0.2) / 2 = 0.35.
+    let m = tables::evaluate_expected_oracle(&s, &all, 1, params);
+    assert_eq!(m.chosen.get(&s.configurations[late].to_string()), Some(&2), "{:?}", m.chosen);
+    // Scored on the true losses of what it chose, not the averages.
+    assert!((m.avg_loss - (0.5 + 0.2) / 2.0).abs() < 1e-6, "{}", m.avg_loss);
+
+    // Another sequence's frames never enter the average.
+    frames[1].sequence = "b".into();
+    let all: Vec<&FrameRecord> = frames.iter().collect();
+    assert_eq!(tables::expected_losses(&all, 1)[0][cr], 0.1);
+}
+
 fn committed_report() -> (ecofusion_eval::Report, serde_json::Value) {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/eval/report.json");
     let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
