@@ -209,18 +209,26 @@ def _rel(p: Path) -> str:
 
 def train_command(args: argparse.Namespace) -> str:
     """The ``train`` command line that made a pack, with every option that changes what it
-    trains (a budget, the workers, calibration, threads), as the manifest's provenance records it.
+    trains (a budget or a fixed step count, the workers, calibration, threads), as the manifest's
+    provenance records it.
 
     A budget override changes the number of steps a stage runs, so a command without it
     would not reproduce the pack.
 
     >>> ns = argparse.Namespace(profile="full", data=REPO / "target/data/full", out=REPO / "models/pack", budget_s=None,
-    ...                         camera_budget_s=2900.0, det_workers=None, calibrate_scores=False, threads=2)
+    ...                         camera_budget_s=2900.0, det_steps=None, camera_steps=None, det_workers=None,
+    ...                         calibrate_scores=False, threads=2)
     >>> train_command(ns)
     'python -m ecofusion_models.cli train --profile full --data target/data/full --out models/pack --camera-budget-s 2900 --threads 2'
     """
     parts = ["python -m ecofusion_models.cli train", f"--profile {args.profile}", f"--data {_rel(args.data)}", f"--out {_rel(args.out)}"]
-    for flag, value in (("--budget-s", args.budget_s), ("--camera-budget-s", args.camera_budget_s), ("--det-workers", args.det_workers)):
+    for flag, value in (
+        ("--budget-s", args.budget_s),
+        ("--camera-budget-s", args.camera_budget_s),
+        ("--det-steps", args.det_steps),
+        ("--camera-steps", args.camera_steps),
+        ("--det-workers", args.det_workers),
+    ):
         if value is not None:
             parts.append(f"{flag} {value:g}")
     if args.calibrate_scores:
@@ -236,6 +244,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         profile = replace(profile, det_budget_s=args.budget_s)
     if args.camera_budget_s is not None:
         profile = replace(profile, camera_budget_s=args.camera_budget_s)
+    for flag, value, field_name in (("--det-steps", args.det_steps, "det_steps"), ("--camera-steps", args.camera_steps, "camera_steps")):
+        if value is not None:
+            if value < 1:
+                raise TrainError(f"{flag} {value}: must be at least 1")
+            profile = replace(profile, **{field_name: value})
+    if profile.camera_steps and profile.camera_budget_s <= 0:
+        raise TrainError("--camera-steps: this run has no camera stage (its camera budget is 0)")
     if args.det_workers is not None:
         if args.det_workers < 1:
             raise TrainError(f"--det-workers {args.det_workers}: must be at least 1")
@@ -310,6 +325,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--threads", type=int, help="torch threads (default: 2, or 1 when the machine is busy)")
     t.add_argument("--budget-s", type=float, help="override the profile's detector training budget, seconds")
     t.add_argument("--camera-budget-s", type=float, help="override the profile's camera stage budget, seconds (0 leaves the stage out)")
+    t.add_argument("--det-steps", type=int, help="train the det stage for exactly this many steps instead of fixing them from the step rate and --budget-s")
+    t.add_argument("--camera-steps", type=int, help="train the camera stage for exactly this many steps instead of fixing them from the step rate and --camera-budget-s")
     t.add_argument("--det-workers", type=int, help="override the profile's data-parallel detector processes (each takes its own batch)")
     t.add_argument("--calibrate-scores", action="store_true", help="fit each branch's score map on the validation frames (see ecofusion_models.calibration)")
     pr = sub.add_parser("prepare", help="simulate and cache the profile's data plan only (train does it too)")

@@ -32,6 +32,11 @@ class Profile:
     det_budget_s: float = 60.0
     det_max_steps: int = 100_000
     det_min_steps: int = 10
+    #: A fixed step count for the ``det`` / ``camera`` stage instead of one fixed from the
+    #: measured step rate and the budget (0): a pack's schedules then do not depend on the
+    #: machine's speed on the day (``cli train --det-steps / --camera-steps``).
+    det_steps: int = 0
+    camera_steps: int = 0
     batch: int = 4
     #: The ``camera`` stage after ``det`` (:func:`ecofusion_models.train.detector_stages`):
     #: the camera-frame branches alone on the frozen stems; 0 leaves it out.

@@ -218,15 +218,26 @@ def detector_stages(profile: Profile) -> list[BranchStage]:
     """The profile's detector stages, in order: ``det`` (stems and all seven branches,
     jointly, as the paper trains them), then, when ``profile.camera_budget_s`` is set,
     ``camera`` (the camera-frame branches alone on the frozen stems: they converge far
-    slower than the BEV branches, see ``models/README.md``)."""
-    stages = [
-        BranchStage("det", "det.pt", BRANCHES, True, profile.det_budget_s, profile.lr, profile.warmup_steps, profile.det_min_steps, profile.det_max_steps)
-    ]
+    slower than the BEV branches, see ``models/README.md``).
+
+    A stage's step bounds are the profile's, or both its fixed step count
+    (``profile.det_steps`` / ``camera_steps``) when one is set:
+
+    >>> from dataclasses import replace
+    >>> from ecofusion_models.profiles import PROFILES
+    >>> [(s.name, s.min_steps, s.max_steps) for s in detector_stages(replace(PROFILES["full"], camera_steps=1382))]
+    [('det', 10, 100000), ('camera', 1382, 1382)]
+    """
+
+    def bounds(fixed: int) -> tuple[int, int]:
+        return (fixed, fixed) if fixed > 0 else (profile.det_min_steps, profile.det_max_steps)
+
+    stages = [BranchStage("det", "det.pt", BRANCHES, True, profile.det_budget_s, profile.lr, profile.warmup_steps, *bounds(profile.det_steps))]
     if profile.camera_budget_s > 0:
         stages.append(
             BranchStage(
                 "camera", "camera.pt", CAMERA_FRAME_BRANCHES, False, profile.camera_budget_s, profile.camera_lr,
-                profile.camera_warmup_steps, profile.det_min_steps, profile.det_max_steps, seed_offset=1_000_003,
+                profile.camera_warmup_steps, *bounds(profile.camera_steps), seed_offset=1_000_003,
             )
         )
     return stages
@@ -316,6 +327,10 @@ def schedule_steps(step: int, rate: float, elapsed_s: float, stage: BranchStage)
     1195
     >>> schedule_steps(25, 0.5, 3000.0, det)  # over budget already: stop here
     25
+    >>> from dataclasses import replace
+    >>> fixed = detector_stages(replace(PROFILES["full"], det_steps=1296))[0]
+    >>> schedule_steps(25, 0.1, 60.0, fixed), schedule_steps(25, 9.0, 3000.0, fixed)  # whatever the rate
+    (1296, 1296)
     """
     left = max(0.0, stage.budget_s - elapsed_s)
     return int(min(stage.max_steps, max(stage.min_steps, step, step + rate * left)))

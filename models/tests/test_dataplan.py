@@ -194,3 +194,12 @@ def test_train_command_records_the_overrides_that_change_a_pack():
         ["train", "--profile", "full", "--data", str(cli.REPO / "d"), "--out", str(cli.REPO / "p"), "--budget-s", "60", "--camera-budget-s", "2900", "--det-workers", "1", "--calibrate-scores"]
     )
     assert cli.train_command(ns).endswith(" --budget-s 60 --camera-budget-s 2900 --det-workers 1 --calibrate-scores")
+    ns = cli.build_parser().parse_args(["train", "--profile", "full", "--data", str(cli.REPO / "d"), "--out", str(cli.REPO / "p"), "--det-steps", "1296", "--camera-steps", "1382"])
+    assert cli.train_command(ns).endswith(" --det-steps 1296 --camera-steps 1382")
+
+
+def test_a_fixed_step_count_below_one_is_refused(tmp_path):
+    base = ["train", "--profile", "smoke", "--data", str(tmp_path / "d"), "--out", str(tmp_path / "p"), "--work", str(tmp_path / "w")]
+    assert cli.main(base + ["--camera-steps", "0"]) == 1
+    assert cli.main(base + ["--camera-budget-s", "0", "--camera-steps", "5"]) == 1
+    assert not (tmp_path / "w").exists() and not (tmp_path / "d").exists()
