@@ -470,7 +470,8 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
     let (early, late_r) = (&by_name("early fusion")?, &by_name("late fusion")?);
     let overall = t4.iter().find(|r| r.scene == "overall").map(|r| r.savings_pct).unwrap_or(0.0);
     let ge = |a: Option<f64>, b: Option<f64>| matches!((a, b), (Some(a), Some(b)) if a >= b);
-    let ratio = if late_r.energy_px2_j > 0.0 { e.energy_px2_j / late_r.energy_px2_j } else { f64::NAN };
+    let to_late = |j: f64| if late_r.energy_px2_j > 0.0 { j / late_r.energy_px2_j } else { f64::NAN };
+    let ratio = to_late(e.energy_px2_j);
     let bar = Bar {
         ecofusion_map: e.map,
         early_map: early.map,
@@ -481,17 +482,9 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
         gating_savings_pct: overall,
         gating_met: overall >= 40.0,
         oracle_map: oracle.map,
-        oracle_energy_ratio: if late_r.energy_px2_j > 0.0 {
-            oracle.energy_px2_j / late_r.energy_px2_j
-        } else {
-            f64::NAN
-        },
+        oracle_energy_ratio: to_late(oracle.energy_px2_j),
         expected_oracle_map: expected.map,
-        expected_oracle_energy_ratio: if late_r.energy_px2_j > 0.0 {
-            expected.energy_px2_j / late_r.energy_px2_j
-        } else {
-            f64::NAN
-        },
+        expected_oracle_energy_ratio: to_late(expected.energy_px2_j),
         attention_floor_energy_ratio: setup
             .configurations
             .iter()

@@ -149,19 +149,19 @@ fn latency_of(c: &CostModel, stems: &[StemRun], branches: BranchSet) -> f64 {
 /// Decides one cycle of `setting` on `frame` with `gated` sensors, as the service does.
 pub fn decide(setup: &EvalSetup, frame: &FrameRecord, setting: Setting, gated: SensorSet) -> CycleResult {
     match setting {
-        Setting::Fixed(_) => decide_with(setup, frame, setting, None, gated),
-        Setting::Gate(g, _) => decide_with(setup, frame, setting, Some(&frame.losses(g, gated)), gated),
+        Setting::Fixed(_) => decide_with(setup, frame, setting, &[], gated),
+        Setting::Gate(g, _) => decide_with(setup, frame, setting, &frame.losses(g, gated), gated),
     }
 }
 
 /// [`decide`] with the gate's predicted losses given (`losses`, by index in Φ) instead
 /// of read from the frame: how [`evaluate_expected_oracle`] decides on expected losses.
-/// `losses` is ignored for a fixed configuration.
+/// A fixed configuration ignores them.
 fn decide_with(
     setup: &EvalSetup,
     frame: &FrameRecord,
     setting: Setting,
-    losses: Option<&[f32]>,
+    losses: &[f32],
     gated: SensorSet,
 ) -> CycleResult {
     let n = setup.configurations.len();
@@ -169,7 +169,6 @@ fn decide_with(
     let (chosen, wanted, mut stems, gate) = match setting {
         Setting::Fixed(c) => (Some(c), setup.configurations[c].sensors(), Vec::new(), None),
         Setting::Gate(g, params) => {
-            let losses = losses.unwrap_or(&[]);
             // A learned gate first runs every available stem (its inputs).
             let done: Vec<StemRun> = match g {
                 GateKind::Deep => setup.gate_stems[0].iter().copied().filter(|r| available.contains(r.1)).collect(),
@@ -270,19 +269,18 @@ pub fn expected_losses(frames: &[&FrameRecord], k: usize) -> Vec<Vec<f32>> {
     for (i, f) in frames.iter().enumerate() {
         by_seq.entry(f.sequence.as_str()).or_default().push(i);
     }
-    let mut out: Vec<Vec<f32>> = frames.iter().map(|f| f.true_loss.clone()).collect();
+    let mut out: Vec<Vec<f32>> = vec![Vec::new(); frames.len()];
     for idx in by_seq.values_mut() {
         idx.sort_by_key(|&i| frames[i].time_ns);
         for (pos, &i) in idx.iter().enumerate() {
             let window = &idx[pos.saturating_sub(k)..(pos + k + 1).min(idx.len())];
-            let n = frames[i].true_loss.len();
-            out[i] = (0..n)
-                .map(|c| {
-                    let vals: Vec<f64> =
-                        window.iter().filter_map(|&j| frames[j].true_loss.get(c).map(|&v| v as f64)).collect();
-                    (vals.iter().sum::<f64>() / vals.len().max(1) as f64) as f32
-                })
-                .collect();
+            let mut sum = vec![0f64; frames[i].true_loss.len()];
+            for &j in window {
+                for (s, &v) in sum.iter_mut().zip(&frames[j].true_loss) {
+                    *s += v as f64;
+                }
+            }
+            out[i] = sum.iter().map(|&s| (s / window.len() as f64) as f32).collect();
         }
     }
     out
@@ -300,7 +298,7 @@ pub fn evaluate_expected_oracle(
     let expected = expected_losses(frames, k);
     let setting = Setting::Gate(GateKind::LossBased, params);
     let results: Vec<CycleResult> =
-        frames.iter().zip(&expected).map(|(f, l)| decide_with(setup, f, setting, Some(l), SensorSet::EMPTY)).collect();
+        frames.iter().zip(&expected).map(|(f, l)| decide_with(setup, f, setting, l, SensorSet::EMPTY)).collect();
     metrics(setup, frames, &results)
 }
 

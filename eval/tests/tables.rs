@@ -340,7 +340,6 @@ fn decisions_and_detections_are_the_services() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The report committed under `docs/eval/`, typed and as raw JSON.
 /// The expected-loss oracle decides on each frame's losses averaged over its
 /// sequence's neighbours: with no neighbours it is the loss-based gate, and with them
 /// one frame's lucky draw no longer decides.
@@ -372,6 +371,7 @@ fn the_expected_loss_oracle_decides_on_the_context_not_the_draw() {
     assert_eq!(tables::expected_losses(&all, 1)[0][cr], 0.1);
 }
 
+/// The report committed under `docs/eval/`, typed and as raw JSON.
 fn committed_report() -> (ecofusion_eval::Report, serde_json::Value) {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/eval/report.json");
     let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));

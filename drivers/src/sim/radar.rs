@@ -216,6 +216,7 @@ pub fn render_radar(world: &World, t: f64, parts: &[Part], fx: &RadarEffects, rn
     }
     let mut seen = vec![(0u32, 0u32); world.actors.len()];
     let mut polar = vec![0f32; AZIMUTHS * RANGE_BINS];
+    let reach = beam_reach_bins();
     let splat = |polar: &mut Vec<f32>, az: f64, range: f64, amp: f32| {
         let fa = az / std::f64::consts::TAU * AZIMUTHS as f64;
         let fr = range / RADAR_M_PER_PX;
@@ -223,7 +224,6 @@ pub fn render_radar(world: &World, t: f64, parts: &[Part], fx: &RadarEffects, rn
             return;
         }
         let (a0, r0) = (fa.floor() as i64, fr.floor() as i64);
-        let reach = beam_reach_bins();
         for da in -reach..=reach {
             for dr in -2..=2i64 {
                 let a = a0 + da;
