@@ -28,6 +28,11 @@ import numpy as np
 #: The name reported in provenance.
 IMPLEMENTATION = "ecofusion_models.evaluate.voc_map (PASCAL VOC2010+ all-point AP, IoU 0.5, difficult ignored)"
 
+#: A class with fewer non-difficult ground-truth boxes than this in a scene is *sparse*
+#: there: its AP rests on a handful of objects (one bus can move a four-class mAP by 0.25),
+#: so the per-scene table also reports the mAP without it (:func:`supported_map`).
+MIN_SUPPORT = 10
+
 Dets = tuple[np.ndarray, np.ndarray, np.ndarray]  # boxes [N,4], scores [N], labels [N]
 Gts = tuple[np.ndarray, np.ndarray, np.ndarray]  # boxes [M,4], labels [M], difficult [M]
 
@@ -113,6 +118,28 @@ def voc_map(
     return {"map": value, "ap": ap, "n_gt": n_gt_by}
 
 
+def sparse_classes(result: dict, min_gt: int = MIN_SUPPORT) -> dict[int, int]:
+    """Classes of a :func:`voc_map` result with ground truth but fewer than ``min_gt`` boxes, and their counts.
+
+    >>> sparse_classes({"map": 0.5, "ap": {1: 1.0, 4: 0.0}, "n_gt": {1: 133, 4: 1, 5: 0}})
+    {4: 1}
+    """
+    return {c: n for c, n in result["n_gt"].items() if 0 < n < min_gt}
+
+
+def supported_map(result: dict, min_gt: int = MIN_SUPPORT) -> float:
+    """The mean AP of a :func:`voc_map` result over the classes with at least ``min_gt`` boxes (NaN if none).
+
+    The same detections and matching as ``result["map"]``; only the classes averaged differ.
+
+    >>> r = {"map": 0.5, "ap": {1: 1.0, 4: 0.0}, "n_gt": {1: 133, 4: 1}}
+    >>> supported_map(r), supported_map(r, min_gt=1)
+    (1.0, 0.5)
+    """
+    aps = [ap for c, ap in result["ap"].items() if result["n_gt"].get(c, 0) >= min_gt]
+    return float(np.mean(aps)) if aps else float("nan")
+
+
 def onnx_latency(pack, inputs: dict, runs: int = 20, threads: int = 2) -> dict:
     """Median ONNX Runtime latency (ms) of every model of a pack on fixture ``inputs``.
 
@@ -196,3 +223,4 @@ def _main(argv=None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(_main())
+

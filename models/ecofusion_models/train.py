@@ -780,6 +780,19 @@ def selection_metrics(
     return out
 
 
+#: The single-sensor branches the issue's premise compares per scene kind.
+PREMISE_BRANCHES: tuple[str, ...] = ("radar", "camera_left", "camera_right", "lidar")
+
+
+def _best(row: dict[str, float], among: Sequence[str]) -> str:
+    """The branch of ``among`` with the highest figure in ``row`` (NaN counts as lowest).
+
+    >>> _best({"radar": 0.57, "camera_left": 0.85, "lidar": float("nan")}, ("radar", "camera_left", "lidar"))
+    'camera_left'
+    """
+    return max(among, key=lambda b: row[b] if not math.isnan(row[b]) else -1.0)
+
+
 def evaluate_split(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]], gate_features: Sequence[str] = tuple(FEATURES)) -> dict:
     """Test-split metrics: mAP per branch and late fusion, per scene, gate correlation.
 
@@ -802,12 +815,26 @@ def evaluate_split(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]
     for s in sorted(set(t.scenes)):
         idx = np.where(scenes == s)[0]
         sub = Targets(t.gate_in[idx] if len(t.gate_in) else t.gate_in, t.losses[idx], [t.dets[i] for i in idx], [t.scenes[i] for i in idx], [t.gt[i] for i in idx])
-        row = {b: evaluate.voc_map(_config_dets(sub, c), sub.gt)["map"] for b, c in singles.items()}
+        voc = {b: evaluate.voc_map(_config_dets(sub, c), sub.gt) for b, c in singles.items()}
+        row = {b: r["map"] for b, r in voc.items()}
         row["late_fusion"] = evaluate.voc_map(_config_dets(sub, late), sub.gt)["map"]
+        # every configuration is scored on the same ground truth, so one result names the sparse classes
+        sparse = evaluate.sparse_classes(next(iter(voc.values()))) if voc else {}
+        supported = {b: evaluate.supported_map(r) for b, r in voc.items()}
         loss = {b: float(sub.losses[:, mf.configuration_index(c)].mean()) for b, c in singles.items()}
         loss["late_fusion"] = float(sub.losses[:, li].mean())
         best = int(np.argmin(sub.losses.mean(axis=0)))
-        per_scene[s] = {"frames": len(idx), "map": row, "mean_loss": loss, "best_configuration": phi[best], "best_branch_by_map": max(singles, key=lambda b: (row[b] if not math.isnan(row[b]) else -1))}
+        per_scene[s] = {
+            "frames": len(idx),
+            "map": row,
+            "mean_loss": loss,
+            "best_configuration": phi[best],
+            "best_branch_by_map": _best(row, list(singles)),
+            "sparse_classes": {mf.CLASSES[c - 1]: n for c, n in sparse.items()},
+            "map_supported": supported,
+            "best_sensor_by_map": _best(row, PREMISE_BRANCHES),
+            "best_sensor_by_supported_map": _best(supported, PREMISE_BRANCHES),
+        }
     metrics["per_scene"] = per_scene
     for kind in ("deep", "attention"):
         metrics[f"gate_{kind}_spearman"] = spearman(gates[kind], t.losses)
@@ -820,6 +847,33 @@ def evaluate_split(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]
 
 def _f(v) -> str:
     return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"
+
+
+def _support_markdown(per_scene: dict) -> list[str]:
+    """The single-sensor premise per scene, with and without the scene's sparse classes.
+
+    Empty for metrics written before the split reported its class support.
+    """
+    rows = [(s, r) for s, r in per_scene.items() if "map_supported" in r]
+    if not rows:
+        return []
+    lines = [
+        "",
+        f"The premise among the single-sensor branches, and how much it rests on sparse classes: mAP is the mean "
+        f"over the classes a scene holds, so a class with a handful of boxes weighs as much as its cars. "
+        f"Each cell: mAP / mAP over the classes with at least {evaluate.MIN_SUPPORT} ground-truth boxes in the scene.",
+        "",
+        "| scene | sparse classes (boxes) | " + " | ".join(PREMISE_BRANCHES) + " | best | best without sparse classes |",
+        "|---|---|" + "---|" * len(PREMISE_BRANCHES) + "---|---|",
+    ]
+    for s, r in rows:
+        sparse = ", ".join(f"{c} ({n})" for c, n in r["sparse_classes"].items()) or "none"
+        cells = [f"{_f(r['map'][b])} / {_f(r['map_supported'][b])}" for b in PREMISE_BRANCHES]
+        same = r["best_sensor_by_map"] == r["best_sensor_by_supported_map"]
+        lines.append(
+            f"| {s} | {sparse} | " + " | ".join(cells) + f" | {r['best_sensor_by_map']} | {r['best_sensor_by_supported_map']}{'' if same else ' (differs)'} |"
+        )
+    return lines
 
 
 def per_scene_markdown(metrics: dict) -> str:
@@ -841,6 +895,7 @@ def per_scene_markdown(metrics: dict) -> str:
             cell = f"{_f(r['map'][c])} / {_f(r['mean_loss'][c])}"
             cells.append(f"**{cell}**" if c == best else cell)
         lines.append(f"| {s} | {r['frames']} | " + " | ".join(cells) + " |")
+    lines += _support_markdown(metrics["per_scene"])
     lines.append("")
     lines.append("All test frames: " + ", ".join(f"{b} {_f(v)}" for b, v in metrics["map_branch"].items()) + f", late fusion {_f(metrics['map_late_fusion'])}.")
     per_class = metrics.get("ap_late_fusion_per_class")

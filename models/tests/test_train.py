@@ -86,6 +86,38 @@ def test_evaluation_reports_ap_per_class_and_the_scene_table():
     assert np.isclose(np.mean(with_gt), m["map_late_fusion"])
     md = train.per_scene_markdown(m)
     assert "Late fusion AP per class (ground-truth boxes): car " in md and "bus n/a (0)" in md
+    # a box or two of a class are too few to rank sensors by: the scene's classes are all sparse
+    for r in m["per_scene"].values():
+        assert r["sparse_classes"] == {"car": 1, "truck": 1}  # one frame per scene
+        assert all(np.isnan(v) for v in r["map_supported"].values())
+        assert r["best_sensor_by_map"] in train.PREMISE_BRANCHES
+    assert "| car (1), truck (1) | " in md
+
+
+def test_the_scene_table_says_when_the_premise_rests_on_a_sparse_class():
+    # the committed pack's test motorway: one bus decides camera_left against radar
+    def voc(aps):
+        return {"map": float(np.mean(list(aps.values()))), "ap": aps, "n_gt": {1: 133, 2: 186, 3: 146, 4: 1}}
+
+    radar = voc({1: 0.99, 2: 0.98, 3: 0.31, 4: 0.0})
+    camera = voc({1: 0.92, 2: 0.97, 3: 0.52, 4: 1.0})
+    assert camera["map"] > radar["map"] + 0.25
+    from ecofusion_models import evaluate
+
+    assert evaluate.sparse_classes(radar) == {4: 1}
+    assert 0.0 < evaluate.supported_map(camera) - evaluate.supported_map(radar) < 0.05
+    nan = float("nan")
+    row = {
+        "frames": 144,
+        "map": {"radar": 0.57, "camera_left": 0.85, "camera_right": 0.61, "lidar": 0.47},
+        "map_supported": {"radar": 0.81, "camera_left": 0.80, "camera_right": nan, "lidar": 0.62},
+        "sparse_classes": {"bus": 1},
+    }
+    row["best_sensor_by_map"] = train._best(row["map"], train.PREMISE_BRANCHES)
+    row["best_sensor_by_supported_map"] = train._best(row["map_supported"], train.PREMISE_BRANCHES)
+    md = "\n".join(train._support_markdown({"motorway": row}))
+    assert "| motorway | bus (1) | 0.570 / 0.810 | 0.850 / 0.800 | 0.610 / n/a | 0.470 / 0.620 | camera_left | radar (differs) |" in md
+    assert train._support_markdown({"motorway": {k: v for k, v in row.items() if k != "map_supported"}}) == []
 
 
 def test_the_camera_stage_trains_only_the_camera_frame_branches_and_invalidates_what_follows(tmp_path):
