@@ -757,7 +757,7 @@ pub fn gap_sentence(b: &Bar) -> String {
         )
     } else {
         format!(
-            "{oracle}; {expected}. A gate that predicts each context's loss meets the accuracy and energy bar with these branches, so the gap is the learned gate's loss prediction: more training data or frames per scene for the gates, or a gate trained longer."
+            "{oracle}; {expected}. A gate that predicts each context's loss meets the accuracy and energy bar with these branches, so the gap is the learned gate's loss prediction, not the branches."
         )
     }
 }
