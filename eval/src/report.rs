@@ -34,6 +34,8 @@ pub const SWEEP_LAMBDAS: [f64; 12] = [0.0, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.
 pub const EXPECTED_LOSS_WINDOW: usize = 4;
 /// The gates of Table 3 and Figure 4.
 pub const GATES: [GateKind; 4] = [GateKind::Knowledge, GateKind::Deep, GateKind::Attention, GateKind::LossBased];
+/// The bar's energy: EcoFusion's px2 energy at most this share of late fusion's.
+pub const ENERGY_BAR_RATIO: f64 = 0.45;
 /// Cycle deadline, ms (docs/design.md §5).
 pub const DEADLINE_MS: f64 = 100.0;
 
@@ -85,7 +87,7 @@ pub struct Bar {
     pub energy_ratio: f64,
     /// mAP at least early's and late's.
     pub map_met: bool,
-    /// Energy ratio at most 0.45.
+    /// Energy ratio at most [`ENERGY_BAR_RATIO`].
     pub energy_met: bool,
     /// Overall combined-energy savings with clock gating, %.
     pub gating_savings_pct: f64,
@@ -469,7 +471,6 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
     );
     let (early, late_r) = (&by_name("early fusion")?, &by_name("late fusion")?);
     let overall = t4.iter().find(|r| r.scene == "overall").map(|r| r.savings_pct).unwrap_or(0.0);
-    let ge = |a: Option<f64>, b: Option<f64>| matches!((a, b), (Some(a), Some(b)) if a >= b);
     let to_late = |j: f64| if late_r.energy_px2_j > 0.0 { j / late_r.energy_px2_j } else { f64::NAN };
     let ratio = to_late(e.energy_px2_j);
     let bar = Bar {
@@ -477,8 +478,8 @@ pub fn build_tables(setup: &EvalSetup, frames: &[FrameRecord], gamma: f64) -> Re
         early_map: early.map,
         late_map: late_r.map,
         energy_ratio: ratio,
-        map_met: ge(e.map, early.map) && ge(e.map, late_r.map),
-        energy_met: ratio <= 0.45,
+        map_met: ge_opt(e.map, early.map) && ge_opt(e.map, late_r.map),
+        energy_met: ratio <= ENERGY_BAR_RATIO,
         gating_savings_pct: overall,
         gating_met: overall >= 40.0,
         oracle_map: oracle.map,
@@ -736,7 +737,8 @@ fn rows_md(s: &mut String, rows: &[Row]) {
 /// assert!(gap_sentence(&b).contains("in the detectors themselves"));
 /// ```
 pub fn gap_sentence(b: &Bar) -> String {
-    let meets = |map: Option<f64>, ratio: f64| ge_opt(map, b.early_map) && ge_opt(map, b.late_map) && ratio <= 0.45;
+    let meets =
+        |map: Option<f64>, ratio: f64| ge_opt(map, b.early_map) && ge_opt(map, b.late_map) && ratio <= ENERGY_BAR_RATIO;
     let oracle = format!(
         "The loss-based gate (true losses, an oracle only evaluation can run) at λ_E 0.01 reaches mAP {} at {:.1}% of late fusion's energy",
         f(b.oracle_map, 4),
@@ -845,7 +847,7 @@ pub fn markdown(r: &Report) -> String {
     if !(b.map_met && b.energy_met && b.gating_met) {
         let _ = writeln!(s, "### Closing note: where the gap is\n");
         let _ = writeln!(s, "- {}", gap_sentence(b));
-        if !b.energy_met && b.attention_floor_energy_ratio > 0.45 {
+        if !b.energy_met && b.attention_floor_energy_ratio > ENERGY_BAR_RATIO {
             let _ = writeln!(
                 s,
                 "- The energy bar is out of reach of the attention gate under this accounting: it first runs every stem it takes ({}), so its cheapest cycle (those stems plus one branch) already costs {:.1}% of late fusion's energy. Closing it needs a cheaper gate input (fewer stems, or stems shared with the branches it then runs) or a gate that decides before the stems (knowledge).",

@@ -819,7 +819,7 @@ def evaluate_split(gates: dict[str, np.ndarray], t: Targets, phi: list[list[int]
         row = {b: r["map"] for b, r in voc.items()}
         row["late_fusion"] = evaluate.voc_map(_config_dets(sub, late), sub.gt)["map"]
         # every configuration is scored on the same ground truth, so one result names the sparse classes
-        sparse = evaluate.sparse_classes(next(iter(voc.values()))) if voc else {}
+        sparse = evaluate.sparse_classes(voc["radar"])
         supported = {b: evaluate.supported_map(r) for b, r in voc.items()}
         loss = {b: float(sub.losses[:, mf.configuration_index(c)].mean()) for b, c in singles.items()}
         loss["late_fusion"] = float(sub.losses[:, li].mean())
