@@ -76,6 +76,10 @@ class Profile:
     #: Frames each side, within a sequence, whose true losses are averaged into a frame's
     #: gate target (:func:`ecofusion_models.train.smoothed_losses`; 0: none).
     gate_target_smoothing: int = 0
+    #: Weight of a frame's own (smoothed) losses in its gate target against its scene kind's
+    #: mean loss over the gate's training frames (:func:`ecofusion_models.train.gate_targets`;
+    #: 1: the frame's losses alone, 0: the scene kind's mean alone).
+    gate_target_frame_weight: float = 1.0
     #: Probability that a gate training sample has some radar/lidar features zeroed.
     sensor_dropout: float = 0.5
     #: Checkpoint interval, seconds.
@@ -154,6 +158,13 @@ PROFILES: dict[str, Profile] = {
         # it fitted to a training loss of 0.03 (it learned each frame's draw)
         gate_epochs=20,
         gate_target_smoothing=4,
+        # a frame's target is its scene kind's mean loss plus a quarter of its own smoothed
+        # deviation from it: in the same 4-fold cross-validation on the committed pack's
+        # calibration targets (models/README.md, "Gate targets shrunk toward the scene's
+        # mean") the attention gate's mAP rose 0.727 to 0.744 and its within-frame Spearman
+        # 0.45 to 0.48 against the frame's own smoothed losses (weight 1); weight 0 and 0.5
+        # scored 0.742 and 0.735
+        gate_target_frame_weight=0.25,
         gate_weight_decay=0.05,
         gate_standardise=True,
     ),

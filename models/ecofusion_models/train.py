@@ -506,6 +506,42 @@ def smoothed_losses(t: Targets, k: int) -> np.ndarray:
     return out
 
 
+def gate_targets(t: Targets, k: int, frame_weight: float = 1.0) -> np.ndarray:
+    """What the gates learn to predict per frame: its scene kind's mean loss over ``t`` plus
+    ``frame_weight`` times the frame's own deviation from it, the frame's losses smoothed
+    over ``k`` frames each side (:func:`smoothed_losses`).
+
+    A gate sees one frame's stem features and has to predict what each configuration is
+    expected to score in that context. Over a few calibration sequences per scene kind, the
+    part of a frame's loss that differs from its scene kind's mean is mostly which objects
+    a branch happened to find there and which sequence it came from, and a gate that fits
+    it learns those sequences. Shrinking the target toward the scene kind's mean keeps
+    what the features can tell apart (fog from a clear motorway) and damps what they
+    cannot. The scene kind is read at training time only; the gate still reads features
+    alone. ``frame_weight`` 1 returns :func:`smoothed_losses` unchanged.
+
+    >>> t = Targets(torch.zeros(0), np.array([[0.0], [4.0], [1.0], [3.0]]), [{}] * 4, ["fog", "fog", "city", "city"], sequences=["a", "a", "b", "b"])
+    >>> gate_targets(t, 0, 0.25)[:, 0].tolist()
+    [1.5, 2.5, 1.75, 2.25]
+    >>> gate_targets(t, 0, 1.0)[:, 0].tolist()
+    [0.0, 4.0, 1.0, 3.0]
+    """
+    if not 0.0 <= frame_weight <= 1.0:
+        raise TrainError(f"gate target frame weight {frame_weight}: must lie in [0, 1]")
+    own = smoothed_losses(t, k)
+    if frame_weight == 1.0:
+        return own
+    scenes = np.asarray(t.scenes)
+    if len(scenes) != len(t.losses):
+        raise TrainError(f"gate targets toward the scene mean need each frame's scene kind ({len(scenes)} for {len(t.losses)} frames): compute the targets again")
+    out = np.empty_like(own)
+    for s in np.unique(scenes):
+        m = scenes == s
+        mean = t.losses[m].mean(axis=0)
+        out[m] = mean + frame_weight * (own[m] - mean)
+    return out
+
+
 @torch.no_grad()
 def _targets_chunk(net: EcoFusionNet, frames: list[Frame], phi: list[list[int]], what: str) -> tuple:
     """Stage 3 on some frames: gate inputs as NumPy (they travel back from a worker), the rest as is."""
@@ -626,7 +662,7 @@ def train_gates(net: EcoFusionNet, train_t: Targets, phi: list[list[int]], profi
         raise TrainError("gates: no training targets")
     masks = sensor_masks(phi)
     x_all = gate_input(train_t, net.cfg)
-    y_all = torch.from_numpy(smoothed_losses(train_t, profile.gate_target_smoothing)).float()
+    y_all = torch.from_numpy(gate_targets(train_t, profile.gate_target_smoothing, profile.gate_target_frame_weight)).float()
     n = x_all.shape[0]
     for kind in ("deep", "attention"):
         gate = net.gates[kind]

@@ -222,3 +222,31 @@ def test_target_smoothing_stays_inside_a_sequence_and_needs_the_sequences():
     assert T.smoothed_losses(t, 0) is losses
     with pytest.raises(T.TrainError, match="each frame's sequence"):
         T.smoothed_losses(T.Targets(torch.zeros(0), losses, [{}] * 5, ["city"] * 5), 1)
+
+
+def test_gate_targets_shrink_toward_each_scene_kinds_own_mean():
+    losses = np.array([[1.0, 2.0], [3.0, 2.0], [10.0, 0.0], [20.0, 4.0]], np.float32)
+    t = T.Targets(torch.zeros(0), losses, [{}] * 4, ["fog", "fog", "city", "city"], sequences=["a", "a", "b", "c"])
+    got = T.gate_targets(t, 0, 0.25)
+    # fog's mean is (2, 2), city's (15, 2): each frame keeps a quarter of its distance to its own scene's mean
+    assert got[:, 0].tolist() == pytest.approx([1.75, 2.25, 13.75, 16.25])
+    assert got[:, 1].tolist() == pytest.approx([2.0, 2.0, 1.5, 2.5])
+    # the scene means are kept exactly, so the knowledge table's choice per scene does not move
+    for s in ("fog", "city"):
+        m = np.array(t.scenes) == s
+        assert got[m].mean(0) == pytest.approx(losses[m].mean(0))
+    # smoothing applies to the frame's own part, inside its sequence (frames 0 and 1 share "a")
+    assert T.gate_targets(t, 1, 0.0)[:, 0].tolist() == pytest.approx([2.0, 2.0, 15.0, 15.0])
+    assert T.gate_targets(t, 1, 0.5)[:2, 0].tolist() == pytest.approx([2.0, 2.0])
+    assert T.gate_targets(t, 0, 1.0) is losses
+    with pytest.raises(T.TrainError, match="must lie in"):
+        T.gate_targets(t, 0, 1.5)
+    with pytest.raises(T.TrainError, match="scene kind"):
+        T.gate_targets(T.Targets(torch.zeros(0), losses, [{}] * 4, ["fog"] * 3, sequences=["a"] * 4), 0, 0.5)
+
+
+def test_the_full_profile_shrinks_its_gate_targets():
+    from ecofusion_models.profiles import PROFILES
+
+    full = PROFILES["full"]
+    assert 0.0 < full.gate_target_frame_weight < 1.0 and full.gate_target_smoothing == 4
