@@ -403,7 +403,10 @@ fn run_cycle<P: Pipeline>(
             }
             report.stages.add(&out.trace);
             monitor.observe(&input, out);
-            out.sensors_wanted.union(out.sensors_used)
+            // What the decision wants, not what ran: a learned gate runs the stems of
+            // every sensor it reads before it decides, and counting those would keep
+            // the radar and lidar measuring on every cycle (docs/design.md §5 step 7).
+            out.sensors_wanted
         }
         Err(e) => {
             report.counts.pipeline_errors += 1;
