@@ -47,7 +47,12 @@
 //!   chosen configurations' px2 energy; its standard error from the pooled
 //!   distribution of the configurations chosen on both sides and their
 //!   energies from the pack's px2 profile (`√(Var·(1/n_d + 1/n_e))` over
-//!   late fusion's energy).
+//!   late fusion's energy). Behind a learned gate a cycle also pays for the
+//!   stems the gate reads on each sensor that is measuring, and when the radar
+//!   or lidar is gated differs by construction (as for the sensor energy
+//!   below), so the bound adds, per gateable sensor, that sensor's gate stems'
+//!   energy times the share of the stratum's radar periods the two gating
+//!   schedules may disagree on ([`gate_stem_bound`]).
 //! * *mAP*: a bootstrap over the demo's scored frames; the demo scores
 //!   camera frames that pair with eval's radar frames, several per radar
 //!   frame with the same annotations, so its effective sample is at most
@@ -123,6 +128,9 @@ pub struct DemoFigures<'a> {
     pub late_j: Option<f64>,
     /// Energy (px2, J) of each configuration of the pack, by name (`radar+lidar`).
     pub config_energy_j: &'a BTreeMap<String, f64>,
+    /// Energy (px2, J) of the stems the service's gate reads on each sensor
+    /// before it decides (none for the knowledge gate).
+    pub gate_stem_j: &'a BTreeMap<Sensor, f64>,
     /// The service's gate (`knowledge`, `deep`, `attention`).
     pub gate: &'a str,
     /// The service's λ_E.
@@ -238,6 +246,10 @@ impl<'c> Sample<'c> {
         }
         m
     }
+    /// The sample's cycles in recording order.
+    fn cycles(&self) -> impl Iterator<Item = &'c Cycle> + '_ {
+        self.slots.values().flatten().copied()
+    }
     /// Slot-weighted mean energy per cycle, J.
     fn mean_energy_j(&self) -> Option<f64> {
         let v: Vec<f64> = self
@@ -301,6 +313,52 @@ pub fn gating_bound(w: &Window, advisory: &AdvisoryConfig, measuring_j: f64) -> 
         j += s.measuring_power_w() * t;
     }
     Some(j / measuring_j)
+}
+
+/// The explicit worst-case difference, in J per cycle, between the live and
+/// the replayed mean energy of a learned gate's stems over `slots` radar
+/// periods (module docs): per gateable sensor, its gate stems' energy
+/// `gate_stem_j` times the share of those periods in which the two gating
+/// schedules may disagree, the same windows as [`gating_bound`]: (hold + probe
+/// window) per leg and (radar period + cycle) per gating change in `cycles`.
+///
+/// ```
+/// use std::collections::BTreeMap;
+/// use ecofusion_service::advisory::AdvisoryConfig;
+/// use ecofusion_types::Sensor;
+/// use xtask::demo::compare::gate_stem_bound;
+/// // The knowledge gate reads no stem: nothing to bound.
+/// assert_eq!(gate_stem_bound(&[], 40, &BTreeMap::new(), &AdvisoryConfig::default()), 0.0);
+/// // A gate reading a 0.226 J lidar stem, one leg of 40 radar periods (10 s) and no
+/// // gating change: (1 s hold + 0.3 s probe) / 10 s of the stem's energy.
+/// let j = gate_stem_bound(&[], 40, &BTreeMap::from([(Sensor::Lidar, 0.226)]), &AdvisoryConfig::default());
+/// assert!((j - 0.226 * 1.3 / 10.0).abs() < 1e-9);
+/// ```
+pub fn gate_stem_bound(
+    cycles: &[&Cycle],
+    slots: usize,
+    gate_stem_j: &BTreeMap<Sensor, f64>,
+    advisory: &AdvisoryConfig,
+) -> f64 {
+    if slots == 0 {
+        return 0.0;
+    }
+    let mut legs: Vec<usize> = cycles.iter().filter_map(|c| c.frame_leg.map(|(l, _)| l)).collect();
+    legs.sort_unstable();
+    legs.dedup();
+    let legs = legs.len().max(1) as f64;
+    let span_s = slots as f64 * SLOT_NS as f64 * 1e-9;
+    let step_s = (SLOT_NS as f64 + 100e6) * 1e-9;
+    gate_stem_j
+        .iter()
+        .filter(|(s, _)| s.gateable())
+        .map(|(s, j)| {
+            let changes =
+                cycles.windows(2).filter(|p| p[0].gated.contains(*s) != p[1].gated.contains(*s)).count() as f64;
+            let t = (advisory.hold.as_secs_f64() + advisory.probe_duration.as_secs_f64()) * legs + step_s * changes;
+            j * (t / span_s).min(1.0)
+        })
+        .sum()
 }
 
 /// One row of the comparison.
@@ -518,6 +576,7 @@ pub fn compare(demo: &DemoFigures<'_>, per_scene: &[SceneRow]) -> Result<Compari
     let energy_row = |name: String, strata: &[(f64, Sample<'_>, Option<&SceneRow>, &'static str)]| {
         let late = demo.late_j.filter(|l| *l > 0.0);
         let (mut d_sum, mut e_sum, mut var_sum, mut ok) = (0.0, 0.0, 0.0, !strata.is_empty());
+        let mut stems_sum = 0.0;
         let (mut n_d_all, mut n_e_all) = (0, 0);
         for (w, sample, e, scene) in strata {
             let d = late.zip(sample.mean_energy_j()).map(|(l, m)| m / l);
@@ -548,17 +607,20 @@ pub fn compare(demo: &DemoFigures<'_>, per_scene: &[SceneRow]) -> Result<Compari
                 let var: f64 = v.iter().map(|(p, j)| p * (j - mean).powi(2)).sum();
                 var * (1.0 / n_d.max(1) as f64 + 1.0 / n_e.max(1) as f64) / (l * l)
             });
-            match (d, ev, var) {
-                (Some(d), Some(ev), Some(var)) => {
+            let cycles: Vec<&Cycle> = sample.cycles().collect();
+            let stems = late.map(|l| gate_stem_bound(&cycles, n_d, demo.gate_stem_j, &AdvisoryConfig::default()) / l);
+            match (d, ev, var, stems) {
+                (Some(d), Some(ev), Some(var), Some(stems)) => {
                     d_sum += w * d;
                     e_sum += w * ev;
                     var_sum += w * w * var;
+                    stems_sum += w * stems;
                 }
                 _ => ok = false,
             }
         }
         let (d, ev, bound) =
-            if ok { (Some(d_sum), Some(e_sum), Some(SIGMAS * var_sum.sqrt())) } else { (None, None, None) };
+            if ok { (Some(d_sum), Some(e_sum), Some(SIGMAS * var_sum.sqrt() + stems_sum)) } else { (None, None, None) };
         bounded_row(name, (d, ev), bound, decidable(n_d_all, n_e_all), true)
     };
     let share_row = |name: String, strata: &[(f64, Sample<'_>, Option<&SceneRow>, &'static str)]| {
@@ -815,10 +877,13 @@ mod tests {
             sensors: s,
             late_j: Some(2.0),
             config_energy_j: e,
+            gate_stem_j: &NO_GATE_STEMS,
             gate: "knowledge",
             lambda_e: 0.01,
         }
     }
+
+    static NO_GATE_STEMS: BTreeMap<Sensor, f64> = BTreeMap::new();
 
     fn row(c: &Comparison, name: &str) -> Row {
         c.rows.iter().find(|r| r.figure == name).cloned().unwrap_or_else(|| panic!("no row {name}"))
@@ -871,6 +936,27 @@ mod tests {
         let c = compare(&DemoFigures { total: &fake, ..figures(&w, &m, &s, &e) }, &rep).unwrap();
         assert!(row(&c, "most chosen, fog").flagged, "{}", c.table());
         assert!(compare(&figures(&w, &m, &s, &e), &rep).unwrap().flagged().is_empty());
+    }
+
+    /// Behind a learned gate the energy rows allow for its stems on a sensor the
+    /// two gating schedules may treat differently, and for no more: 1 pt of
+    /// late fusion's energy apart passes with a 0.226 J lidar stem read by the
+    /// gate (bound 0.226 J × 1.3 s of 10 s over 2 J, 1.5 pt), is flagged
+    /// without one, and 10 pt apart is flagged either way.
+    #[test]
+    fn a_learned_gates_stems_widen_the_energy_bound_by_the_gating_windows_only() {
+        let (w, m) = demo_side(40, 2, CAM);
+        let (s, e) = (SensorLedger::default(), energies());
+        let stems = BTreeMap::from([(Sensor::Lidar, 0.226)]);
+        // The stems are what the demo passes for a learned gate; the report's rows here are
+        // labelled `knowledge`, and the bound reads only the stems.
+        let learned = DemoFigures { gate_stem_j: &stems, ..figures(&w, &m, &s, &e) };
+        let close = report(1.0, 1.02, &[("camera_right", 40)], 40);
+        let energy = |c: &Comparison| row(c, "energy / late fusion, fog");
+        assert!(!energy(&compare(&learned, &close).unwrap()).flagged, "{}", compare(&learned, &close).unwrap().table());
+        assert!(energy(&compare(&figures(&w, &m, &s, &e), &close).unwrap()).flagged);
+        let far = report(1.0, 1.2, &[("camera_right", 40)], 40);
+        assert!(energy(&compare(&learned, &far).unwrap()).flagged);
     }
 
     /// Two scenes whose live cycles were left out unevenly (city's slow

@@ -166,6 +166,31 @@ pub fn configuration_energy_j(m: &Manifest, profile: &str) -> BTreeMap<String, f
         .collect()
 }
 
+/// Energy (px2, J) of the stems `gate` reads on each sensor: a learned gate runs
+/// them on every measuring sensor before it decides. Empty for the knowledge
+/// gate, a fixed configuration, or a pack without the profile.
+pub fn gate_stem_energy_j(m: &Manifest, profile: &str, gate: GateKind) -> BTreeMap<Sensor, f64> {
+    let spec = match gate {
+        GateKind::Deep => &m.gates.deep,
+        GateKind::Attention => &m.gates.attention,
+        _ => return BTreeMap::new(),
+    };
+    let Some(model) = m.energy.get(profile).and_then(|p| CostModel::new(m, profile, p).ok()) else {
+        return BTreeMap::new();
+    };
+    let mut runs: Vec<(StemKind, Sensor)> = Vec::new();
+    for i in &spec.inputs {
+        if !runs.contains(&(i.stem, i.sensor)) {
+            runs.push((i.stem, i.sensor));
+        }
+    }
+    let mut out: BTreeMap<Sensor, f64> = BTreeMap::new();
+    for r in runs {
+        *out.entry(r.1).or_default() += model.energy_of_run(&[r], BranchSet::EMPTY);
+    }
+    out
+}
+
 /// Builds the release binaries and checks each exists.
 pub fn build(ws: &Workspace) -> Result<Binaries> {
     cmd::run(
@@ -352,12 +377,14 @@ pub fn demo(ws: &Workspace, args: &DemoArgs) -> Result<()> {
         say("demo", format_args!("ecofusion eval took {:.1}s", t.elapsed().as_secs_f64()));
         let report = compare::read_report(&out)?;
         let energies = configuration_energy_j(&manifest, "px2");
+        let gate_stems = gate_stem_energy_j(&manifest, "px2", args.gate);
         let figures = compare::DemoFigures {
             total: &live.total,
             map: &live.compared_map,
             sensors: &live.sensors,
             late_j,
             config_energy_j: &energies,
+            gate_stem_j: &gate_stems,
             gate: args.gate.name(),
             lambda_e: args.lambda_e,
         };
