@@ -112,6 +112,8 @@ PROFILES: dict[str, Profile] = {
         warmup_steps=5,
         target_frames=12,
         gate_epochs=5,
+        # the full profile's targets shrunk toward the scene kinds' means, so CI trains on them
+        gate_target_frame_weight=0.25,
         gate_weight_decay=0.05,
         gate_standardise=True,
         checkpoint_s=15.0,
