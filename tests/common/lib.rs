@@ -3,8 +3,8 @@
 //! `/dev/shm`), the real binaries built on demand, child processes that are
 //! always reaped, bounded waits, and a tiny RADIATE-layout fixture writer.
 
-use ecofusion_client::{Ipc, Transport};
-use ecofusion_types::Sensor;
+use ecofusion_client::{AdvisorySubscriber, Ipc, StatusSubscriber, Transport};
+use ecofusion_types::{ClockGatingAdvisory, Sensor, SensorSet, SensorStatus};
 use iceoryx2::node::{Node, NodeState};
 use iceoryx2::prelude::CallbackProgression;
 use std::collections::HashMap;
@@ -252,6 +252,30 @@ pub fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Optio
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// Waits up to `timeout` until the latest advisory gates both the radar and
+/// the lidar and both drivers' statuses say they stopped measuring. `Ok` holds
+/// that advisory; `Err` the last one seen (if any) when the time ran out.
+pub fn wait_radar_and_lidar_gated(
+    adv: &AdvisorySubscriber,
+    radar: &StatusSubscriber,
+    lidar: &StatusSubscriber,
+    timeout: Duration,
+) -> Result<ClockGatingAdvisory, Option<ClockGatingAdvisory>> {
+    let both = SensorSet::EMPTY.with(Sensor::Radar).with(Sensor::Lidar);
+    let mut last: Option<ClockGatingAdvisory> = None;
+    let (mut r, mut l): (Option<SensorStatus>, Option<SensorStatus>) = (None, None);
+    let off = |s: &Option<SensorStatus>| s.is_some_and(|s| s.measuring == 0);
+    wait_for(timeout, || {
+        if let Some(a) = adv.try_latest().unwrap() {
+            last = Some(a);
+        }
+        r = radar.try_latest().unwrap().or(r);
+        l = lidar.try_latest().unwrap().or(l);
+        last.filter(|a| a.gated_set().is_superset(both) && off(&r) && off(&l))
+    })
+    .ok_or(last)
 }
 
 /// The path of binary `bin` of workspace package `package`, built (once per

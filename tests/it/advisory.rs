@@ -2,8 +2,8 @@
 //! the real serve loop, real replay drivers and real shared memory.
 
 use ecofusion_client::{AdvisorySubscriber, StatusSubscriber};
-use ecofusion_tests::{System, binary, fixture_sequence, wait_for};
-use ecofusion_types::{ClockGatingAdvisory, Sensor, SensorSet, SensorStatus};
+use ecofusion_tests::{System, binary, fixture_sequence, wait_radar_and_lidar_gated};
+use ecofusion_types::Sensor;
 use std::time::Duration;
 
 /// A learned gate runs the stems of every sensor it reads before it decides, so
@@ -22,8 +22,8 @@ fn sensors_a_cycle_reads_but_does_not_want_are_gated() {
         let node = sys.transport.node("watcher").unwrap();
         let names = sys.transport.names();
         let adv = AdvisorySubscriber::new(&node, &names, None).unwrap();
-        let radar_status = StatusSubscriber::new(&node, &names, Some(Sensor::Radar)).unwrap();
-        let lidar_status = StatusSubscriber::new(&node, &names, Some(Sensor::Lidar)).unwrap();
+        let radar = StatusSubscriber::new(&node, &names, Some(Sensor::Radar)).unwrap();
+        let lidar = StatusSubscriber::new(&node, &names, Some(Sensor::Lidar)).unwrap();
         sys.spawn(
             "service",
             &service,
@@ -32,25 +32,11 @@ fn sensors_a_cycle_reads_but_does_not_want_are_gated() {
         for s in ["radar", "lidar", "camera_left"] {
             sys.spawn(s, &driver, &["--sensor", s, "--sequence", seq.to_str().unwrap(), "--loop"]);
         }
-        let both = SensorSet::EMPTY.with(Sensor::Radar).with(Sensor::Lidar);
-        let mut last: Option<ClockGatingAdvisory> = None;
-        let (mut r, mut l): (Option<SensorStatus>, Option<SensorStatus>) = (None, None);
         // Radar frames come at 4 Hz: within 10 s the service has read both sensors on
         // dozens of cycles, and the 300 ms hold has long passed.
-        let gated = wait_for(Duration::from_secs(10), || {
-            if let Some(a) = adv.try_latest().unwrap() {
-                last = Some(a);
-            }
-            r = radar_status.try_latest().unwrap().or(r);
-            l = lidar_status.try_latest().unwrap().or(l);
-            let off = |s: &Option<SensorStatus>| s.is_some_and(|s| s.measuring == 0);
-            (last.is_some_and(|a| a.gated_set().is_superset(both)) && off(&r) && off(&l)).then_some(())
-        });
-        assert!(
-            gated.is_some(),
-            "radar and lidar never gated though no cycle wanted them (last advisory {last:?})\n{}",
-            sys.logs()
-        );
+        if let Err(last) = wait_radar_and_lidar_gated(&adv, &radar, &lidar, Duration::from_secs(10)) {
+            panic!("radar and lidar never gated though no cycle wanted them (last advisory {last:?})\n{}", sys.logs());
+        }
     }
     sys.finish();
 }

@@ -2,8 +2,8 @@
 
 use ecofusion_client::{AdvisorySubscriber, DetectionSubscriber, FrameSubscriber, StatusSubscriber};
 use ecofusion_service::serve::ServeSummary;
-use ecofusion_tests::{SchedProbe, System, binary, fixture_sequence, wait_for};
-use ecofusion_types::{ClockGatingAdvisory, DetectionFrame, Sensor, SensorSet};
+use ecofusion_tests::{SchedProbe, System, binary, fixture_sequence, wait_for, wait_radar_and_lidar_gated};
+use ecofusion_types::{DetectionFrame, Sensor, SensorSet};
 use std::time::Duration;
 
 const MS: u64 = 1_000_000;
@@ -43,19 +43,11 @@ fn killed_service_lets_gated_drivers_measure_within_lease_and_a_period() {
             sys.spawn(s, &driver, &["--sensor", s, "--sequence", seq.to_str().unwrap(), "--loop"]);
         }
         // Both spinning sensors get gated by the service's policy.
-        let mut last: Option<ClockGatingAdvisory> = None;
-        let (mut r, mut l) = (None, None);
-        let gated = wait_for(Duration::from_secs(10), || {
-            if let Some(a) = adv.try_latest().unwrap() {
-                last = Some(a);
-            }
-            r = radar_status.try_latest().unwrap().or(r);
-            l = lidar_status.try_latest().unwrap().or(l);
-            let both = SensorSet::EMPTY.with(Sensor::Radar).with(Sensor::Lidar);
-            let off = |s: &Option<ecofusion_types::SensorStatus>| s.is_some_and(|s| s.measuring == 0);
-            (last.is_some_and(|a| a.gated_set().is_superset(both)) && off(&r) && off(&l)).then_some(())
-        });
-        assert!(gated.is_some(), "radar and lidar never gated (last advisory {last:?})\n{}", sys.logs());
+        let gated = wait_radar_and_lidar_gated(&adv, &radar_status, &lidar_status, Duration::from_secs(10));
+        let mut last = match gated {
+            Ok(a) => Some(a),
+            Err(last) => panic!("radar and lidar never gated (last advisory {last:?})\n{}", sys.logs()),
+        };
         for (_, sub) in &frames {
             while sub.receive().unwrap().is_some() {}
         }
