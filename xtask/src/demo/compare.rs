@@ -289,29 +289,49 @@ pub fn share_bound(p_d: f64, n_d: usize, p_e: f64, n_e: usize) -> f64 {
     SIGMAS * (p * (1.0 - p) * (1.0 / nd.max(1.0) + 1.0 / ne.max(1.0))).max(0.0).sqrt()
 }
 
+/// Seconds of `cycles` in which the live and the replayed gating of `s` may
+/// disagree by construction (module docs): the hold window for each leg after
+/// the drive's first (`first_leg`), one probe window per leg, and a radar
+/// period plus a cycle per gating change of `s` in `cycles`.
+fn gating_disagreement_s<C: std::borrow::Borrow<Cycle>>(
+    cycles: &[C],
+    s: Sensor,
+    first_leg: Option<usize>,
+    advisory: &AdvisoryConfig,
+) -> f64 {
+    let mut legs: Vec<usize> = cycles.iter().filter_map(|c| c.borrow().frame_leg.map(|(l, _)| l)).collect();
+    legs.sort_unstable();
+    legs.dedup();
+    let later = legs.iter().filter(|l| Some(**l) != first_leg).count() as f64;
+    let changes =
+        cycles.windows(2).filter(|p| p[0].borrow().gated.contains(s) != p[1].borrow().gated.contains(s)).count() as f64;
+    let step_s = (SLOT_NS as f64 + 100e6) * 1e-9;
+    advisory.hold.as_secs_f64() * later
+        + advisory.probe_duration.as_secs_f64() * legs.len().max(1) as f64
+        + step_s * changes
+}
+
+/// The drive's first leg: where live and replay both start measuring.
+fn first_leg(w: &Window) -> Option<usize> {
+    w.cycles().iter().filter_map(|c| c.frame_leg.map(|(l, _)| l)).min()
+}
+
 /// The explicit worst-case difference between the live and the replayed
 /// sensor energy saved by clock gating, as a fraction of the live
 /// always-measuring energy `measuring_j` (module docs): per gateable sensor,
-/// its measuring power times (hold × legs after the first + probe window ×
-/// legs + (radar period + cycle) × gating changes seen in `w`).
+/// its measuring power times the seconds the two schedules may disagree
+/// (hold × legs after the first + probe window × legs + (radar period +
+/// cycle) × gating changes seen in `w`).
 pub fn gating_bound(w: &Window, advisory: &AdvisoryConfig, measuring_j: f64) -> Option<f64> {
     if measuring_j <= 0.0 {
         return None;
     }
-    let cs = w.cycles();
-    let mut legs: Vec<usize> = cs.iter().filter_map(|c| c.frame_leg.map(|(l, _)| l)).collect();
-    legs.sort_unstable();
-    legs.dedup();
-    let legs = legs.len().max(1) as f64;
-    let step_s = (Sensor::Radar.period_ns() as f64 + 100e6) * 1e-9;
-    let mut j = 0.0;
-    for s in Sensor::ALL.into_iter().filter(|s| s.gateable()) {
-        let changes = cs.windows(2).filter(|p| p[0].gated.contains(s) != p[1].gated.contains(s)).count() as f64;
-        let t = advisory.hold.as_secs_f64() * (legs - 1.0)
-            + advisory.probe_duration.as_secs_f64() * legs
-            + step_s * changes;
-        j += s.measuring_power_w() * t;
-    }
+    let first = first_leg(w);
+    let j: f64 = Sensor::ALL
+        .into_iter()
+        .filter(|s| s.gateable())
+        .map(|s| s.measuring_power_w() * gating_disagreement_s(w.cycles(), s, first, advisory))
+        .sum();
     Some(j / measuring_j)
 }
 
@@ -319,8 +339,8 @@ pub fn gating_bound(w: &Window, advisory: &AdvisoryConfig, measuring_j: f64) -> 
 /// the replayed mean energy of a learned gate's stems over `slots` radar
 /// periods (module docs): per gateable sensor, its gate stems' energy
 /// `gate_stem_j` times the share of those periods in which the two gating
-/// schedules may disagree, the same windows as [`gating_bound`]: (hold + probe
-/// window) per leg and (radar period + cycle) per gating change in `cycles`.
+/// schedules may disagree, the same windows as [`gating_bound`] (`first_leg`:
+/// the drive's first leg, which both sides start measuring).
 ///
 /// ```
 /// use std::collections::BTreeMap;
@@ -328,36 +348,27 @@ pub fn gating_bound(w: &Window, advisory: &AdvisoryConfig, measuring_j: f64) -> 
 /// use ecofusion_types::Sensor;
 /// use xtask::demo::compare::gate_stem_bound;
 /// // The knowledge gate reads no stem: nothing to bound.
-/// assert_eq!(gate_stem_bound(&[], 40, &BTreeMap::new(), &AdvisoryConfig::default()), 0.0);
-/// // A gate reading a 0.226 J lidar stem, one leg of 40 radar periods (10 s) and no
-/// // gating change: (1 s hold + 0.3 s probe) / 10 s of the stem's energy.
-/// let j = gate_stem_bound(&[], 40, &BTreeMap::from([(Sensor::Lidar, 0.226)]), &AdvisoryConfig::default());
-/// assert!((j - 0.226 * 1.3 / 10.0).abs() < 1e-9);
+/// assert_eq!(gate_stem_bound(&[], 40, None, &BTreeMap::new(), &AdvisoryConfig::default()), 0.0);
+/// // A gate reading a 0.226 J lidar stem, 40 radar periods (10 s) of the drive's first
+/// // leg and no gating change: one 0.3 s probe window of 10 s of the stem's energy.
+/// let j = gate_stem_bound(&[], 40, None, &BTreeMap::from([(Sensor::Lidar, 0.226)]), &AdvisoryConfig::default());
+/// assert!((j - 0.226 * 0.3 / 10.0).abs() < 1e-9);
 /// ```
 pub fn gate_stem_bound(
     cycles: &[&Cycle],
     slots: usize,
+    first_leg: Option<usize>,
     gate_stem_j: &BTreeMap<Sensor, f64>,
     advisory: &AdvisoryConfig,
 ) -> f64 {
     if slots == 0 {
         return 0.0;
     }
-    let mut legs: Vec<usize> = cycles.iter().filter_map(|c| c.frame_leg.map(|(l, _)| l)).collect();
-    legs.sort_unstable();
-    legs.dedup();
-    let legs = legs.len().max(1) as f64;
     let span_s = slots as f64 * SLOT_NS as f64 * 1e-9;
-    let step_s = (SLOT_NS as f64 + 100e6) * 1e-9;
     gate_stem_j
         .iter()
         .filter(|(s, _)| s.gateable())
-        .map(|(s, j)| {
-            let changes =
-                cycles.windows(2).filter(|p| p[0].gated.contains(*s) != p[1].gated.contains(*s)).count() as f64;
-            let t = (advisory.hold.as_secs_f64() + advisory.probe_duration.as_secs_f64()) * legs + step_s * changes;
-            j * (t / span_s).min(1.0)
-        })
+        .map(|(s, j)| j * (gating_disagreement_s(cycles, *s, first_leg, advisory) / span_s).min(1.0))
         .sum()
 }
 
@@ -577,6 +588,7 @@ pub fn compare(demo: &DemoFigures<'_>, per_scene: &[SceneRow]) -> Result<Compari
         let late = demo.late_j.filter(|l| *l > 0.0);
         let (mut d_sum, mut e_sum, mut var_sum, mut ok) = (0.0, 0.0, 0.0, !strata.is_empty());
         let mut stems_sum = 0.0;
+        let first = first_leg(demo.total);
         let (mut n_d_all, mut n_e_all) = (0, 0);
         for (w, sample, e, scene) in strata {
             let d = late.zip(sample.mean_energy_j()).map(|(l, m)| m / l);
@@ -608,7 +620,8 @@ pub fn compare(demo: &DemoFigures<'_>, per_scene: &[SceneRow]) -> Result<Compari
                 var * (1.0 / n_d.max(1) as f64 + 1.0 / n_e.max(1) as f64) / (l * l)
             });
             let cycles: Vec<&Cycle> = sample.cycles().collect();
-            let stems = late.map(|l| gate_stem_bound(&cycles, n_d, demo.gate_stem_j, &AdvisoryConfig::default()) / l);
+            let stems =
+                late.map(|l| gate_stem_bound(&cycles, n_d, first, demo.gate_stem_j, &AdvisoryConfig::default()) / l);
             match (d, ev, var, stems) {
                 (Some(d), Some(ev), Some(var), Some(stems)) => {
                     d_sum += w * d;
@@ -939,10 +952,11 @@ mod tests {
     }
 
     /// Behind a learned gate the energy rows allow for its stems on a sensor the
-    /// two gating schedules may treat differently, and for no more: 1 pt of
+    /// two gating schedules may treat differently, and for no more: 0.2 pt of
     /// late fusion's energy apart passes with a 0.226 J lidar stem read by the
-    /// gate (bound 0.226 J × 1.3 s of 10 s over 2 J, 1.5 pt), is flagged
-    /// without one, and 10 pt apart is flagged either way.
+    /// gate (the drive's first leg, so one 0.3 s probe window of 10 s: bound
+    /// 0.226 J × 0.03 over 2 J, 0.34 pt), is flagged without one, and 10 pt
+    /// apart is flagged either way.
     #[test]
     fn a_learned_gates_stems_widen_the_energy_bound_by_the_gating_windows_only() {
         let (w, m) = demo_side(40, 2, CAM);
@@ -951,7 +965,7 @@ mod tests {
         // The stems are what the demo passes for a learned gate; the report's rows here are
         // labelled `knowledge`, and the bound reads only the stems.
         let learned = DemoFigures { gate_stem_j: &stems, ..figures(&w, &m, &s, &e) };
-        let close = report(1.0, 1.02, &[("camera_right", 40)], 40);
+        let close = report(1.0, 1.004, &[("camera_right", 40)], 40);
         let energy = |c: &Comparison| row(c, "energy / late fusion, fog");
         assert!(!energy(&compare(&learned, &close).unwrap()).flagged, "{}", compare(&learned, &close).unwrap().table());
         assert!(energy(&compare(&figures(&w, &m, &s, &e), &close).unwrap()).flagged);
