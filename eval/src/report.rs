@@ -598,15 +598,7 @@ pub fn run(args: &EvalArgs) -> Result<Report, EvalError> {
                 .into(),
         ));
     }
-    let gate_stems = [&m.gates.deep, &m.gates.attention].map(|g| {
-        let mut v = Vec::new();
-        for i in &g.inputs {
-            if !v.contains(&(i.stem, i.sensor)) {
-                v.push((i.stem, i.sensor));
-            }
-        }
-        v
-    });
+    let gate_stems = [&m.gates.deep, &m.gates.attention].map(|g| g.stem_runs());
     let setup = EvalSetup {
         configurations: m.configuration_sets(),
         px2,

@@ -140,6 +140,37 @@ pub struct GateModelSpec {
     pub output: TensorSpec,
 }
 
+impl GateModelSpec {
+    /// The stem runs the gate reads, each once, in input order: what a
+    /// learned gate runs before it decides.
+    ///
+    /// ```
+    /// use ecofusion_types::Sensor;
+    /// use ecofusion_types::manifest::{DType, FeatureInput, GateModelSpec, StemKind, TensorSpec};
+    /// let t = |name: &str| TensorSpec { name: name.into(), dtype: DType::Float32, shape: vec![1, 12, 24, 24] };
+    /// let input = |stem, sensor, name| FeatureInput { stem, sensor, tensor: t(name) };
+    /// let g = GateModelSpec {
+    ///     file: "gate_attention.onnx".into(),
+    ///     inputs: vec![
+    ///         input(StemKind::Camera, Sensor::CameraRight, "camera_right"),
+    ///         input(StemKind::Radar, Sensor::Radar, "radar"),
+    ///         input(StemKind::Radar, Sensor::Radar, "radar_again"),
+    ///     ],
+    ///     output: t("losses"),
+    /// };
+    /// assert_eq!(g.stem_runs(), vec![(StemKind::Camera, Sensor::CameraRight), (StemKind::Radar, Sensor::Radar)]);
+    /// ```
+    pub fn stem_runs(&self) -> Vec<(StemKind, Sensor)> {
+        let mut runs = Vec::with_capacity(self.inputs.len());
+        for i in &self.inputs {
+            if !runs.contains(&(i.stem, i.sensor)) {
+                runs.push((i.stem, i.sensor));
+            }
+        }
+        runs
+    }
+}
+
 /// The gates.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GateSpecs {

@@ -178,14 +178,8 @@ pub fn gate_stem_energy_j(m: &Manifest, profile: &str, gate: GateKind) -> BTreeM
     let Some(model) = m.energy.get(profile).and_then(|p| CostModel::new(m, profile, p).ok()) else {
         return BTreeMap::new();
     };
-    let mut runs: Vec<(StemKind, Sensor)> = Vec::new();
-    for i in &spec.inputs {
-        if !runs.contains(&(i.stem, i.sensor)) {
-            runs.push((i.stem, i.sensor));
-        }
-    }
     let mut out: BTreeMap<Sensor, f64> = BTreeMap::new();
-    for r in runs {
+    for r in spec.stem_runs() {
         *out.entry(r.1).or_default() += model.energy_of_run(&[r], BranchSet::EMPTY);
     }
     out
