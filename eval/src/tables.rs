@@ -193,7 +193,8 @@ fn decide_with(
             // As the service: `wanted` (the choice were nothing gated) is what the advisory
             // keeps measuring. Its losses are the gate's on the gated input.
             let d = optimize::decide(&problem, &params);
-            let wanted = d.wanted.map(|c| setup.configurations[c].sensors()).unwrap_or(SensorSet::EMPTY);
+            // No choice even ungated: every sensor stays wanted, as in the service.
+            let wanted = d.wanted.map(|c| setup.configurations[c].sensors()).unwrap_or(SensorSet::ALL);
             (d.chosen, wanted, done, Some(g))
         }
     };

@@ -655,7 +655,10 @@ impl Pipeline for EcoFusionPipeline {
             configuration: chosen.map(|c| c as u32),
             branches,
             sensors_used: stems_ran.iter().map(|r| r.1).collect(),
-            sensors_wanted: decision.wanted.map(|c| self.configs[c].sensors()).unwrap_or(SensorSet::EMPTY),
+            // No configuration would be chosen even with nothing gated (none fits the
+            // time left, or the gate predicted nothing): nothing is known about what
+            // the scene needs, so every sensor stays wanted, as after a failed cycle.
+            sensors_wanted: decision.wanted.map(|c| self.configs[c].sensors()).unwrap_or(SensorSet::ALL),
             // A forced configuration has no prediction: its 0.0 only steers the optimizer.
             predicted_loss: chosen.filter(|_| self.cfg.gate != GateKind::Fixed).map(|c| losses[c]),
             energy_j: energy_j as f32,

@@ -221,6 +221,24 @@ fn a_cycle_without_frames_runs_nothing_and_wants_every_sensor() {
 }
 
 #[test]
+fn a_cycle_with_no_time_for_any_branch_keeps_every_sensor_wanted() {
+    // A cycle that starts with less time left than any configuration's profiled
+    // latency chooses nothing, and would choose nothing ungated either: the
+    // advisory must not read that as "no sensor needed" and gate the radar and lidar.
+    let mut p = pipeline(GateKind::Knowledge);
+    let f = frames(10);
+    let out = p
+        .process(&f.input(SensorSet::ALL, SensorSet::EMPTY, Some(SceneKind::Motorway), Duration::from_micros(200)))
+        .unwrap();
+    let d = out.trace.decision.as_ref().expect("a decision was made");
+    assert_eq!((d.chosen, d.wanted), (None, None), "{:?}", d.excluded);
+    assert!(d.excluded.iter().all(|e| *e == Some(optimize::Exclusion::OverBudget)), "{:?}", d.excluded);
+    assert_eq!(out.configuration, None);
+    assert!(out.branches.is_empty() && out.detections.is_empty());
+    assert_eq!(out.sensors_wanted, SensorSet::ALL);
+}
+
+#[test]
 fn last_branch_boxes_are_each_run_branch_in_its_own_frame() {
     let pack = ModelPack::load(tiny_pack()).unwrap();
     let late = pack.manifest().configuration_sets().iter().position(|&c| c == late_fusion()).unwrap();
