@@ -410,9 +410,9 @@ impl EcoFusionPipeline {
         trace: &mut CycleTrace,
     ) -> Result<Vec<f32>, PipelineError> {
         let n = self.configs.len();
-        let learned = match self.cfg.gate {
-            GateKind::Deep => self.pack.manifest().gates.deep.clone(),
-            GateKind::Attention => self.pack.manifest().gates.attention.clone(),
+        let deep = match self.cfg.gate {
+            GateKind::Deep => true,
+            GateKind::Attention => false,
             GateKind::Knowledge => {
                 let m = self.pack.manifest();
                 return Ok(trace.time(Stage::Gate, || gate::knowledge_losses(m, input.scene)));
@@ -431,14 +431,17 @@ impl EcoFusionPipeline {
                 return Ok(l);
             }
         };
-        let available = input.available();
-        let mut runs: Vec<StemRun> = Vec::new();
-        for i in &learned.inputs {
-            let run = (i.stem, i.sensor);
-            if available.contains(i.sensor) && !input.gated.contains(i.sensor) && !runs.contains(&run) {
-                runs.push(run);
-            }
+        // Borrowed from the pack, not cloned: this runs every cycle.
+        fn spec(pack: &ModelPack, deep: bool) -> &ecofusion_types::manifest::GateModelSpec {
+            let g = &pack.manifest().gates;
+            if deep { &g.deep } else { &g.attention }
         }
+        let available = input.available();
+        let runs: Vec<StemRun> = spec(&self.pack, deep)
+            .stem_runs()
+            .into_iter()
+            .filter(|&(_, s)| available.contains(s) && !input.gated.contains(s))
+            .collect();
         if !self.run_stems(&runs, input, guard, trace)? {
             return Ok(vec![f32::NAN; n]);
         }
@@ -446,12 +449,12 @@ impl EcoFusionPipeline {
             trace.overrun = Some(Stage::Gate);
             return Ok(vec![f32::NAN; n]);
         }
-        let session =
-            if self.cfg.gate == GateKind::Deep { &mut self.sessions.deep } else { &mut self.sessions.attention };
+        let learned = spec(&self.pack, deep);
+        let session = if deep { &mut self.sessions.deep } else { &mut self.sessions.attention };
         let (features, zeros) = (&self.features, &mut self.zeros);
         let fired = || guard.fired();
         let r = trace
-            .time(Stage::Gate, || gate::run_learned(session, &learned, features, n, guard.run_options(), fired, zeros));
+            .time(Stage::Gate, || gate::run_learned(session, learned, features, n, guard.run_options(), fired, zeros));
         Ok(terminated(r, Stage::Gate, trace)?.unwrap_or_else(|| vec![f32::NAN; n]))
     }
 
