@@ -725,6 +725,7 @@ fn rows_md(s: &mut String, rows: &[Row]) {
 /// assert!(gap_sentence(&b).contains("not in the learned gate"));
 /// b.expected_oracle_map = Some(0.76);
 /// assert!(gap_sentence(&b).contains("the learned gate's loss prediction"));
+/// assert!(gap_sentence(&b).contains("by 0.0100 mAP"));
 /// b.oracle_map = Some(0.70);
 /// assert!(gap_sentence(&b).contains("in the detectors themselves"));
 /// ```
@@ -741,6 +742,10 @@ pub fn gap_sentence(b: &Bar) -> String {
         f(b.expected_oracle_map, 4),
         100.0 * b.expected_oracle_energy_ratio
     );
+    let margin = match (b.expected_oracle_map, b.early_map, b.late_map) {
+        (Some(e), Some(a), Some(l)) => Some(e - a.max(l)),
+        _ => None,
+    };
     if !meets(b.oracle_map, b.oracle_energy_ratio) {
         format!(
             "{oracle}; {expected}. Even a perfect gate misses the bar with these branches, so the gap is in the detectors themselves: longer training of the branches (more frames, more epochs) so that cheap configurations are accurate enough to be chosen."
@@ -751,7 +756,8 @@ pub fn gap_sentence(b: &Bar) -> String {
         )
     } else {
         format!(
-            "{oracle}; {expected}. A gate that predicts each context's loss meets the accuracy and energy bar with these branches, so the gap is the learned gate's loss prediction, not the branches."
+            "{oracle}; {expected}. A gate that knew each context's expected loss perfectly would meet the accuracy and energy bar with these branches, by {} mAP over the better of early and late fusion, so the gap is in the learned gate's loss prediction. That average still knows which objects each branch happened to find in the frames around, which no gate sees before the branches run: the thinner the margin, the less it says a learned gate can close the gap.",
+            f(margin, 4)
         )
     }
 }
