@@ -22,7 +22,12 @@
 //! mAP: `models/README.md`, "The committed pack"), and fog to `radar +
 //! camera_right`. Measured on it (24 Dec 2026, release build): camera-only
 //! share motorway 0.00 (101 frames), fog 0.00 (100 frames); the test stops at
-//! "the motorway never chose a camera-only configuration". The previous pack
+//! "the motorway never chose a camera-only configuration". On five more
+//! held-out sequences per scene kind radar also leads by mAP on the motorway
+//! (0.717 against the cameras' 0.693 and 0.668), as on the run's calibration
+//! motorway (0.743 against 0.709): with this pack `radar_lidar` is the right
+//! choice there by both measures (`models/README.md`, "The committed pack on
+//! five more test sequences per scene kind"). The previous pack
 //! (world model 2, 18 Dec 2026) had radar best in every scene kind and failed
 //! the same way: motorway 0.00 (100 frames), fog 0.00 (101). A full run with EfficientNet-Lite0
 //! cameras (23 Dec 2026, not committed: `models/README.md`, "A pretrained
