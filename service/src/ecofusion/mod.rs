@@ -114,6 +114,9 @@ pub struct EcoFusionPipeline {
     energy: Vec<f64>,
     stems: StemRunner,
     features: FeatureMap,
+    /// The stem runs the configured learned gate reads, once each (empty for the
+    /// other gates): fixed by the pack, so taken once rather than every cycle.
+    gate_runs: Vec<StemRun>,
     zeros: Vec<Vec<f32>>,
     watchdog: Watchdog,
     oracle: Option<LossOracle>,
@@ -166,6 +169,11 @@ impl EcoFusionPipeline {
         let configs = pack.manifest().configuration_sets();
         let energy = configs.iter().map(|&c| costs.energy_j(c)).collect();
         let stems = StemRunner::new(pack.manifest())?;
+        let gate_runs = match cfg.gate {
+            GateKind::Deep => pack.manifest().gates.deep.stem_runs(),
+            GateKind::Attention => pack.manifest().gates.attention.stem_runs(),
+            _ => Vec::new(),
+        };
         let watchdog = Watchdog::spawn()?;
         let lanes =
             cfg.branch_lanes.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
@@ -179,6 +187,7 @@ impl EcoFusionPipeline {
             energy,
             stems,
             features: FeatureMap::default(),
+            gate_runs,
             zeros: Vec::new(),
             watchdog,
             oracle: None,
@@ -437,9 +446,10 @@ impl EcoFusionPipeline {
             if deep { &g.deep } else { &g.attention }
         }
         let available = input.available();
-        let runs: Vec<StemRun> = spec(&self.pack, deep)
-            .stem_runs()
-            .into_iter()
+        let runs: Vec<StemRun> = self
+            .gate_runs
+            .iter()
+            .copied()
             .filter(|&(_, s)| available.contains(s) && !input.gated.contains(s))
             .collect();
         if !self.run_stems(&runs, input, guard, trace)? {
