@@ -2,7 +2,8 @@
 ``python -m ecofusion_models.cli rescore --pack DIR --data DIR`` (:mod:`ecofusion_models.rescore`),
 ``regate --pack DIR --data DIR`` (new learned gates for a pack, :mod:`ecofusion_models.regate`),
 ``prepare`` (the profile's data only) and ``simulate --profile full --data DIR`` (only the raw
-test sequences, :func:`ecofusion_models.dataplan.simulate`: what ``ecofusion eval`` reads).
+test sequences, :func:`ecofusion_models.dataplan.simulate`: what ``ecofusion eval`` reads;
+``--test-sequences N`` for more of them than the profile scores, :func:`simulate_plan`).
 
 Rebuilds a model pack from nothing: the profile's data plan (:mod:`ecofusion_models.dataplan`)
 is simulated with the project's simulator (``$ECOFUSION_SIM`` if set, else ``cargo run
@@ -304,9 +305,29 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     return 0
 
 
+def simulate_plan(args: argparse.Namespace) -> dataplan.DataPlan:
+    """The data plan ``simulate`` writes: the profile's, with ``--test-sequences`` test
+    sequences per scene kind where it is given. The first ones are the profile's own test
+    sequences (same names and seeds), the rest the next seeds of the test range, which no
+    training stage reads, so a pack can be judged on more held-out frames than its
+    profile scores.
+
+    >>> p = build_parser()
+    >>> simulate_plan(p.parse_args(["simulate", "--profile", "full", "--data", "d"])).test
+    3
+    >>> plan = simulate_plan(p.parse_args(["simulate", "--profile", "full", "--data", "d", "--test-sequences", "8"]))
+    >>> [s.name for s in plan.sequences() if s.purpose == "test"][:9]
+    ['city_25_0', 'city_26_0', 'city_27_0', 'city_28_0', 'city_29_0', 'city_30_0', 'city_31_0', 'city_32_0', 'fog_25_0']
+    """
+    plan = PROFILES[args.profile].data
+    if args.test_sequences is not None:
+        plan = replace(plan, test=args.test_sequences)  # DataPlan checks the count
+    return plan
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     """``simulate``: the raw sequences of some purposes of the profile's plan, not cached (what eval reads)."""
-    plan = PROFILES[args.profile].data
+    plan = simulate_plan(args)
     claim_data_folder(args.data, plan)
     seqs = dataplan.simulate(plan, args.data, simulator_command(), cwd=REPO, purposes=args.purposes)
     log.info("simulate: %d sequences in %s (%.1f GB)", len(seqs), args.data, dataplan.disk_use(args.data) / 1e9)
@@ -337,6 +358,10 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--profile", choices=sorted(PROFILES), default="smoke")
     sm.add_argument("--data", type=Path, required=True, help="folder for the raw sequences")
     sm.add_argument("--purposes", nargs="+", choices=dataplan.PURPOSES, default=["test"], help="which purposes' sequences (default: test)")
+    sm.add_argument(
+        "--test-sequences", type=int, metavar="N",
+        help="test sequences per scene kind instead of the profile's (the profile's own first, then the test range's next seeds, which no stage trains on); the folder is then claimed for that plan",
+    )
     rg = sub.add_parser("regate", help="retrain a pack's deep and attention gates on its own ONNX stems and branches (calibration frames), score them on the test frames, write them into the pack")
     rg.add_argument("--profile", choices=sorted(PROFILES), default="full", help="the profile whose gate training settings apply (default full)")
     rg.add_argument("--pack", type=Path, required=True, help="pack folder (manifest.json and its ONNX files); its gates are replaced")

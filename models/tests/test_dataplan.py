@@ -12,6 +12,7 @@ import pytest
 from ecofusion_models import cli, dataplan
 from ecofusion_models.dataplan import DataPlan, DataPlanError
 from ecofusion_models.profiles import PROFILES
+from ecofusion_models.radiate import SCENE_KINDS
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -144,6 +145,30 @@ def test_simulate_writes_only_the_raw_test_split_that_prepare_then_reuses(tmp_pa
 def test_the_simulate_command_refuses_a_folder_of_another_plan(tmp_path):
     (tmp_path / cli.PLAN_FILE).write_text(json.dumps({"train": 99}))
     assert cli.main(["simulate", "--profile", "smoke", "--data", str(tmp_path)]) != 0
+
+
+def test_more_test_sequences_start_with_the_profiles_own_and_add_unused_seeds():
+    parser = cli.build_parser()
+    base = cli.simulate_plan(parser.parse_args(["simulate", "--profile", "full", "--data", "d"]))
+    more = cli.simulate_plan(parser.parse_args(["simulate", "--profile", "full", "--data", "d", "--test-sequences", "8"]))
+    assert (base.train, base.calib) == (more.train, more.calib)
+    own = [(s.name, s.seed) for s in base.sequences() if s.purpose == "test"]
+    extra = [s for s in more.sequences() if s.purpose == "test"]
+    assert len(own) == 24 and len(extra) == 64
+    for scene in SCENE_KINDS:
+        mine = [x for x in own if x[0].startswith(scene + "_")]
+        theirs = [(s.name, s.seed) for s in extra if s.scene == scene]
+        assert theirs[: len(mine)] == mine
+    trained = {s.seed for s in more.sequences() if s.purpose != "test"}
+    assert len({s.seed for s in extra}) == 64 and not trained & {s.seed for s in extra}
+    # the training and calibration sequences are the profile's, name for name
+    assert [s for s in more.sequences() if s.purpose != "test"] == [s for s in base.sequences() if s.purpose != "test"]
+
+
+def test_the_simulate_command_refuses_zero_test_sequences_and_claims_nothing(tmp_path, caplog):
+    assert cli.main(["simulate", "--profile", "smoke", "--data", str(tmp_path), "--test-sequences", "0"]) == 1
+    assert "test >= 1" in caplog.text
+    assert not (tmp_path / cli.PLAN_FILE).exists()
 
 
 def test_a_relative_simulator_path_is_taken_from_where_the_cli_started(monkeypatch, tmp_path):
