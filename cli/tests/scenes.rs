@@ -27,7 +27,9 @@
 //! (0.717 against the cameras' 0.693 and 0.668), as on the run's calibration
 //! motorway (0.743 against 0.709): with this pack `radar_lidar` is the right
 //! choice there by both measures (`models/README.md`, "The committed pack on
-//! five more test sequences per scene kind"). The previous pack
+//! five more test sequences per scene kind"). On all eight a kind at once
+//! camera_left leads the motorway by mAP on the weight of its two buses; over
+//! its classes with at least 10 boxes `radar_lidar` scores highest (0.864). The previous pack
 //! (world model 2, 18 Dec 2026) had radar best in every scene kind and failed
 //! the same way: motorway 0.00 (100 frames), fog 0.00 (101). A full run with EfficientNet-Lite0
 //! cameras (23 Dec 2026, not committed: `models/README.md`, "A pretrained
