@@ -1,6 +1,7 @@
 //! `ecofusion eval` end to end on two short simulated sequences with the
 //! service's tiny fixture pack (report keys, figures), and its errors.
 
+use ecofusion_testkit::ScratchDir;
 use ecofusion_types::SceneKind;
 use std::path::PathBuf;
 
@@ -18,7 +19,7 @@ fn keys(v: &serde_json::Value) -> Vec<String> {
 #[test]
 fn ecofusion_eval_end_to_end_on_simulated_sequences() {
     use ecofusion_drivers::sim::{SimConfig, generate};
-    let dir = std::env::temp_dir().join(format!("ecofusion-eval-test-{}", std::process::id()));
+    let dir = ScratchDir::new("eval-test");
     let data = dir.join("data");
     for (k, scene) in [SceneKind::City, SceneKind::Fog].into_iter().enumerate() {
         let mut cfg = SimConfig::new(scene, 0.75, 11 + k as u64);
@@ -169,16 +170,14 @@ fn ecofusion_eval_end_to_end_on_simulated_sequences() {
     assert!(md.contains("no sensor truth"), "{md}");
     // Sensor truth only adds difficult boxes: the counted boxes are the same.
     assert!(bare["data"]["difficult_boxes"].as_u64() <= report["data"]["difficult_boxes"].as_u64());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn missing_split_is_a_clear_error() {
-    let dir = std::env::temp_dir().join(format!("ecofusion-eval-empty-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = ScratchDir::new("eval-empty");
     let st = std::process::Command::new(env!("CARGO_BIN_EXE_ecofusion"))
         .args(["eval", "--data"])
-        .arg(&dir)
+        .arg(dir.path())
         .arg("--pack")
         .arg(tiny_pack())
         .arg("--out")
@@ -188,5 +187,4 @@ fn missing_split_is_a_clear_error() {
     assert!(!st.status.success());
     let err = String::from_utf8_lossy(&st.stderr);
     assert!(err.contains("no sequence whose meta.json set is `test`"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,13 +1,13 @@
 //! `--execution-provider cuda|tensorrt` on a host whose ONNX Runtime cannot
 //! load them: the binary falls back to CPU, says so in the log, and works.
 
+use ecofusion_testkit::ScratchDir;
 use std::path::PathBuf;
 use std::process::Command;
 
-fn tiny_pack_copy(tag: &str) -> PathBuf {
+fn tiny_pack_copy(tag: &str) -> ScratchDir {
     let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../service/tests/fixtures/tiny-pack");
-    let dir = std::env::temp_dir().join(format!("ecofusion-provider-{tag}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = ScratchDir::new(&format!("provider-{tag}"));
     for e in std::fs::read_dir(&src).unwrap() {
         let e = e.unwrap();
         std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
@@ -21,7 +21,7 @@ fn gpu_providers_fall_back_to_cpu_with_a_log_line() {
         let dir = tiny_pack_copy(ep);
         let out = Command::new(env!("CARGO_BIN_EXE_ecofusion"))
             .args(["profile", "--runs", "2", "--warmup", "0", "--execution-provider", ep, "--pack"])
-            .arg(&dir)
+            .arg(dir.path())
             .env("RUST_LOG", "info,ort=warn")
             .env("NO_COLOR", "1")
             .output()
@@ -35,6 +35,5 @@ fn gpu_providers_fall_back_to_cpu_with_a_log_line() {
             assert!(err.contains("effective=cpu"), "{ep}: fallback logged but the runtime does not say cpu:\n{err}");
         }
         assert!(dir.join("energy-host.json").is_file());
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -5,6 +5,7 @@
 //! the path or index and the fix.
 
 use ecofusion_eval::snapshot::render::branch_colour;
+use ecofusion_testkit::ScratchDir;
 use ecofusion_types::Branch;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -15,13 +16,6 @@ fn tiny_pack() -> PathBuf {
 
 fn fixture_data() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../radiate/testdata")
-}
-
-fn temp_dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ecofusion-snapshot-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
 }
 
 fn snapshot(args: &[&str], pack: &Path, out: &Path) -> Output {
@@ -78,7 +72,7 @@ fn f(v: &serde_json::Value) -> f64 {
 
 #[test]
 fn late_fusion_snapshot_of_the_fixture_draws_the_fixture_boxes() {
-    let dir = temp_dir("late");
+    let dir = ScratchDir::new("snapshot-late");
     let png_path = dir.join("sub/snap.png");
     let data = fixture_data();
     let args = ["--data", data.to_str().unwrap(), "--sequence", "fog_6_0", "--frame", "1"];
@@ -137,12 +131,11 @@ fn late_fusion_snapshot_of_the_fixture_draws_the_fixture_boxes() {
     assert!(img.count(xr, yr, branch_colour(Branch::Lidar)) >= 30, "lidar box 10 m right");
     let (xr, yr) = at(-10.0, 12.0);
     assert_eq!(img.count(xr, yr, branch_colour(Branch::Lidar)), 0, "no box where the fixture has none");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn attention_gate_snapshot_of_a_sequence_folder_runs_and_writes_a_png() {
-    let dir = temp_dir("attention");
+    let dir = ScratchDir::new("snapshot-attention");
     let png_path = dir.join("snap.png");
     let seq = fixture_data().join("fog_6_0");
     let out =
@@ -154,7 +147,6 @@ fn attention_gate_snapshot_of_a_sequence_folder_runs_and_writes_a_png() {
     assert!(s["predicted_loss"].is_number());
     let img = Png::read(&png_path);
     assert_eq!(img.width, 1072);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 fn failure(out: &Output) -> (i32, String) {
@@ -164,7 +156,7 @@ fn failure(out: &Output) -> (i32, String) {
 
 #[test]
 fn bad_input_fails_naming_the_path_or_index_and_the_fix() {
-    let dir = temp_dir("bad");
+    let dir = ScratchDir::new("snapshot-bad");
     let png_path = dir.join("snap.png");
     let data = fixture_data();
     let data_s = data.to_str().unwrap();
@@ -203,5 +195,4 @@ fn bad_input_fails_naming_the_path_or_index_and_the_fix() {
     assert_ne!(code, 0);
     assert!(err.contains(&pack.join("branch_radar.onnx").display().to_string()) && err.contains("fix"), "{err}");
     assert!(!png_path.exists(), "no image written on failure");
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -1,14 +1,13 @@
 //! Same seed, same bytes: whatever the thread count.
 
-mod common;
-
-use common::{TempDir, read_tree};
 use ecofusion_drivers::sim::{SimConfig, generate};
+use ecofusion_testkit::ScratchDir;
 use ecofusion_types::SceneKind;
+use std::path::Path;
 
 #[test]
 fn same_seed_same_bytes_any_thread_count() {
-    let tmp = TempDir::new("determinism");
+    let tmp = ScratchDir::new("determinism");
     let mut cfg = SimConfig::new(SceneKind::Night, 0.5, 11);
     cfg.threads = 1;
     let a = generate(&cfg, &tmp.path().join("a")).unwrap();
@@ -32,4 +31,23 @@ fn same_seed_same_bytes_any_thread_count() {
         t.iter().find(|(n, _)| n.ends_with("Navtech_Cartesian/000001.png")).unwrap().1.clone()
     };
     assert_ne!(radar(&ta), radar(&tc));
+}
+
+/// Every file under a folder with its bytes, sorted by relative path.
+fn read_tree(root: &Path) -> Vec<(String, Vec<u8>)> {
+    fn walk(root: &Path, dir: &Path, out: &mut Vec<(String, Vec<u8>)>) {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                let rel = p.strip_prefix(root).unwrap().to_string_lossy().into_owned();
+                out.push((rel, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(root, root, &mut out);
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    out
 }

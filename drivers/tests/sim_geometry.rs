@@ -2,15 +2,13 @@
 //! through the calibration (within 1 px), across files and through the reader,
 //! and the rendered object lies inside its box.
 
-mod common;
-
-use common::TempDir;
 use ecofusion_drivers::sim::camera::{CameraRig, render_camera};
 use ecofusion_drivers::sim::rng::Rng64;
 use ecofusion_drivers::sim::weather::Degradation;
 use ecofusion_drivers::sim::world::{Layout, World};
 use ecofusion_drivers::sim::{SENSOR_CLOCK_LAG_NS, SimConfig, bev_box, generate};
 use ecofusion_radiate::Sequence;
+use ecofusion_testkit::ScratchDir;
 use ecofusion_types::calib::{self, Camera};
 use ecofusion_types::{SceneKind, Sensor};
 
@@ -20,7 +18,7 @@ fn close(a: [f64; 4], b: [f32; 4]) -> bool {
 
 #[test]
 fn camera_boxes_are_projected_bev_boxes() {
-    let tmp = TempDir::new("geometry");
+    let tmp = ScratchDir::new("geometry");
     let mut cfg = SimConfig::new(SceneKind::City, 1.0, 5);
     cfg.sensors = vec![Sensor::CameraLeft, Sensor::CameraRight, Sensor::Radar];
     generate(&cfg, tmp.path()).unwrap();

@@ -104,8 +104,7 @@ fn rust_map_matches_mean_average_precision_package() {
         eprintln!("SKIPPED: mean-average-precision is not in models/.venv (run `cargo xtask setup`)");
         return;
     }
-    let dir = std::env::temp_dir().join(format!("ecofusion-mapcheck-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = ecofusion_testkit::ScratchDir::new("mapcheck");
     let mut compared = 0;
     for seed in 0..12u64 {
         let c = case(seed);
@@ -135,5 +134,4 @@ fn rust_map_matches_mean_average_precision_package() {
         compared += 1;
     }
     assert!(compared >= 10, "only {compared} cases had ground truth");
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -11,6 +11,7 @@ use ecofusion_eval::map::{ImageDets, voc_map};
 use ecofusion_radiate::Sequence;
 use ecofusion_service::fuse::BoxDet;
 use ecofusion_service::fuse::project::to_camera_right;
+use ecofusion_testkit::ScratchDir;
 use ecofusion_types::calib::{RADAR_SIZE_PX, bev_box_corners};
 use ecofusion_types::{BranchFrame, SceneKind, Sensor};
 
@@ -26,7 +27,7 @@ fn aabb(position: [f64; 4], rotation: f64) -> [f64; 4] {
 
 #[test]
 fn annotations_as_bev_detections_score_at_least_095_in_every_scene_kind() {
-    let root = std::env::temp_dir().join(format!("ecofusion-gt-test-{}", std::process::id()));
+    let root = ScratchDir::new("gt-test");
     let mut report = Vec::new();
     for (k, scene) in SceneKind::ALL.into_iter().enumerate() {
         let mut cfg = SimConfig::new(scene, 1.25, 60 + k as u64);
@@ -56,5 +57,4 @@ fn annotations_as_bev_detections_score_at_least_095_in_every_scene_kind() {
         assert!(map >= 0.95, "{scene}: a perfect BEV detector scores {map:.3} ({report:?})");
     }
     eprintln!("{}", report.join("; "));
-    let _ = std::fs::remove_dir_all(&root);
 }

@@ -280,7 +280,7 @@ fn decisions_and_detections_are_the_services() {
     use ecofusion_service::runtime::{ExecutionProvider, Runtime, RuntimeConfig};
     use std::time::{Duration, Instant};
 
-    let dir = std::env::temp_dir().join(format!("ecofusion-eval-same-{}", std::process::id()));
+    let dir = ecofusion_testkit::ScratchDir::new("eval-same");
     let cfg = SimConfig::new(SceneKind::City, 0.5, 5);
     generate(&cfg, &dir.join(&cfg.name)).unwrap();
     let seq = Sequence::open(&dir.join(&cfg.name)).unwrap();
@@ -337,7 +337,6 @@ fn decisions_and_detections_are_the_services() {
     }
     assert_eq!(compared, 9);
     assert!(boxes > 0, "the fixture branches detect something");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The expected-loss oracle decides on each frame's losses averaged over its

@@ -10,47 +10,9 @@ use ecofusion_radiate::FrameShape;
 use ecofusion_radiate::{
     ReadError, decode_lidar_csv, decode_png_into, format_time_ns, parse_annotations, parse_time_ns, parse_timestamps,
 };
+use ecofusion_testkit::mutate::{edit, mutate};
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
-
-#[derive(Debug, Clone)]
-enum Edit {
-    Flip(usize, u8),
-    Insert(usize, u8),
-    Delete(usize, usize),
-    Truncate(usize),
-}
-
-fn edit() -> impl Strategy<Value = Edit> {
-    prop_oneof![
-        (any::<usize>(), any::<u8>()).prop_map(|(i, b)| Edit::Flip(i, b)),
-        (any::<usize>(), any::<u8>()).prop_map(|(i, b)| Edit::Insert(i, b)),
-        (any::<usize>(), 1usize..64).prop_map(|(i, n)| Edit::Delete(i, n)),
-        any::<usize>().prop_map(Edit::Truncate),
-    ]
-}
-
-fn mutate(base: &[u8], edits: &[Edit]) -> Vec<u8> {
-    let mut v = base.to_vec();
-    for e in edits {
-        let n = v.len().max(1);
-        match *e {
-            Edit::Flip(i, b) if !v.is_empty() => {
-                let i = i % n;
-                v[i] ^= b | 1;
-            }
-            Edit::Insert(i, b) => v.insert(i % (v.len() + 1), b),
-            Edit::Delete(i, k) if !v.is_empty() => {
-                let i = i % n;
-                let end = (i + k).min(v.len());
-                v.drain(i..end);
-            }
-            Edit::Truncate(i) => v.truncate(i % (v.len() + 1)),
-            _ => {}
-        }
-    }
-    v
-}
 
 const STAMPS: &str = "Frame: 000001 Time: 1574859771.744660272\nFrame: 000002 Time: 1574859771.811\n\nFrame: 000003 Time: 1574859772.0\n";
 const CSV: &str = "1.5,-2,0.25,12,3\n\n4,5,6,7,31.0\n-0.0,1e3,2.5e-3,255,0\n";

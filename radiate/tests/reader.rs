@@ -6,8 +6,9 @@
 
 mod common;
 
-use common::{TempDir, copy_tree, fixture};
+use common::{copy_tree, fixture};
 use ecofusion_radiate::{FrameShape, ReadError, Sequence};
+use ecofusion_testkit::ScratchDir;
 use ecofusion_types::{LidarPoint, ObjectClass, SceneKind, Sensor};
 
 #[test]
@@ -92,7 +93,7 @@ fn decodes_frames_into_caller_buffers() {
 
 #[test]
 fn right_camera_falls_back_to_left_timestamps() {
-    let tmp = TempDir::new("fallback");
+    let tmp = ScratchDir::new("fallback");
     let dir = tmp.path().join("fog_6_0");
     copy_tree(&fixture(), &dir);
     std::fs::remove_file(dir.join("zed_right.txt")).unwrap();
@@ -102,8 +103,8 @@ fn right_camera_falls_back_to_left_timestamps() {
 }
 
 /// A malformed copy of the fixture: apply `damage`, open, and return the error text.
-fn open_damaged(tag: &str, damage: impl FnOnce(&std::path::Path)) -> (TempDir, Result<Sequence, ReadError>) {
-    let tmp = TempDir::new(tag);
+fn open_damaged(tag: &str, damage: impl FnOnce(&std::path::Path)) -> (ScratchDir, Result<Sequence, ReadError>) {
+    let tmp = ScratchDir::new(tag);
     let dir = tmp.path().join("fog_6_0");
     copy_tree(&fixture(), &dir);
     damage(&dir);

@@ -8,6 +8,7 @@
 //! Cases: proptest's default (256 per property) in `cargo xtask test`; the
 //! long run sets `PROPTEST_CASES=100000` (see docs/trust.md).
 
+use ecofusion_testkit::mutate::{edit, mutate};
 use ecofusion_types::manifest::Manifest;
 use ecofusion_types::trace::{MAX_CONFIGURATIONS, MAX_STAGES, TraceFrame};
 use ecofusion_types::{
@@ -18,46 +19,6 @@ use proptest::prelude::*;
 
 /// The tiny fixture pack's manifest: a valid one to mutate.
 const MANIFEST: &str = include_str!("../../service/tests/fixtures/tiny-pack/manifest.json");
-
-/// One edit of a byte string.
-#[derive(Debug, Clone)]
-enum Edit {
-    Flip(usize, u8),
-    Insert(usize, u8),
-    Delete(usize, usize),
-    Truncate(usize),
-}
-
-fn edit() -> impl Strategy<Value = Edit> {
-    prop_oneof![
-        (any::<usize>(), any::<u8>()).prop_map(|(i, b)| Edit::Flip(i, b)),
-        (any::<usize>(), any::<u8>()).prop_map(|(i, b)| Edit::Insert(i, b)),
-        (any::<usize>(), 1usize..64).prop_map(|(i, n)| Edit::Delete(i, n)),
-        any::<usize>().prop_map(Edit::Truncate),
-    ]
-}
-
-fn mutate(base: &[u8], edits: &[Edit]) -> Vec<u8> {
-    let mut v = base.to_vec();
-    for e in edits {
-        let n = v.len().max(1);
-        match *e {
-            Edit::Flip(i, b) if !v.is_empty() => {
-                let i = i % n;
-                v[i] ^= b | 1;
-            }
-            Edit::Insert(i, b) => v.insert(i % (v.len() + 1), b),
-            Edit::Delete(i, k) if !v.is_empty() => {
-                let i = i % n;
-                let end = (i + k).min(v.len());
-                v.drain(i..end);
-            }
-            Edit::Truncate(i) => v.truncate(i % (v.len() + 1)),
-            _ => {}
-        }
-    }
-    v
-}
 
 fn pod<T: bytemuck::Pod>(bytes: &[u8]) -> T {
     bytemuck::pod_read_unaligned(&bytes[..std::mem::size_of::<T>()])
