@@ -16,7 +16,7 @@ use ecofusion_service::gate;
 use ecofusion_service::pack::{ModelPack, PackSessions};
 use ecofusion_service::pipeline::SensorView;
 use ecofusion_service::stems::{FeatureMap, StemRunner};
-use ecofusion_types::{Branch, BranchSet, FrameHeader, MAX_DETECTIONS, Sensor};
+use ecofusion_types::{Branch, BranchSet, FrameHeader, GateKind, MAX_DETECTIONS, Sensor};
 use ort::session::RunOptions;
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -212,7 +212,7 @@ impl<'p> FrameCache<'p> {
         // Learned gates on every gated-sensor variant (gated features fed as zeros, as the service).
         let n = self.configs.len();
         let mut learned: [[Vec<f32>; 4]; 2] = Default::default();
-        for (g, name) in [(0usize, "deep"), (1, "attention")] {
+        for (g, kind) in [GateKind::Deep, GateKind::Attention].into_iter().enumerate() {
             for (v, slot) in learned[g].iter_mut().enumerate() {
                 let gated = variant_gated(v);
                 let mut fm = FeatureMap::default();
@@ -223,16 +223,14 @@ impl<'p> FrameCache<'p> {
                         fm.insert(r, f.clone());
                     }
                 }
-                let (session, spec) = if g == 0 {
-                    (&mut self.sessions.deep, &m.gates.deep)
-                } else {
-                    (&mut self.sessions.attention, &m.gates.attention)
+                let (Some(session), Some(spec)) = (self.sessions.learned_gate(kind), m.gates.learned(kind)) else {
+                    return Err(EvalError::Data(format!("gate {kind} has no ONNX model")));
                 };
                 let t = Instant::now();
                 *slot = gate::run_learned(session, spec, &fm, n, &ro, || false, &mut self.zeros)
                     .map_err(|e| EvalError::Pipeline(e.into()))?;
                 if v == 0 {
-                    self.timings.gates.entry(name.to_string()).or_default().push(ms(t));
+                    self.timings.gates.entry(kind.name().to_string()).or_default().push(ms(t));
                 }
             }
         }

@@ -7,7 +7,7 @@
 //! assert_eq!(serde_json::from_str::<DType>("\"uint8\"").unwrap(), DType::Uint8);
 //! ```
 
-use crate::{Branch, BranchFrame, BranchSet, ObjectClass, SceneKind, Sensor};
+use crate::{Branch, BranchFrame, BranchSet, GateKind, ObjectClass, SceneKind, Sensor};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -184,6 +184,33 @@ pub struct GateSpecs {
     /// from which `knowledge` was derived; the knowledge gate reports these
     /// as its predicted losses.
     pub knowledge_losses: BTreeMap<SceneKind, Vec<f32>>,
+}
+
+impl GateSpecs {
+    /// The ONNX gate of `kind` (deep or attention); `None` for a gate
+    /// without a model of its own (knowledge, loss-based, fixed).
+    ///
+    /// ```
+    /// use ecofusion_types::GateKind;
+    /// use ecofusion_types::manifest::{DType, GateModelSpec, GateSpecs, TensorSpec};
+    /// let output = TensorSpec { name: "losses".into(), dtype: DType::Float32, shape: vec![1, 127] };
+    /// let spec = |file: &str| GateModelSpec { file: file.into(), inputs: vec![], output: output.clone() };
+    /// let g = GateSpecs {
+    ///     deep: spec("gate_deep.onnx"),
+    ///     attention: spec("gate_attention.onnx"),
+    ///     knowledge: Default::default(),
+    ///     knowledge_losses: Default::default(),
+    /// };
+    /// assert_eq!(g.learned(GateKind::Attention).unwrap().file, "gate_attention.onnx");
+    /// assert!(g.learned(GateKind::Knowledge).is_none());
+    /// ```
+    pub fn learned(&self, kind: GateKind) -> Option<&GateModelSpec> {
+        match kind {
+            GateKind::Deep => Some(&self.deep),
+            GateKind::Attention => Some(&self.attention),
+            GateKind::Knowledge | GateKind::LossBased | GateKind::Fixed => None,
+        }
+    }
 }
 
 /// Latency and energy of one model on one platform.

@@ -169,11 +169,7 @@ impl EcoFusionPipeline {
         let configs = pack.manifest().configuration_sets();
         let energy = configs.iter().map(|&c| costs.energy_j(c)).collect();
         let stems = StemRunner::new(pack.manifest())?;
-        let gate_runs = match cfg.gate {
-            GateKind::Deep => pack.manifest().gates.deep.stem_runs(),
-            GateKind::Attention => pack.manifest().gates.attention.stem_runs(),
-            _ => Vec::new(),
-        };
+        let gate_runs = pack.manifest().gates.learned(cfg.gate).map_or_else(Vec::new, |g| g.stem_runs());
         let watchdog = Watchdog::spawn()?;
         let lanes =
             cfg.branch_lanes.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
@@ -419,9 +415,8 @@ impl EcoFusionPipeline {
         trace: &mut CycleTrace,
     ) -> Result<Vec<f32>, PipelineError> {
         let n = self.configs.len();
-        let deep = match self.cfg.gate {
-            GateKind::Deep => true,
-            GateKind::Attention => false,
+        match self.cfg.gate {
+            GateKind::Deep | GateKind::Attention => {}
             GateKind::Knowledge => {
                 let m = self.pack.manifest();
                 return Ok(trace.time(Stage::Gate, || gate::knowledge_losses(m, input.scene)));
@@ -439,11 +434,6 @@ impl EcoFusionPipeline {
                 l[self.cfg.fixed_configuration.unwrap_or(0)] = 0.0;
                 return Ok(l);
             }
-        };
-        // Borrowed from the pack, not cloned: this runs every cycle.
-        fn spec(pack: &ModelPack, deep: bool) -> &ecofusion_types::manifest::GateModelSpec {
-            let g = &pack.manifest().gates;
-            if deep { &g.deep } else { &g.attention }
         }
         let available = input.available();
         let runs: Vec<StemRun> = self
@@ -459,8 +449,12 @@ impl EcoFusionPipeline {
             trace.overrun = Some(Stage::Gate);
             return Ok(vec![f32::NAN; n]);
         }
-        let learned = spec(&self.pack, deep);
-        let session = if deep { &mut self.sessions.deep } else { &mut self.sessions.attention };
+        // Borrowed from the pack, not cloned: this runs every cycle.
+        let (Some(learned), Some(session)) =
+            (self.pack.manifest().gates.learned(self.cfg.gate), self.sessions.learned_gate(self.cfg.gate))
+        else {
+            return Err(PipelineError::Config(format!("gate {} has no ONNX model", self.cfg.gate)));
+        };
         let (features, zeros) = (&self.features, &mut self.zeros);
         let fired = || guard.fired();
         let r = trace

@@ -7,8 +7,8 @@
 //! manifest in [`HOST_PROFILE_FILE`] when it is not in the manifest itself.
 
 use crate::runtime::{Runtime, RuntimeError};
-use ecofusion_types::Branch;
 use ecofusion_types::manifest::{DType, EnergyProfile, Manifest, ManifestError, StemKind, TensorSpec};
+use ecofusion_types::{Branch, GateKind};
 use ort::session::Session;
 use ort::value::{TensorElementType, ValueType};
 use std::collections::BTreeMap;
@@ -237,6 +237,16 @@ impl PackSessions {
     /// The session of branch `b`.
     pub fn branch(&mut self, b: Branch) -> &mut Session {
         &mut self.branches[b.index()]
+    }
+
+    /// The session of the ONNX gate of `kind`; `None` for a gate without a
+    /// model (the pair of [`ecofusion_types::manifest::GateSpecs::learned`]).
+    pub fn learned_gate(&mut self, kind: GateKind) -> Option<&mut Session> {
+        match kind {
+            GateKind::Deep => Some(&mut self.deep),
+            GateKind::Attention => Some(&mut self.attention),
+            GateKind::Knowledge | GateKind::LossBased | GateKind::Fixed => None,
+        }
     }
 }
 

@@ -170,11 +170,7 @@ pub fn configuration_energy_j(m: &Manifest, profile: &str) -> BTreeMap<String, f
 /// them on every measuring sensor before it decides. Empty for the knowledge
 /// gate, a fixed configuration, or a pack without the profile.
 pub fn gate_stem_energy_j(m: &Manifest, profile: &str, gate: GateKind) -> BTreeMap<Sensor, f64> {
-    let spec = match gate {
-        GateKind::Deep => &m.gates.deep,
-        GateKind::Attention => &m.gates.attention,
-        _ => return BTreeMap::new(),
-    };
+    let Some(spec) = m.gates.learned(gate) else { return BTreeMap::new() };
     let Some(model) = m.energy.get(profile).and_then(|p| CostModel::new(m, profile, p).ok()) else {
         return BTreeMap::new();
     };
