@@ -365,10 +365,11 @@ def build_parser() -> argparse.ArgumentParser:
     rg = sub.add_parser("regate", help="retrain a pack's deep and attention gates on its own ONNX stems and branches (calibration frames), score them on the test frames, write them into the pack")
     rg.add_argument("--profile", choices=sorted(PROFILES), default="full", help="the profile whose gate training settings apply (default full)")
     rg.add_argument("--pack", type=Path, required=True, help="pack folder (manifest.json and its ONNX files); its gates are replaced")
-    rg.add_argument("--data", type=Path, required=True, help="RADIATE-layout data folder holding the calibration and test sequences")
+    rg.add_argument("--data", type=Path, help="RADIATE-layout data folder holding the calibration and test sequences (required unless --finish)")
     rg.add_argument("--work", type=Path, help="targets cache and gate checkpoint (default models/runs/<profile>-regate)")
     rg.add_argument("--gate-features", nargs="+", choices=list(FEATURES), help="feature keys the gates read (default: the profile's, ecofusion_models.nets.GATE_FEATURES)")
     rg.add_argument("--threads", type=int, help="ONNX Runtime intra-op threads (default: the machine's cores, at most 2)")
+    rg.add_argument("--finish", action="store_true", help="only complete a regate of --pack that stopped while it moved its checked gates into the pack (the service refuses such a pack), and exit")
     r = sub.add_parser("rescore", help="re-score an exported pack on the test split with its ONNX files (rewrites SCENES.md and rescore.json)")
     r.add_argument("--pack", type=Path, required=True, help="pack folder (manifest.json and its ONNX files)")
     r.add_argument("--data", type=Path, required=True, help="RADIATE-layout data folder holding the test sequences")
@@ -406,6 +407,12 @@ def cmd_regate(args) -> int:
     """``regate``: new learned gates for a pack, from its own ONNX stems and branches."""
     from . import regate
 
+    if args.finish:
+        done = regate.finish_interrupted_swap(args.pack)
+        log.info("regate --finish: %s", f"completed the interrupted regate of {args.pack}" if done else f"{args.pack} has no interrupted regate")
+        return 0
+    if args.data is None:
+        raise regate.RegateError("regate needs --data (the folder holding the calibration and test sequences) unless --finish")
     profile = PROFILES[args.profile]
     work = args.work or REPO / "models" / "runs" / f"{profile.name}-regate"
     argv = ["regate", "--profile", profile.name, "--pack", _rel(args.pack), "--data", _rel(args.data)]

@@ -170,6 +170,60 @@ REGATED_FILES = (mf.gate_file("deep"), mf.gate_file("attention"), "parity.json",
 RESCORE_FILE = "rescore.json"
 
 
+#: Written into the staged copy once its gates pass export parity, naming the files it will
+#: move into the pack: from then on an interrupted swap is completed
+#: (:func:`finish_interrupted_swap`), never thrown away. The service refuses to load a pack
+#: whose staged copy holds it (``service/src/pack/mod.rs``), since the pack may then mix old
+#: and new files.
+CHECKED_MARK = "regate-checked.json"
+
+
+def stage_of(pack: Path) -> Path:
+    """The staged copy of ``pack`` that :func:`write_gates` checks the new gates in."""
+    pack = Path(pack)
+    return pack.parent / f".{pack.name}.regate"
+
+
+def _swap(stage: Path, pack: Path) -> None:
+    """Moves the staged files still in ``stage`` into ``pack`` (each an atomic rename, the
+    manifest last), removes the old gates' ``rescore.json``, then the staged copy (the
+    marker last, so a swap stopped anywhere is found and completed)."""
+    for f in REGATED_FILES:
+        if (stage / f).is_file():
+            os.replace(stage / f, pack / f)
+    stale = pack / RESCORE_FILE
+    if stale.is_file():  # the old gates' figures: `cli rescore` writes it again for the new ones
+        stale.unlink()
+        log.info("regate: removed %s (it scored the previous gates; `cli rescore` writes it for these)", stale)
+    for p in stage.iterdir():
+        if p.name != CHECKED_MARK:
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    (stage / CHECKED_MARK).unlink()
+    stage.rmdir()
+
+
+def finish_interrupted_swap(pack: Path) -> bool:
+    """Completes a regate that stopped while it moved checked gates into ``pack`` (the staged
+    copy holds :data:`CHECKED_MARK`); returns whether there was one. A staged copy without the
+    mark never passed its check and is left alone (:func:`write_gates` replaces it).
+
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     pack, stage = Path(d) / "pack", stage_of(Path(d) / "pack")
+    ...     pack.mkdir(); stage.mkdir()
+    ...     _ = (pack / "SCENES.md").write_text("old"), (stage / "SCENES.md").write_text("new")
+    ...     _ = (stage / CHECKED_MARK).write_text("{}")
+    ...     (finish_interrupted_swap(pack), (pack / "SCENES.md").read_text(), stage.exists())
+    (True, 'new', False)
+    """
+    stage = stage_of(pack)
+    if not (stage / CHECKED_MARK).is_file():
+        return False
+    log.warning("regate: completing the interrupted replacement of %s's gates from %s", pack, stage)
+    _swap(stage, Path(pack))
+    return True
+
+
 def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict, scenes_md: str | None = None) -> dict:
     """Exports both gates of ``net`` into ``pack``, updates their manifest entries and
     ``provenance.regate``, rewrites ``parity.json``'s gate reference (the new PyTorch
@@ -180,10 +234,13 @@ def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict,
     checked there: only when the new gates pass export parity do the changed files
     (:data:`REGATED_FILES`) replace the pack's, each by an atomic rename, and the pack's
     ``rescore.json``, which scored the previous gates, is removed. A failing check leaves
-    the pack as it was and the staged copy for inspection.
+    the pack as it was and the staged copy for inspection. The swap is marked in the staged
+    copy before it starts (:data:`CHECKED_MARK`), so one stopped halfway is completed by
+    :func:`finish_interrupted_swap` (the next regate, or ``cli regate --finish``).
     """
     pack = Path(pack)
-    stage = pack.parent / f".{pack.name}.regate"
+    finish_interrupted_swap(pack)
+    stage = stage_of(pack)
     if stage.exists():
         shutil.rmtree(stage)
     shutil.copytree(pack, stage)
@@ -212,14 +269,8 @@ def write_gates(pack: Path, net: EcoFusionNet, n_configs: int, provenance: dict,
             raise RegateError(f"{pack}: the new gates fail export parity ({problems[:3]}); the pack is unchanged, the regated copy is in {stage}")
     else:
         log.warning("regate: %s has no parity.json (a hand-made fixture): no parity reference written", pack)
-    for f in REGATED_FILES:
-        if (stage / f).is_file():
-            os.replace(stage / f, pack / f)
-    stale = pack / RESCORE_FILE
-    if stale.is_file():  # the old gates' figures: `cli rescore` writes it again for the new ones
-        stale.unlink()
-        log.info("regate: removed %s (it scored the previous gates; `cli rescore` writes it for these)", stale)
-    shutil.rmtree(stage)
+    (stage / CHECKED_MARK).write_text(json.dumps({"pack": pack.name, "files": [f for f in REGATED_FILES if (stage / f).is_file()]}) + "\n")
+    _swap(stage, pack)
     return m
 
 
@@ -235,6 +286,7 @@ def regate(
     """Retrains and writes ``pack``'s learned gates (see the module docstring); returns
     the test metrics of the new gates."""
     t0 = time.monotonic()
+    finish_interrupted_swap(pack)  # the pack this run reads must be one pack, not half of two
     try:
         runner = PackRunner(pack, threads)
         val_seqs = test_sequences(data, dataplan.CALIB_SET)

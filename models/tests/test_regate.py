@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -12,6 +13,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
+from ecofusion_models import cli
 from ecofusion_models import manifest as mf
 from ecofusion_models import regate
 from ecofusion_models import train as T
@@ -250,3 +252,57 @@ def test_the_full_profile_shrinks_its_gate_targets():
 
     full = PROFILES["full"]
     assert 0.0 < full.gate_target_frame_weight < 1.0 and full.gate_target_smoothing == 4
+
+
+def test_a_swap_stopped_halfway_is_completed_not_mixed(tmp_path, monkeypatch):
+    """The process dies after the first checked file moved in: the pack mixes new and old
+    files until the next regate (or ``cli regate --finish``) completes the swap."""
+    pack, net, n = _regate_inputs(tmp_path)
+    (pack / regate.RESCORE_FILE).write_text("{}\n")
+    before = _files(pack)
+    stage = regate.stage_of(pack)
+    real, moved = os.replace, []
+
+    def dies_after_one(src, dst):
+        if Path(src).parent == stage and Path(dst).parent == pack:
+            if moved:
+                raise KeyboardInterrupt("the process stops mid-swap")
+            moved.append(Path(dst).name)
+        real(src, dst)
+
+    monkeypatch.setattr(regate.os, "replace", dies_after_one)
+    with pytest.raises(KeyboardInterrupt):
+        regate.write_gates(pack, net, n, {"command": "test"}, "new table\n")
+    monkeypatch.setattr(regate.os, "replace", real)
+    half = _files(pack)
+    assert moved == [regate.REGATED_FILES[0]] and half[moved[0]] != before[moved[0]]
+    assert half["manifest.json"] == before["manifest.json"], "the manifest moves last"
+    assert (stage / regate.CHECKED_MARK).is_file()
+    assert cli.main(["regate", "--pack", str(pack), "--finish"]) == 0
+    after = _files(pack)
+    assert {f for f in after if after[f] != before.get(f)} == set(regate.REGATED_FILES)
+    assert regate.RESCORE_FILE not in after and not stage.exists()
+    assert mf.load(pack / "manifest.json")["provenance"]["regate"] == {"command": "test"}
+    assert not regate.finish_interrupted_swap(pack), "nothing left to finish"
+
+
+def test_an_unchecked_stage_is_never_swapped_in(tmp_path, monkeypatch):
+    pack, net, n = _regate_inputs(tmp_path)
+    before = _files(pack)
+    monkeypatch.setattr(regate.parity, "regenerate", lambda p: ({}, ["gate deep: max abs diff 1e-1"]))
+    with pytest.raises(regate.RegateError):
+        regate.write_gates(pack, net, n, {"command": "test"}, "new table\n")
+    assert not regate.finish_interrupted_swap(pack)
+    assert _files(pack) == before and regate.stage_of(pack).is_dir()
+
+
+def test_regate_without_data_or_finish_is_a_clear_error(tmp_path, caplog):
+    assert cli.main(["regate", "--pack", str(tmp_path)]) == 1
+    assert "regate needs --data" in caplog.text
+
+
+def test_doctests():
+    import doctest
+
+    res = doctest.testmod(regate)
+    assert res.attempted > 0 and res.failed == 0

@@ -78,9 +78,34 @@ pub enum PackError {
         /// Profiles present, comma separated.
         available: String,
     },
+    /// A regate stopped while it moved checked gates into the pack, so its
+    /// files may be half old and half new ([`REGATE_CHECKED_MARK`]).
+    #[error(
+        "{pack}: a regate stopped while it replaced the pack's gates ({mark} exists), so the pack may mix old and new files; fix: `python -m ecofusion_models.cli regate --finish --pack {pack}` (from models/, venv active)"
+    )]
+    InterruptedRegate {
+        /// The pack folder.
+        pack: PathBuf,
+        /// The mark in the staged copy.
+        mark: PathBuf,
+    },
     /// ONNX Runtime failed.
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
+}
+
+/// The file `python -m ecofusion_models.cli regate` writes into its staged
+/// copy of a pack (`.{name}.regate/` beside it) once the new gates pass
+/// export parity, before it moves them in; it is removed last. While it
+/// exists the pack may mix old and new files, and [`ModelPack::load`]
+/// refuses it (`models/ecofusion_models/regate.py`, `CHECKED_MARK`).
+pub const REGATE_CHECKED_MARK: &str = "regate-checked.json";
+
+/// The mark of an interrupted regate of the pack in `dir`, if there is one.
+fn interrupted_regate(dir: &Path) -> Option<PathBuf> {
+    let name = dir.file_name()?.to_string_lossy();
+    let mark = dir.parent()?.join(format!(".{name}.regate")).join(REGATE_CHECKED_MARK);
+    mark.is_file().then_some(mark)
 }
 
 /// A loaded, validated manifest and the folder it came from.
@@ -111,6 +136,9 @@ impl ModelPack {
     #[tracing::instrument(name = "pack_load", skip_all, fields(dir = %dir.as_ref().display()))]
     pub fn load(dir: impl AsRef<Path>) -> Result<Self, PackError> {
         let dir = dir.as_ref().to_path_buf();
+        if let Some(mark) = interrupted_regate(&dir) {
+            return Err(PackError::InterruptedRegate { pack: dir, mark });
+        }
         let mpath = dir.join(MANIFEST_FILE);
         let mut manifest: Manifest =
             read_json(&mpath, "; fix: build a pack (models/README) or point --pack at a folder with manifest.json")?;
@@ -357,21 +385,40 @@ mod tests {
     }
 
     #[test]
-    fn missing_file_and_bad_json_name_the_path() {
-        let dir = std::env::temp_dir().join(format!("ecofusion-pack-test-{}", std::process::id()));
+    fn a_pack_mid_regate_is_refused_with_the_fix() {
+        let root = ecofusion_testkit::ScratchDir::new("pack-regate");
+        let (dir, stage) = (root.join("pack"), root.join(".pack.regate"));
         std::fs::create_dir_all(&dir).unwrap();
+        std::fs::create_dir_all(&stage).unwrap();
+        for e in std::fs::read_dir(tiny()).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
+        }
+        // A staged copy that never passed its check does not matter.
+        assert!(ModelPack::load(&dir).is_ok());
+        std::fs::write(stage.join(REGATE_CHECKED_MARK), "{}").unwrap();
+        let e = ModelPack::load(&dir).unwrap_err();
+        assert!(matches!(e, PackError::InterruptedRegate { .. }), "{e}");
+        assert!(
+            e.to_string().contains("regate --finish --pack") && e.to_string().contains("regate-checked.json"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn missing_file_and_bad_json_name_the_path() {
+        let dir = ecofusion_testkit::ScratchDir::new("pack-test");
         let text = std::fs::read_to_string(tiny().join(MANIFEST_FILE)).unwrap();
         std::fs::write(dir.join(MANIFEST_FILE), &text).unwrap();
-        let e = ModelPack::load(&dir).unwrap_err().to_string();
+        let e = ModelPack::load(dir.path()).unwrap_err().to_string();
         assert!(e.contains("stem_camera.onnx") && e.contains("missing") && e.contains("make_tiny_pack.py"), "{e}");
         std::fs::write(
             dir.join(MANIFEST_FILE),
             text.replacen("\"format_version\": 1", "\"format_version\": \"one\"", 1),
         )
         .unwrap();
-        let e = ModelPack::load(&dir).unwrap_err().to_string();
+        let e = ModelPack::load(dir.path()).unwrap_err().to_string();
         assert!(e.contains("manifest.json:2:") && e.contains("format_version") || e.contains("invalid type"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
         let e = ModelPack::load("/nonexistent/pack").unwrap_err().to_string();
         assert!(e.contains("/nonexistent/pack/manifest.json") && e.contains("fix"), "{e}");
     }
