@@ -3,7 +3,7 @@
 
 use ecofusion_testkit::ScratchDir;
 use ecofusion_types::SceneKind;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 fn tiny_pack() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../service/tests/fixtures/tiny-pack")
@@ -13,6 +13,23 @@ fn keys(v: &serde_json::Value) -> Vec<String> {
     let mut k: Vec<String> = v.as_object().unwrap().keys().cloned().collect();
     k.sort();
     k
+}
+
+/// `ecofusion eval --data DATA --pack <tiny pack> --out OUT`, which must
+/// succeed; its `report.json`.
+fn eval(data: &Path, out: &Path) -> serde_json::Value {
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_ecofusion"))
+        .args(["eval", "--data"])
+        .arg(data)
+        .arg("--pack")
+        .arg(tiny_pack())
+        .arg("--out")
+        .arg(out)
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap()
 }
 
 /// Real processes, real data: two short simulated sequences, the fixture pack.
@@ -31,18 +48,7 @@ fn ecofusion_eval_end_to_end_on_simulated_sequences() {
     cfg.set = "train_good_and_bad_weather".into();
     generate(&cfg, &data.join(&cfg.name)).unwrap();
     let out = dir.join("out");
-    let st = std::process::Command::new(env!("CARGO_BIN_EXE_ecofusion"))
-        .args(["eval", "--data"])
-        .arg(&data)
-        .arg("--pack")
-        .arg(tiny_pack())
-        .arg("--out")
-        .arg(&out)
-        .env("RUST_LOG", "warn")
-        .output()
-        .unwrap();
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
-    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let report = eval(&data, &out);
     // The file is the typed report: it reads back as `Report` and writes the same JSON.
     let typed: ecofusion_eval::Report = serde_json::from_value(report.clone()).unwrap();
     assert_eq!(serde_json::to_value(&typed).unwrap(), report);
@@ -119,19 +125,7 @@ fn ecofusion_eval_end_to_end_on_simulated_sequences() {
         assert!(std::fs::metadata(&p).unwrap().len() > 1000, "{}", p.display());
     }
     // The same command on the same data reproduces every table figure but the host latency.
-    let st = std::process::Command::new(env!("CARGO_BIN_EXE_ecofusion"))
-        .args(["eval", "--data"])
-        .arg(&data)
-        .arg("--pack")
-        .arg(tiny_pack())
-        .arg("--out")
-        .arg(dir.join("out2"))
-        .env("RUST_LOG", "warn")
-        .output()
-        .unwrap();
-    assert!(st.status.success());
-    let again: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("out2/report.json")).unwrap()).unwrap();
+    let again = eval(&data, &dir.join("out2"));
     for t in ["table2", "table3"] {
         for (a, b) in report[t].as_array().unwrap().iter().zip(again[t].as_array().unwrap()) {
             for k in ["map", "avg_loss", "energy_px2_j", "latency_px2_ms", "chosen"] {
@@ -150,19 +144,7 @@ fn ecofusion_eval_end_to_end_on_simulated_sequences() {
             .unwrap();
         std::fs::remove_file(d.join(ecofusion_radiate::SENSOR_TRUTH_FILE)).unwrap();
     }
-    let st = std::process::Command::new(env!("CARGO_BIN_EXE_ecofusion"))
-        .args(["eval", "--data"])
-        .arg(&data)
-        .arg("--pack")
-        .arg(tiny_pack())
-        .arg("--out")
-        .arg(dir.join("out3"))
-        .env("RUST_LOG", "warn")
-        .output()
-        .unwrap();
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
-    let bare: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("out3/report.json")).unwrap()).unwrap();
+    let bare = eval(&data, &dir.join("out3"));
     assert_eq!(bare["data"]["frames"], report["data"]["frames"], "the same radar frames are scored");
     let source = bare["data"]["ground_truth"].as_str().unwrap();
     assert!(source.contains("no sensor truth"), "{source}");
