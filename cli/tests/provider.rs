@@ -1,17 +1,14 @@
 //! `--execution-provider cuda|tensorrt` on a host whose ONNX Runtime cannot
 //! load them: the binary falls back to CPU, says so in the log, and works.
 
-use ecofusion_testkit::ScratchDir;
+use ecofusion_testkit::{ScratchDir, copy_tree};
 use std::path::PathBuf;
 use std::process::Command;
 
 fn tiny_pack_copy(tag: &str) -> ScratchDir {
     let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../service/tests/fixtures/tiny-pack");
     let dir = ScratchDir::new(&format!("provider-{tag}"));
-    for e in std::fs::read_dir(&src).unwrap() {
-        let e = e.unwrap();
-        std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
-    }
+    copy_tree(&src, dir.path());
     dir
 }
 

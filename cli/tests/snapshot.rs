@@ -5,7 +5,7 @@
 //! the path or index and the fix.
 
 use ecofusion_eval::snapshot::render::branch_colour;
-use ecofusion_testkit::ScratchDir;
+use ecofusion_testkit::{ScratchDir, copy_tree};
 use ecofusion_types::Branch;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -183,13 +183,8 @@ fn bad_input_fails_naming_the_path_or_index_and_the_fix() {
     assert!(err.contains("cargo xtask train"), "{err}");
     // A pack missing one model file.
     let pack = dir.join("pack");
-    std::fs::create_dir_all(&pack).unwrap();
-    for e in std::fs::read_dir(tiny_pack()).unwrap() {
-        let e = e.unwrap();
-        if e.file_name() != "branch_radar.onnx" {
-            std::fs::copy(e.path(), pack.join(e.file_name())).unwrap();
-        }
-    }
+    copy_tree(&tiny_pack(), &pack);
+    std::fs::remove_file(pack.join("branch_radar.onnx")).unwrap();
     let (code, err) =
         failure(&snapshot(&["--data", data_s, "--sequence", "fog_6_0", "--frame", "1"], &pack, &png_path));
     assert_ne!(code, 0);

@@ -6,9 +6,9 @@
 
 mod common;
 
-use common::{copy_tree, fixture};
+use common::fixture;
 use ecofusion_radiate::{FrameShape, ReadError, Sequence};
-use ecofusion_testkit::ScratchDir;
+use ecofusion_testkit::{ScratchDir, copy_tree};
 use ecofusion_types::{LidarPoint, ObjectClass, SceneKind, Sensor};
 
 #[test]

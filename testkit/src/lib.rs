@@ -3,6 +3,7 @@
 //!
 //! * [`ScratchDir`]: a fresh folder per test, removed when the test passes
 //!   and kept (its path printed) when it fails.
+//! * [`copy_tree`]: a fixture folder copied where a test may change it.
 //! * [`mutate`] (feature `proptest`): edits of a valid byte string, the
 //!   inputs of every property test of a decoder that reads bytes from outside.
 //!
@@ -11,5 +12,7 @@
 #[cfg(feature = "proptest")]
 pub mod mutate;
 mod scratch;
+mod tree;
 
 pub use scratch::ScratchDir;
+pub use tree::copy_tree;

@@ -204,12 +204,8 @@ mod tests {
     #[test]
     fn profiles_the_tiny_pack_and_the_pipeline_reads_it_back() {
         let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny-pack");
-        let dir = std::env::temp_dir().join(format!("ecofusion-profile-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        for e in std::fs::read_dir(&src).unwrap() {
-            let e = e.unwrap();
-            std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
-        }
+        let dir = ecofusion_testkit::ScratchDir::new("profile-test");
+        ecofusion_testkit::copy_tree(&src, dir.path());
         let pack = ModelPack::load(&dir).unwrap();
         let rt = crate::runtime::try_default().expect("ONNX Runtime");
         let mut s = pack.open(rt).unwrap();
@@ -223,7 +219,7 @@ mod tests {
         }
         // The radar stem reads 1152x1152 bytes, the lidar forward stem 376x672: radar takes longer.
         assert!(p.stems[&StemKind::Radar].latency_ms > p.stems[&StemKind::LidarForward].latency_ms);
-        write_host_profile(&dir, &p).unwrap();
+        write_host_profile(dir.path(), &p).unwrap();
         let again = ModelPack::load(&dir).unwrap();
         let back = again.energy_profile("host").unwrap();
         assert_eq!(back.source, p.source);
@@ -234,6 +230,5 @@ mod tests {
             assert!((back.branches[k].energy_j - c.energy_j).abs() < 1e-12);
         }
         assert!(profile_pack(&pack, &mut s, &ProfileOptions { runs: 0, ..opts }).is_err());
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -388,12 +388,8 @@ mod tests {
     fn a_pack_mid_regate_is_refused_with_the_fix() {
         let root = ecofusion_testkit::ScratchDir::new("pack-regate");
         let (dir, stage) = (root.join("pack"), root.join(".pack.regate"));
-        std::fs::create_dir_all(&dir).unwrap();
+        ecofusion_testkit::copy_tree(&tiny(), &dir);
         std::fs::create_dir_all(&stage).unwrap();
-        for e in std::fs::read_dir(tiny()).unwrap() {
-            let e = e.unwrap();
-            std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
-        }
         // A staged copy that never passed its check does not matter.
         assert!(ModelPack::load(&dir).is_ok());
         std::fs::write(stage.join(REGATE_CHECKED_MARK), "{}").unwrap();
